@@ -1,0 +1,44 @@
+# Every target sets the virtual environment up itself when it is missing.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+GRID   ?= ablations/quick.yaml
+ARGS   ?=
+# Local state (MLflow sqlite store, artifacts, checkpoints, caches) lives here unless
+# MLFLOW_TRACKING_URI names a tracking server.
+export HARNESS_HOME ?= $(CURDIR)/runs
+
+.PHONY: install test lint ablations report ui bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# torch first and exactly: it resolves to the local CPU wheel where there is one.
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+ablations: $(STAMP)
+	$(VENV)/bin/harness grid $(GRID) $(ARGS)
+	$(VENV)/bin/harness report $(GRID)
+
+report: $(STAMP)
+	$(VENV)/bin/harness report $(GRID)
+
+ui: $(STAMP)
+	$(VENV)/bin/harness ui
+
+bench: $(STAMP)
+	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

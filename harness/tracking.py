@@ -1,0 +1,300 @@
+"""The one MLflow writer: where runs are stored, how a run is started, logged and ended.
+
+The layout a run leaves behind is the contract documented in ``docs/mlflow_schema.md``.
+Everything goes through :class:`mlflow.tracking.MlflowClient` (no fluent global state),
+so several runs can live in one process and a run can be resumed by id.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
+from harness.config import RunConfig
+
+EPISODE_KEYS = (
+    "return", "success", "reached", "collided", "d_target", "length", "rate", "explore",
+)
+LOSS_KEYS = ("loss_actor", "loss_critic")
+_BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
+
+
+def harness_home() -> Path:
+    """Folder of the local state: ``$HARNESS_HOME``, else ``./runs``."""
+    return Path(os.environ.get("HARNESS_HOME", "runs")).resolve()
+
+
+def resolve_tracking_uri() -> str:
+    """``MLFLOW_TRACKING_URI`` when set (MLflow's convention), else the local sqlite store."""
+    uri = os.environ.get("MLFLOW_TRACKING_URI")
+    return uri if uri else f"sqlite:///{harness_home() / 'mlflow.db'}"
+
+
+def _sqlite_path(uri: str) -> Path | None:
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
+def store_exists(tracking_uri: str | None = None) -> bool:
+    """False only for a local sqlite store whose file is not there yet."""
+    path = _sqlite_path(tracking_uri or resolve_tracking_uri())
+    return path is None or path.exists()
+
+
+def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
+    """Create (if needed) the store and the experiment ``name``; return its id.
+
+    Call this in the driver before any worker starts: sqlite races in its schema
+    migration when several processes open a fresh database at once.
+    """
+    uri = tracking_uri or resolve_tracking_uri()
+    db = _sqlite_path(uri)
+    if db is not None:
+        db.parent.mkdir(parents=True, exist_ok=True)
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    location = None
+    if db is not None:
+        location = (db.parent / "artifacts" / name).as_uri()
+    try:
+        return client.create_experiment(name, artifact_location=location)
+    except MlflowException:  # created meanwhile by another process
+        exp = client.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+@dataclass(frozen=True)
+class RunInfoLite:
+    """What the launcher needs to know of an existing run."""
+
+    run_id: str
+    status: str
+    run_name: str
+    start_time: int
+    tags: dict[str, str] = field(default_factory=dict)
+
+
+def existing_runs(experiment: str, tracking_uri: str | None = None) -> dict[str, list[RunInfoLite]]:
+    """All runs of ``experiment`` keyed by their ``config_hash`` tag. Creates nothing."""
+    uri = tracking_uri or resolve_tracking_uri()
+    if not store_exists(uri):
+        return {}
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return {}
+    out: dict[str, list[RunInfoLite]] = {}
+    token = None
+    while True:
+        page = client.search_runs([exp.experiment_id], max_results=1000, page_token=token)
+        for run in page:
+            tags = dict(run.data.tags)
+            lite = RunInfoLite(run.info.run_id, run.info.status, run.info.run_name or "",
+                               run.info.start_time or 0, tags)
+            out.setdefault(tags.get("config_hash", ""), []).append(lite)
+        token = page.token
+        if not token:
+            return out
+
+
+def _process_alive(host: str, pid: str) -> bool | None:
+    """True/False when the run's process is on this host; None when it is elsewhere."""
+    if host != socket.gethostname() or not pid.isdigit():
+        return None
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # A zombie or a reused pid of another program is not our run.
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return True
+    return b"python" in cmdline or b"ray" in cmdline
+
+
+def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s: float = 120.0,
+                 dry_run: bool = False) -> list[str]:
+    """Mark RUNNING runs whose process is gone as KILLED; return their ids.
+
+    A run is an orphan when its process ran on this host and is dead, or (for runs of
+    other hosts) when its heartbeat is older than ``stale_after_s``.
+    """
+    uri = tracking_uri or resolve_tracking_uri()
+    orphans = []
+    now = time.time()
+    for runs in existing_runs(experiment, uri).values():
+        for run in runs:
+            if run.status != "RUNNING":
+                continue
+            alive = _process_alive(run.tags.get("host", ""), run.tags.get("pid", ""))
+            beat = float(run.tags.get("heartbeat", run.start_time / 1000))
+            if alive is False or (alive is None and now - beat > stale_after_s):
+                orphans.append(run.run_id)
+    if not dry_run:
+        client = MlflowClient(uri)
+        for run_id in orphans:
+            client.set_tag(run_id, "killed_reason", "process died without ending the run")
+            client.set_terminated(run_id, status="KILLED")
+    return orphans
+
+
+def git_commit() -> str:
+    """Commit of the running code, or ``unknown`` outside a git checkout."""
+    head = Path(__file__).resolve().parent.parent / ".git"
+    try:
+        ref = (head / "HEAD").read_text().strip()
+        if ref.startswith("ref: "):
+            ref_path = head / ref[5:]
+            if ref_path.exists():
+                return ref_path.read_text().strip()
+            packed = (head / "packed-refs").read_text().splitlines()
+            return next(line.split()[0] for line in packed if line.endswith(ref[5:]))
+        return ref
+    except (OSError, StopIteration):
+        return "unknown"
+
+
+class RunTracker:
+    """One MLflow run: params and tags at start, batched per-episode metrics, artifacts.
+
+    Metric points are buffered and sent with ``log_batch`` (one call costs about as much
+    as a few hundred points). On resume, steps already in the store are not sent again.
+    """
+
+    def __init__(self, client: MlflowClient, run_id: str, logged_until: int = 0,
+                 flush_every_s: float = 10.0, heartbeat_every_s: float = 30.0) -> None:
+        self.client = client
+        self.run_id = run_id
+        self.logged_until = logged_until
+        self._pending: list[Metric] = []
+        self._flush_every_s = flush_every_s
+        self._heartbeat_every_s = heartbeat_every_s
+        self._last_flush = self._last_beat = time.time()
+        self.log_seconds = 0.0  # wall time spent in MLflow calls (benchmarks report it)
+
+    @classmethod
+    def start(cls, config: RunConfig, experiment: str, *, tracking_uri: str | None = None,
+              grid: str | None = None, studies: list[str] | None = None,
+              command: str | None = None, resume_run_id: str | None = None) -> RunTracker:
+        """Create the run (or reopen ``resume_run_id``) and record who is running it."""
+        client = MlflowClient(tracking_uri or resolve_tracking_uri())
+        t0 = time.time()
+        live = [RunTag("host", socket.gethostname()), RunTag("pid", str(os.getpid())),
+                RunTag("heartbeat", f"{time.time():.1f}")]
+        if resume_run_id is not None:
+            client.update_run(resume_run_id, status="RUNNING")
+            history = client.get_metric_history(resume_run_id, "episode/return")
+            logged = max((m.step for m in history), default=0)
+            client.log_batch(resume_run_id, tags=live + [RunTag("resumed", "true")])
+            tracker = cls(client, resume_run_id, logged_until=logged)
+        else:
+            exp_id = ensure_experiment(experiment, client.tracking_uri)
+            tags = {
+                "algo": config.algo, "strategy": config.strategy, "reward": config.reward,
+                "seed": str(config.seed), "profile": config.profile,
+                "config_hash": config.config_hash(), "git_commit": git_commit(),
+                "mlflow.runName": config.run_name,
+            }
+            if grid:
+                tags["grid"] = grid
+            if studies:
+                tags["studies"] = ",".join(studies)
+            run = client.create_run(exp_id, run_name=config.run_name, tags=tags)
+            params = [Param(k, v) for k, v in config.flat_params().items()]
+            for i in range(0, len(params), 90):
+                client.log_batch(run.info.run_id, params=params[i : i + 90])
+            client.log_batch(run.info.run_id, tags=live)
+            tracker = cls(client, run.info.run_id)
+            tracker.log_text(yaml.safe_dump(config.model_dump(), sort_keys=True), "config.yaml")
+            tracker.log_text((command or "") + "\n", "command.txt")
+        tracker.log_seconds += time.time() - t0
+        return tracker
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        """Buffer metrics for ``step`` (skipped when the store already has that step)."""
+        if step <= self.logged_until:
+            return
+        ts = int(time.time() * 1000)
+        self._pending += [Metric(k, float(v), ts, step) for k, v in metrics.items()
+                          if v is not None and v == v]  # NaN is left out, not logged
+        now = time.time()
+        if now - self._last_flush >= self._flush_every_s:
+            self.flush()
+        if now - self._last_beat >= self._heartbeat_every_s:
+            self.heartbeat()
+
+    def flush(self) -> None:
+        """Send the buffered metric points."""
+        t0 = time.time()
+        while self._pending:
+            chunk, self._pending = self._pending[:_BATCH_LIMIT], self._pending[_BATCH_LIMIT:]
+            self.client.log_batch(self.run_id, metrics=chunk)
+        self._last_flush = time.time()
+        self.log_seconds += self._last_flush - t0
+
+    def heartbeat(self) -> None:
+        """Tell the launcher this run is alive."""
+        t0 = time.time()
+        self.client.set_tag(self.run_id, "heartbeat", f"{t0:.1f}")
+        self._last_beat = time.time()
+        self.log_seconds += self._last_beat - t0
+
+    def log_text(self, text: str, name: str) -> None:
+        """Store ``text`` as the artifact ``name``."""
+        t0 = time.time()
+        self.client.log_text(self.run_id, text, name)
+        self.log_seconds += time.time() - t0
+
+    def log_table(self, frame: pd.DataFrame, name: str) -> None:
+        """Store ``frame`` as a parquet artifact ``name``."""
+        t0 = time.time()
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / name
+            frame.to_parquet(path, index=False)
+            self.client.log_artifact(self.run_id, str(path))
+        self.log_seconds += time.time() - t0
+
+    def log_bytes(self, data: bytes, name: str) -> None:
+        """Store raw bytes (e.g. a GIF) as the artifact ``name``."""
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / name
+            path.write_bytes(data)
+            self.client.log_artifact(self.run_id, str(path))
+
+    def finish(self, status: str, reason: str | None = None,
+               summary: dict[str, Any] | None = None) -> None:
+        """Flush, log the summary, and end the run with ``status`` (FINISHED/FAILED/KILLED)."""
+        self.flush()
+        if summary:
+            ts = int(time.time() * 1000)
+            metrics = [Metric(f"summary/{k}", float(v), ts, 0) for k, v in summary.items()]
+            self.client.log_batch(self.run_id, metrics=metrics)
+        if reason:
+            key = "failure_reason" if status == "FAILED" else "killed_reason"
+            self.client.set_tag(self.run_id, key, reason[:4900])
+        self.client.set_terminated(self.run_id, status=status)
+
+
+def read_artifact_text(client: MlflowClient, run_id: str, name: str) -> str:
+    """Read a small text artifact back (used by tests and the resume path)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = client.download_artifacts(run_id, name, tmp)
+        return io.open(path, encoding="utf-8").read()

@@ -280,7 +280,7 @@ def load_grid(path: str | Path) -> Grid:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "YAML"
-        raise GridError(f"{where}: YAML syntax error: {problem}", source) from None
+        raise GridError(f"{where}: invalid YAML: {problem}", source) from None
     return parse_grid(data, source)
 
 

@@ -1,0 +1,191 @@
+"""Grid schema, expansion and the CLI's refusal of malformed grids (nothing touched)."""
+
+from __future__ import annotations
+
+import collections
+from pathlib import Path
+
+import pytest
+import yaml
+
+from harness.config import PROFILES, RunConfig
+from harness.grid import Grid, GridError, expand, load_grid, parse_grid
+from harness.launch import main_grid
+
+REPO = Path(__file__).resolve().parent.parent
+GRIDS = REPO / "ablations"
+
+
+@pytest.fixture(autouse=True)
+def _store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Every test gets its own (not yet existing) tracking store and harness home."""
+    home = tmp_path / "home"
+    monkeypatch.setenv("HARNESS_HOME", str(home))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{home / 'mlflow.db'}")
+    return home
+
+
+def _base() -> dict:
+    return yaml.safe_load((GRIDS / "smoke.yaml").read_text())
+
+
+# --------------------------------------------------------------------------- expansion
+
+
+@pytest.mark.parametrize("name,seeds,profile", [("smoke", 1, "smoke"), ("quick", 3, "quick"),
+                                                ("paper", 5, "paper")])
+def test_shipped_grids_expand_to_12_runs_per_seed(name: str, seeds: int, profile: str) -> None:
+    grid = load_grid(GRIDS / f"{name}.yaml")
+    assert grid.name == name and grid.profile == profile
+    assert set(grid.studies) == {"table4", "table5"}
+    runs = expand(grid)
+    assert len(runs) == 12 * seeds  # 6 (Table 4) + 9 (Table 5) - 3 shared, per seed
+    assert len({r.config_hash for r in runs}) == len(runs)
+    assert {r.config.seed for r in runs} == set(range(seeds))
+    assert all(r.config.profile == profile for r in runs)
+    assert all(r.config.episodes == PROFILES[profile].get("episodes", 5000) for r in runs)
+
+
+def test_study_membership_is_recorded() -> None:
+    runs = expand(load_grid(GRIDS / "paper.yaml"))
+    members = collections.Counter(s for r in runs for s in r.studies)
+    assert members == {"table4": 6 * 5, "table5": 9 * 5}
+    shared = [r for r in runs if r.studies == ("table4", "table5")]
+    assert len(shared) == 3 * 5
+    assert {(r.config.strategy, r.config.reward) for r in shared} == {("dynamic", "all")}
+    t4 = {(r.config.algo, r.config.strategy, r.config.reward) for r in runs
+          if "table4" in r.studies}
+    assert t4 == {(a, s, "all") for a in ("ddpg", "td3", "sac") for s in ("random", "dynamic")}
+    t5 = {(r.config.algo, r.config.strategy, r.config.reward) for r in runs
+          if "table5" in r.studies}
+    assert t5 == {(a, "dynamic", w) for a in ("ddpg", "td3", "sac")
+                  for w in ("all", "target_obstacle", "energy_time")}
+
+
+def test_overrides_reach_every_run_and_change_the_hash() -> None:
+    data = _base()
+    plain = expand(parse_grid(data))
+    data["overrides"] = {"episodes": 7, "max_steps": 5}
+    tuned = expand(parse_grid(data))
+    assert all(r.config.episodes == 7 and r.config.max_steps == 5 for r in tuned)
+    assert {r.config_hash for r in plain}.isdisjoint({r.config_hash for r in tuned})
+    # Fields outside the hash (threads, device, ...) keep the identity of a run.
+    data["overrides"] = {"episodes": 7, "max_steps": 5, "threads": 2}
+    assert [r.config_hash for r in expand(parse_grid(data))] == [r.config_hash for r in tuned]
+
+
+def test_expansion_is_deterministic_and_matches_make_config() -> None:
+    data = _base() | {"axes": {"algo": ["sac", "td3"], "strategy": ["dynamic"],
+                               "reward": ["all"], "seed": [3, 1]},
+                      "studies": {"a": {"seed": [1]}, "b": {}}}
+    runs = expand(parse_grid(data))
+    assert [r.run_name for r in runs] == ["sac-dynamic-all-s1", "td3-dynamic-all-s1",
+                                          "sac-dynamic-all-s3", "td3-dynamic-all-s3"]
+    assert [r.studies for r in runs] == [("a", "b"), ("a", "b"), ("b",), ("b",)]
+    assert isinstance(runs[0].config, RunConfig)
+    assert runs == expand(parse_grid(data))
+
+
+def test_default_study_is_the_full_product() -> None:
+    data = _base()
+    del data["studies"]
+    runs = expand(parse_grid(data))
+    assert len(runs) == 3 * 2 * 3 and all(r.studies == ("full",) for r in runs)
+
+
+def test_grid_object_is_frozen_and_rejects_extra_fields() -> None:
+    grid = parse_grid(_base())
+    assert isinstance(grid, Grid)
+    with pytest.raises(GridError, match=r"^<x>: axes\.colour: unknown key$"):
+        parse_grid(_base() | {"axes": _base()["axes"] | {"colour": ["red"]}}, "<x>")
+
+
+# --------------------------------------------------------------------------- malformed
+
+
+def _with(path: str, value: object) -> dict:
+    """The smoke grid with one key (dotted path) set, or deleted when value is ...."""
+    data = _base()
+    *parents, last = path.split(".")
+    cur = data
+    for part in parents:
+        cur = cur[part]
+    if value is ...:
+        del cur[last]
+    else:
+        cur[last] = value
+    return data
+
+
+BAD: list[tuple[str, object, str]] = [
+    # (id, grid data or raw text, fragment that the one error line must contain)
+    ("unknown-algo", _with("axes.algo", ["ddpg", "ppo"]),
+     "axes.algo[1]: 'ppo' is not one of ddpg, td3, sac"),
+    ("unknown-reward", _with("axes.reward", ["all", "speed"]),
+     "axes.reward[1]: 'speed' is not one of all, target_obstacle, energy_time"),
+    ("unknown-strategy", _with("axes.strategy", ["greedy"]), "axes.strategy[0]: 'greedy'"),
+    ("empty-axis", _with("axes.seed", []), "axes.seed: must not be empty"),
+    ("zero-budget", _with("overrides", {"episodes": 0}),
+     "overrides.episodes: Input should be greater than 0"),
+    ("negative-lr", _with("overrides", {"lr": -1.0}), "overrides.lr: Input should be greater"),
+    ("unknown-override", _with("overrides", {"epsiodes": 3}),
+     "overrides.epsiodes: unknown RunConfig field"),
+    ("override-of-axis", _with("overrides", {"seed": 3}), "overrides.seed: is set by"),
+    ("wrong-type-seed", _with("axes.seed", ["zero"]), "axes.seed[0]: Input should be a valid int"),
+    ("wrong-type-axis", _with("axes.algo", "ddpg"), "axes.algo: Input should be a valid list"),
+    ("wrong-type-override", _with("overrides", {"gif": "sometimes"}), "overrides.gif:"),
+    ("negative-seed", _with("axes.seed", [-1]), "axes.seed[0]: Input should be greater than"),
+    ("duplicate-seed", _with("axes.seed", [0, 1, 0]), "axes.seed[2]: duplicate value 0"),
+    ("duplicate-algo", _with("axes.algo", ["sac", "sac"]), "axes.algo[1]: duplicate value 'sac'"),
+    ("unknown-key", _with("colour", "red"), "colour: unknown key"),
+    ("missing-axes", _with("axes", ...), "axes: required key is missing"),
+    ("unknown-profile", _with("profile", "huge"),
+     "profile: 'huge' is not one of smoke, quick, paper"),
+    ("bad-name", _with("name", "My Grid"), "name: 'My Grid' must match [a-z0-9_-]+"),
+    ("study-off-axis", _with("studies.table5", {"strategy": ["random"], "seed": [0, 9]}),
+     "studies.table5.seed[1]: 9 is not on axes.seed (0)"),
+    ("study-unknown-value", _with("studies.table4", {"reward": ["al"]}),
+     "studies.table4.reward[0]: 'al' is not one of"),
+    ("study-unknown-key", _with("studies.table4", {"rewards": ["all"]}),
+     "studies.table4.rewards: unknown key"),
+    ("no-studies", _with("studies", {}), "studies: at least one study is needed"),
+    ("top-level-list", "- name: smoke\n- profile: smoke\n", "top level: expected a mapping"),
+    ("empty-file", "", "top level: expected a mapping of grid keys, got an empty file"),
+    ("yaml-syntax", "name: smoke\naxes:\n  algo: [ddpg, td3\n  seed: [0]\n",
+     "line 4, column 7: invalid YAML: expected ',' or ']'"),
+    ("yaml-python-tag", "name: !!python/object/apply:os.system [ls]\n", "line 1, column 7"),
+]
+
+
+@pytest.mark.parametrize("data,fragment", [(d, f) for _, d, f in BAD], ids=[i for i, _, _ in BAD])
+def test_malformed_grid_is_refused_before_mlflow(
+    data: object, fragment: str, tmp_path: Path, _store: Path, capsys: pytest.CaptureFixture
+) -> None:
+    path = tmp_path / "x.yaml"
+    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False))
+    for argv in ([str(path)], [str(path), "--dry-run"]):
+        assert main_grid(argv) == 2
+        out, err = capsys.readouterr()
+        lines = err.splitlines()
+        assert len(lines) == 1, err
+        assert lines[0].startswith(f"error: {path}: "), lines[0]
+        assert fragment in lines[0], lines[0]
+        assert out == ""
+    assert not _store.exists()  # no sqlite db, no artifacts, no checkpoints
+
+
+def test_missing_file(tmp_path: Path, _store: Path, capsys: pytest.CaptureFixture) -> None:
+    missing = tmp_path / "nope.yaml"
+    assert main_grid([str(missing)]) == 2
+    assert capsys.readouterr().err == f"error: {missing}: no such file\n"
+    assert not _store.exists()
+
+
+@pytest.mark.parametrize("argv", [["--workers", "0"], ["--workers", "two"],
+                                  ["--backend", "slurm"]])
+def test_bad_arguments(argv: list[str], _store: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main_grid([str(GRIDS / "smoke.yaml"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and err.startswith("error: ")
+    assert "workers" in err or "backend" in err
+    assert not _store.exists()

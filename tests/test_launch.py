@@ -1,0 +1,114 @@
+"""Planning against the store, dry runs, and real grids on the local process pool."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+from mlflow.tracking import MlflowClient
+
+from harness import tracking
+from harness.grid import expand, parse_grid
+from harness.launch import main_grid, plan, run_grid
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def tiny_grid(path: Path, name: str = "tiny", algos: tuple[str, ...] = ("ddpg", "td3"),
+              **overrides: object) -> Path:
+    """A 2-run smoke grid (seconds per run) written to ``path``."""
+    data = {
+        "name": name, "profile": "smoke",
+        "axes": {"algo": list(algos), "strategy": ["dynamic"], "reward": ["all"], "seed": [0]},
+        "studies": {"table4": {}, "table5": {"algo": [algos[0]]}},
+        "overrides": {"episodes": 2, "max_steps": 8, **overrides},
+    }
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+@pytest.fixture()
+def store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+    """A fresh (not yet created) sqlite store; returns its URI."""
+    home = tmp_path / "home"
+    uri = f"sqlite:///{home / 'mlflow.db'}"
+    monkeypatch.setenv("HARNESS_HOME", str(home))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    return uri
+
+
+def _dead_pid() -> str:
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return str(proc.pid)
+
+
+def _seed_run(uri: str, experiment: str, spec, status: str | None, pid: str | None = None) -> str:
+    """Put a run for ``spec`` in the store through the harness's own tracker."""
+    tracker = tracking.RunTracker.start(spec.config, experiment, tracking_uri=uri,
+                                        grid=experiment, studies=list(spec.studies))
+    if pid is not None:
+        tracker.client.set_tag(tracker.run_id, "pid", pid)
+    if status is not None:
+        tracker.finish(status)
+    return tracker.run_id
+
+
+def _runs(uri: str, experiment: str) -> list:
+    return [r for runs in tracking.existing_runs(experiment, uri).values() for r in runs]
+
+
+def test_dry_run_on_a_fresh_store_creates_nothing(store: str, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture) -> None:
+    assert main_grid([str(REPO / "ablations" / "smoke.yaml"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("would start") == 12
+    assert "grid smoke: 12 runs: 0 done, 12 to run, 0 orphan(s)" in out
+    assert "ddpg-dynamic-all-s0" in out and "table4,table5" in out
+    assert not (tmp_path / "home").exists()
+
+
+def test_dry_run_lists_done_orphans_and_live_runs_and_changes_nothing(
+        store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    grid = parse_grid(yaml.safe_load(tiny_grid(tmp_path / "g.yaml", algos=("ddpg", "td3", "sac"))
+                                     .read_text()))
+    done, orphan, live = expand(grid)
+    tracking.ensure_experiment(grid.name, store)
+    done_id = _seed_run(store, grid.name, done, "FINISHED")
+    orphan_id = _seed_run(store, grid.name, orphan, None, pid=_dead_pid())
+    live_id = _seed_run(store, grid.name, live, None)  # this very (live) process
+    before = {r.run_id: r.status for r in _runs(store, grid.name)}
+
+    planned, orphans = plan(grid, store, stale_after_s=120.0, dry_run=True)
+    assert [(p.action, p.run_id) for p in planned] == [
+        ("done", done_id), ("resume", orphan_id), ("busy", live_id)]
+    assert orphans == [orphan_id]
+
+    assert main_grid([str(tmp_path / "g.yaml"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "done (FINISHED)" in out and "would resume (orphan)" in out
+    assert "running elsewhere" in out and orphan_id in out
+    assert "1 orphan(s) would be marked KILLED" in out
+    assert {r.run_id: r.status for r in _runs(store, grid.name)} == before
+
+
+def test_live_run_is_not_duplicated_and_finished_runs_are_not_redone(
+        store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    path = tiny_grid(tmp_path / "g.yaml")
+    grid = parse_grid(yaml.safe_load(path.read_text()))
+    done, live = expand(grid)
+    tracking.ensure_experiment(grid.name, store)
+    _seed_run(store, grid.name, done, "FINISHED")
+    live_id = _seed_run(store, grid.name, live, None)
+    # Nothing is left to start: no worker pool, exit 1 because one run is not FINISHED.
+    assert run_grid(path, workers=1, progress=False) == 1
+    out = capsys.readouterr().out
+    assert "RUNNING" in out and "running elsewhere" in out and "done earlier" in out
+    runs = _runs(store, grid.name)
+    assert len(runs) == 2
+    assert {r.run_id: r.status for r in runs}[live_id] == "RUNNING"
+    MlflowClient(store).set_terminated(live_id, "FINISHED")
+    assert run_grid(path, workers=1, progress=False) == 0
+    assert len(_runs(store, grid.name)) == 2

@@ -46,5 +46,6 @@ def build(config: RunConfig, obs_dim: int, action_spec: TensorSpec, device: str)
                                    lr=config.lr),
                     "alpha": alpha_opt},
         target=SoftUpdate(loss, tau=config.tau), losses=losses, target_due=lambda u: True,
-        set_episode=lambda episode: None, explore_value=lambda: float(loss.log_alpha.exp()),
+        set_episode=lambda episode: None,
+        explore_value=lambda: float(loss.log_alpha.detach().exp()),
     )

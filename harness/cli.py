@@ -1,0 +1,144 @@
+"""``harness`` command line: run one configuration, a grid, the report, or the MLflow UI."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from harness.config import ALGOS, PROFILES, REWARD_SUBSETS, STRATEGIES, make_config
+
+
+def _fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def _overrides(pairs: list[str]) -> dict[str, Any]:
+    """``field=value`` pairs; values are read as YAML scalars (``lr=1e-3``, ``gif=false``)."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set {pair!r}: expected FIELD=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from harness.train import train
+
+    try:
+        overrides = _overrides(args.set)
+        for name in ("episodes", "max_steps", "device"):
+            if getattr(args, name) is not None:
+                overrides[name] = getattr(args, name)
+        config = make_config(args.algo, args.profile, strategy=args.strategy,
+                             reward=args.reward, seed=args.seed, **overrides)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"]) or "config"
+        return _fail(f"{where}: {err['msg']}")
+    except ValueError as exc:
+        return _fail(str(exc))
+    command = shlex.join(["harness", *sys.argv[1:]]) if args.command is None else args.command
+    bar = tqdm(total=config.episodes, desc=config.run_name, unit="ep", disable=args.quiet)
+
+    def progress(episode: int, row: dict[str, float]) -> None:
+        bar.n = episode
+        bar.set_postfix(ret=f"{row['return']:.1f}", reached=int(row["reached"]), refresh=False)
+        bar.refresh()
+
+    result = train(config, experiment=args.experiment, command=command, on_episode=progress)
+    bar.close()
+    note = " (already finished: nothing to do)" if result.skipped else ""
+    print(f"{config.run_name}: {result.status}{note} run_id={result.run_id} "
+          f"wall={result.wall_s:.1f}s" + (f" reason={result.reason}" if result.reason else ""))
+    return 0 if result.status == "FINISHED" else 1
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from harness.grid import GridError, load_grid
+    from harness.tracking import git_commit, resolve_tracking_uri
+    from reports.build import build_report
+
+    try:
+        grid = load_grid(args.file)
+    except GridError as exc:
+        return _fail(str(exc))
+    out = Path(args.out) if args.out else Path("reports") / grid.name
+    try:
+        pdf = build_report(grid.name, resolve_tracking_uri(), out, commit=git_commit(),
+                           profile=grid.profile)
+    except ValueError as exc:
+        return _fail(str(exc))
+    print(f"report written: {pdf}")
+    return 0
+
+
+def _cmd_ui(args: argparse.Namespace) -> int:
+    from harness.tracking import resolve_tracking_uri
+
+    uri = resolve_tracking_uri()
+    cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
+           "--host", "127.0.0.1", "--port", str(args.port)]
+    print(f"MLflow UI on http://127.0.0.1:{args.port} for {uri}", file=sys.stderr)
+    return subprocess.call(cmd)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="harness", description=__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+
+    run = sub.add_parser("run", help="train one configuration")
+    run.add_argument("--algo", required=True, choices=ALGOS)
+    run.add_argument("--strategy", default="dynamic", choices=STRATEGIES)
+    run.add_argument("--reward", default="all", choices=REWARD_SUBSETS)
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--profile", default="quick", choices=sorted(PROFILES))
+    run.add_argument("--episodes", type=int)
+    run.add_argument("--max-steps", dest="max_steps", type=int)
+    run.add_argument("--device", help="cpu, cuda, cuda:N or auto")
+    run.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                     help="override any run-config field (repeatable)")
+    run.add_argument("--experiment", default="adhoc", help="MLflow experiment name")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--command", help=argparse.SUPPRESS)
+    run.set_defaults(func=_cmd_run)
+
+    grid = sub.add_parser("grid", help="run an ablation grid (see harness grid --help)",
+                          add_help=False)
+    grid.add_argument("rest", nargs=argparse.REMAINDER)
+
+    report = sub.add_parser("report", help="rebuild the paper's tables and figures")
+    report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
+    report.add_argument("--out", help="output folder (default reports/<grid name>)")
+    report.set_defaults(func=_cmd_report)
+
+    ui = sub.add_parser("ui", help="open the MLflow UI on the project's store (127.0.0.1)")
+    ui.add_argument("--port", type=int, default=5000)
+    ui.set_defaults(func=_cmd_ui)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``harness`` console script."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "grid":
+        from harness.launch import main_grid
+
+        return main_grid(argv[1:])
+    args = _parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -7,7 +7,6 @@ so several runs can live in one process and a run can be resumed by id.
 
 from __future__ import annotations
 
-import io
 import os
 import socket
 import tempfile
@@ -297,4 +296,4 @@ def read_artifact_text(client: MlflowClient, run_id: str, name: str) -> str:
     """Read a small text artifact back (used by tests and the resume path)."""
     with tempfile.TemporaryDirectory() as tmp:
         path = client.download_artifacts(run_id, name, tmp)
-        return io.open(path, encoding="utf-8").read()
+        return Path(path).read_text(encoding="utf-8")

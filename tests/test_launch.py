@@ -112,3 +112,48 @@ def test_live_run_is_not_duplicated_and_finished_runs_are_not_redone(
     MlflowClient(store).set_terminated(live_id, "FINISHED")
     assert run_grid(path, workers=1, progress=False) == 0
     assert len(_runs(store, grid.name)) == 2
+
+
+def _finished_by_hash(uri: str, experiment: str) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for run in _runs(uri, experiment):
+        if run.status == "FINISHED":
+            out.setdefault(run.tags["config_hash"], []).append(run.run_id)
+    return out
+
+
+def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
+        store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    path = tiny_grid(tmp_path / "g.yaml")
+    grid = parse_grid(yaml.safe_load(path.read_text()))
+    good, bad = expand(grid)
+    # A corrupt checkpoint makes exactly one of the two runs fail.
+    broken = tracking.harness_home() / "checkpoints" / grid.name / bad.config_hash
+    broken.mkdir(parents=True)
+    (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")
+
+    assert run_grid(path, workers=2, progress=False, command="harness grid g.yaml") == 1
+    out = capsys.readouterr().out
+    assert f"{good.run_name}  {good.config_hash}  FINISHED" in out
+    assert f"{bad.run_name}   {bad.config_hash}  FAILED" in out
+    assert "grid tiny: 2 runs: 1 FAILED, 1 FINISHED" in out
+    finished = _finished_by_hash(store, grid.name)
+    assert list(finished) == [good.config_hash]
+    run = MlflowClient(store).get_run(finished[good.config_hash][0])
+    assert run.data.tags["grid"] == "tiny"
+    assert run.data.tags["studies"] == "table4,table5"
+    assert tracking.read_artifact_text(MlflowClient(store), run.info.run_id,
+                                       "command.txt").strip() == "harness grid g.yaml"
+
+    (broken / "checkpoint.pt").unlink()
+    assert run_grid(path, workers=2, progress=False) == 0
+    out = capsys.readouterr().out
+    assert "done earlier" in out and "grid tiny: 2 runs: 2 FINISHED" in out
+    after = _finished_by_hash(store, grid.name)
+    assert after[good.config_hash] == finished[good.config_hash]  # not redone
+    assert sorted(after) == sorted([good.config_hash, bad.config_hash])
+    assert all(len(ids) == 1 for ids in after.values())
+    n_runs = len(_runs(store, grid.name))
+    # A third pass has nothing to do: no new run, exit 0.
+    assert run_grid(path, workers=2, progress=False) == 0
+    assert len(_runs(store, grid.name)) == n_runs

@@ -1,0 +1,181 @@
+"""The paper's headline claims beside what we measured (SPEC §6).
+
+Each claim is checked per algorithm (and, for the std, per comparison) and overall.
+Rules (written down in ``docs/report.md``):
+
+- A row **holds** when our point estimate reaches at least the low end of the paper's
+  range (the paper reports "up to / by X–Y" improvements); the note says whether it is
+  inside, above or below the range and whether the whole 95 % interval clears the low
+  end. It **does not hold** otherwise, and is **not measurable** when a configuration is
+  missing or the statistic is undefined (see each claim).
+- Overall: not measurable when no row is; holds when every measurable row holds; does
+  not hold otherwise.
+- Mean-reward gain: the paper's "×1.47–2.70" is ``(dynamic − random) / |random|``
+  (its random means are negative; a plain ratio would be negative). We use the same rule
+  and call it not measurable when the interval of the random mean includes 0.
+- Convergence speed-up: ``mean episode random / mean episode dynamic``; not measurable
+  unless every seed of both converged; when random seeds did not converge the note
+  gives the lower bound with those seeds censored at their run length.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+from reports import metrics
+from reports.tables import ALGOS, LABELS, Table, fmt, fmt_ci, load_paper
+
+HOLDS, FAILS, NOT_MEASURABLE = "holds", "does not hold", "not measurable"
+OTHERS = ("target_obstacle", "energy_time")
+
+
+def paper_values() -> dict[str, dict[str, float]]:
+    """Per-scope values of each claim derived from the paper's own tables by the rules
+    above (convergence: from the text, random never converged → not derivable)."""
+    p = load_paper()
+    t4, t5 = p["table4"], p["table5"]
+    out: dict[str, dict[str, float]] = {"convergence_speedup": {}, "success_gain": {},
+                                        "reward_gain": {}, "std_reduction": {}}
+    for a in ALGOS:
+        d, r = t4[a]["dynamic"], t4[a]["random"]
+        out["success_gain"][a] = d["success_rate"] - r["success_rate"]
+        out["reward_gain"][a] = ((d["average_reward"] - r["average_reward"])
+                                 / abs(r["average_reward"]))
+        for o in OTHERS:
+            s_o, s_a = t5[a][o]["std"], t5[a]["all"]["std"]
+            out["std_reduction"][f"{a} vs {o}"] = 100 * (s_o - s_a) / s_o
+    return out
+
+
+def _seeds(per_run: pd.DataFrame, algo: str, strategy: str, reward: str, col: str
+           ) -> np.ndarray:
+    sel = ((per_run["algo"] == algo) & (per_run["strategy"] == strategy)
+           & (per_run["reward"] == reward))
+    return per_run.loc[sel, col].to_numpy(dtype=float)
+
+
+def _ci(samples: list[np.ndarray], stat: Callable[..., np.ndarray]) -> tuple[float, ...]:
+    def safe(*xs: np.ndarray) -> np.ndarray:
+        v = np.asarray(stat(*[metrics.mean_stat(x) for x in xs]), dtype=float)
+        return np.where(np.isfinite(v), v, np.nan)
+
+    est, lo, hi = metrics.bootstrap_ci(samples, safe)
+    return float(est), float(lo), float(hi)
+
+
+def _row(claim: str, scope: str, paper: float, est: float = math.nan, lo: float = math.nan,
+         hi: float = math.nan, note: str = "") -> dict:
+    spec = load_paper()["claims"][claim]
+    low, high = float(spec["low"]), float(spec["high"])
+    if math.isnan(est):
+        verdict = NOT_MEASURABLE
+    else:
+        verdict = HOLDS if est >= low else FAILS
+        where = "inside" if low <= est <= high else ("above" if est > high else "below")
+        clears = "clears" if lo >= low else "does not clear"
+        note = "; ".join(x for x in (note, f"{where} the paper's range",
+                                     f"interval {clears} its low end") if x)
+    return {"claim": claim, "scope": scope, "paper_value": paper, "paper_low": low,
+            "paper_high": high, "ours": est, "ours_lo": lo, "ours_hi": hi,
+            "verdict": verdict, "note": note}
+
+
+def _convergence(per_run: pd.DataFrame, algo: str) -> dict:
+    rand = _seeds(per_run, algo, "random", "all", "conv_episode")
+    dyn = _seeds(per_run, algo, "dynamic", "all", "conv_episode")
+    c = "convergence_speedup"
+    if rand.size == 0 or dyn.size == 0:
+        return _row(c, algo, math.nan, note="configuration missing")
+    n_r, n_d = int(np.sum(~np.isnan(rand))), int(np.sum(~np.isnan(dyn)))
+    if n_d < dyn.size:
+        return _row(c, algo, math.nan,
+                    note=f"dynamic converged in {n_d}/{dyn.size} seeds")
+    if n_r < rand.size:
+        length = _seeds(per_run, algo, "random", "all", "episodes")
+        bound = float(np.mean(np.where(np.isnan(rand), length, rand)) / np.mean(dyn))
+        return _row(c, algo, math.nan, note=f"random converged in {n_r}/{rand.size} seeds;"
+                    f" speed-up >= {bound:.2f}x with those censored at their run length")
+    return _row(c, algo, math.nan, *_ci([rand, dyn], lambda r, d: r / d))
+
+
+def _gain(per_run: pd.DataFrame, algo: str, claim: str, paper: float) -> dict:
+    col = "success_pct" if claim == "success_gain" else "mean_return"
+    rand = _seeds(per_run, algo, "random", "all", col)
+    dyn = _seeds(per_run, algo, "dynamic", "all", col)
+    if rand.size == 0 or dyn.size == 0:
+        return _row(claim, algo, paper, note="configuration missing")
+    if claim == "success_gain":
+        return _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: d - r))
+    _, r_lo, r_hi = metrics.mean_ci(rand)
+    if r_lo <= 0 <= r_hi:
+        return _row(claim, algo, paper, note=f"random mean reward interval [{r_lo:.1f}, "
+                    f"{r_hi:.1f}] includes 0: the gain is undefined")
+    return _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: (d - r) / np.abs(r)))
+
+
+def _std(per_run: pd.DataFrame, algo: str, other: str, paper: float) -> dict:
+    c, scope = "std_reduction", f"{algo} vs {other}"
+    s_all = _seeds(per_run, algo, "dynamic", "all", "std_after")
+    s_oth = _seeds(per_run, algo, "dynamic", other, "std_after")
+    if s_all.size == 0 or s_oth.size == 0:
+        return _row(c, scope, paper, note="configuration missing")
+    s_all, s_oth = s_all[~np.isnan(s_all)], s_oth[~np.isnan(s_oth)]
+    if s_all.size == 0 or s_oth.size == 0 or np.mean(s_oth) == 0:
+        return _row(c, scope, paper, note="no converged seed (std after convergence "
+                    "undefined)")
+    return _row(c, scope, paper, *_ci([s_oth, s_all], lambda o, a: 100 * (o - a) / o))
+
+
+def _overall(rows: list[dict], claim: str) -> dict:
+    spec = load_paper()["claims"][claim]
+    mine = [r for r in rows if r["claim"] == claim]
+    meas = [r for r in mine if r["verdict"] != NOT_MEASURABLE]
+    if not meas:
+        verdict = NOT_MEASURABLE
+    else:
+        verdict = HOLDS if all(r["verdict"] == HOLDS for r in meas) else FAILS
+    vals = [r["ours"] for r in meas]
+    return {"claim": claim, "scope": "overall", "paper_value": math.nan,
+            "paper_low": float(spec["low"]), "paper_high": float(spec["high"]),
+            "ours": min(vals) if vals else math.nan, "ours_lo": math.nan,
+            "ours_hi": max(vals) if vals else math.nan, "verdict": verdict,
+            "note": f"{sum(r['verdict'] == HOLDS for r in meas)} of {len(meas)} measurable "
+                    f"rows hold ({len(mine) - len(meas)} not measurable)"}
+
+
+def claims_table(per_run: pd.DataFrame) -> Table:
+    """The claims table: one row per claim and scope, then one overall row per claim."""
+    pv = paper_values()
+    rows: list[dict] = []
+    for a in ALGOS:
+        rows.append(_convergence(per_run, a))
+    for claim in ("success_gain", "reward_gain"):
+        rows += [_gain(per_run, a, claim, pv[claim][a]) for a in ALGOS]
+    rows += [_std(per_run, a, o, pv["std_reduction"][f"{a} vs {o}"])
+             for a in ALGOS for o in OTHERS]
+    claims = load_paper()["claims"]
+    ordered: list[dict] = []
+    for claim in claims:
+        ordered += [r for r in rows if r["claim"] == claim] + [_overall(rows, claim)]
+    data = pd.DataFrame(ordered)
+    disp = []
+    for r in ordered:
+        unit = claims[r["claim"]]["unit"]
+        scope = r["scope"]
+        for a in ALGOS:
+            scope = scope.replace(a, LABELS[a])
+        if r["scope"] == "overall":
+            paper = f"{fmt(r['paper_low'], 2)}-{fmt(r['paper_high'], 2)} {unit}"
+            ours = ("n/a" if math.isnan(r["ours"]) else
+                    f"{fmt(r['ours'], 2)}-{fmt(r['ours_hi'], 2)} {unit}")
+        else:
+            paper = "n/a" if math.isnan(r["paper_value"]) else f"{fmt(r['paper_value'], 2)}"
+            ours = fmt_ci(r["ours"], r["ours_lo"], r["ours_hi"], 2)
+        disp.append({"Claim": claims[r["claim"]]["text"], "Scope": scope, "Paper": paper,
+                     "Ours [95% CI]": ours, "Verdict": r["verdict"], "Note": r["note"]})
+    return Table("claims", "Headline claims: the paper beside our measurements", data,
+                 pd.DataFrame(disp))

@@ -1,0 +1,205 @@
+"""MLflow → tidy data (the only reader of MLflow; contract: ``docs/mlflow_schema.md``).
+
+:func:`fetch_grid` lists every run of an experiment, keeps the latest FINISHED run per
+(algo, strategy, reward, seed), and loads its per-episode curve (``episodes.parquet``,
+else the ``episode/*`` metric history) and its greedy evaluations (``eval.parquet``,
+else the ``eval/*`` metric history). Curves of FINISHED runs are cached on disk as
+parquet, keyed by run id + end time + status, so a second report of a grid is fast.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
+from mlflow.exceptions import MlflowException  # noqa: E402
+from mlflow.tracking import MlflowClient  # noqa: E402
+
+CONFIG_KEYS = ("algo", "strategy", "reward")
+EPISODE_COLUMNS = ("episode", "return", "success", "reached", "collided", "d_target")
+EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return")
+#: metric key → column, for the fallback when an artifact is missing
+EPISODE_METRICS = {f"episode/{c}": c for c in EPISODE_COLUMNS[1:]}
+EVAL_METRICS = {f"eval/{c}": c for c in EVAL_COLUMNS[1:]}
+RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
+               "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
+               "source", "note")
+
+
+@dataclass
+class GridData:
+    """Everything a report needs from MLflow.
+
+    ``runs``: one row per MLflow run of the experiment (columns :data:`RUN_COLUMNS`);
+    ``note`` is empty for the runs aggregated and says why a run is left out otherwise.
+    ``episodes`` / ``evals``: run id → per-episode / per-evaluation frame, for the runs
+    aggregated only."""
+
+    experiment: str
+    runs: pd.DataFrame
+    episodes: dict[str, pd.DataFrame] = field(default_factory=dict)
+    evals: dict[str, pd.DataFrame] = field(default_factory=dict)
+
+    @property
+    def used(self) -> pd.DataFrame:
+        """The runs aggregated (FINISHED, tagged, latest of their configuration+seed)."""
+        return self.runs[self.runs["note"] == ""]
+
+    @property
+    def excluded(self) -> pd.DataFrame:
+        """The runs left out, with the reason in ``note``."""
+        return self.runs[self.runs["note"] != ""]
+
+
+def _run_row(run) -> dict:
+    tags = run.data.tags
+    info = run.info
+    seed = tags.get("seed", "")
+    return {
+        "run_id": info.run_id,
+        "run_name": tags.get("mlflow.runName", info.run_name or ""),
+        "algo": tags.get("algo", ""),
+        "strategy": tags.get("strategy", ""),
+        "reward": tags.get("reward", ""),
+        "seed": int(seed) if seed.lstrip("-").isdigit() else -1,
+        "status": info.status,
+        "failure_reason": tags.get("failure_reason", ""),
+        "profile": tags.get("profile", ""),
+        "git_commit": tags.get("git_commit", ""),
+        "grid": tags.get("grid", ""),
+        "start_time": int(info.start_time or 0),
+        "end_time": int(info.end_time or 0),
+        "source": "",
+        "note": "",
+    }
+
+
+def list_runs(client: MlflowClient, experiment: str) -> pd.DataFrame:
+    """All runs of ``experiment`` (every status) as a frame sorted by configuration,
+    seed and start time, with ``note`` set for those that will not be aggregated.
+
+    Raises ``ValueError`` when the experiment does not exist."""
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        raise ValueError(f"no MLflow experiment named {experiment!r}")
+    rows: list[dict] = []
+    token = None
+    while True:
+        page = client.search_runs([exp.experiment_id], max_results=1000, page_token=token)
+        rows.extend(_run_row(r) for r in page)
+        token = page.token
+        if not token:
+            break
+    runs = pd.DataFrame(rows, columns=list(RUN_COLUMNS))
+    if runs.empty:
+        return runs
+    runs = runs.sort_values(["algo", "strategy", "reward", "seed", "start_time", "run_id"],
+                            kind="mergesort").reset_index(drop=True)
+    untagged = (runs[list(CONFIG_KEYS)] == "").any(axis=1) | (runs["seed"] < 0)
+    runs.loc[untagged, "note"] = "missing algo/strategy/reward/seed tags"
+    unfinished = ~untagged & (runs["status"] != "FINISHED")
+    runs.loc[unfinished, "note"] = "status " + runs.loc[unfinished, "status"]
+    key = [*CONFIG_KEYS, "seed"]
+    ok = runs[runs["note"] == ""].sort_values(["end_time", "start_time", "run_id"],
+                                              kind="mergesort")
+    dup = ok.duplicated(key, keep="last")
+    runs.loc[dup[dup].index, "note"] = "superseded by a later FINISHED run"
+    return runs
+
+
+def _read_artifact(client: MlflowClient, run_id: str, name: str) -> pd.DataFrame | None:
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            path = client.download_artifacts(run_id, name, tmp)
+        except (MlflowException, OSError):
+            return None
+        return pd.read_parquet(path)
+
+
+def _from_history(client: MlflowClient, run_id: str, keys: dict[str, str]) -> pd.DataFrame:
+    cols: dict[str, pd.Series] = {}
+    for key, col in keys.items():
+        hist = client.get_metric_history(run_id, key)
+        if hist:
+            s = pd.Series({int(m.step): float(m.value) for m in hist}, dtype=float)
+            cols[col] = s
+    if not cols:
+        return pd.DataFrame(columns=["episode", *keys.values()])
+    df = pd.DataFrame(cols).sort_index()
+    df.index.name = "episode"
+    return df.reset_index()
+
+
+def _tidy(df: pd.DataFrame, columns: tuple[str, ...]) -> pd.DataFrame:
+    out = pd.DataFrame({c: (df[c].astype(float) if c in df else float("nan"))
+                        for c in columns[1:]})
+    out.insert(0, "episode", df["episode"].astype(int).to_numpy() if "episode" in df
+               else range(1, len(df) + 1))
+    return out.sort_values("episode", kind="mergesort").reset_index(drop=True)
+
+
+def fetch_run(client: MlflowClient, run_id: str) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+    """Per-episode and per-evaluation frames of one run, straight from MLflow.
+
+    Returns ``(episodes, evals, source)``; ``source`` is ``artifact`` or ``history``
+    (the ``episode/*`` metric history, used when ``episodes.parquet`` is missing)."""
+    eps = _read_artifact(client, run_id, "episodes.parquet")
+    source = "artifact"
+    if eps is None:
+        eps = _from_history(client, run_id, EPISODE_METRICS)
+        source = "history"
+    evs = _read_artifact(client, run_id, "eval.parquet")
+    if evs is None:
+        evs = _from_history(client, run_id, EVAL_METRICS)
+    return _tidy(eps, EPISODE_COLUMNS), _tidy(evs, EVAL_COLUMNS), source
+
+
+def _cached_run(client: MlflowClient, row: pd.Series, cache_dir: Path | None
+                ) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+    if cache_dir is None:
+        return fetch_run(client, row["run_id"])
+    stem = f"{row['run_id']}-{row['end_time']}-{row['status']}"
+    paths = {k: cache_dir / f"{stem}.{k}.parquet" for k in ("episodes", "eval", "source")}
+    if all(p.exists() for p in paths.values()):
+        src = pd.read_parquet(paths["source"])["source"].iloc[0]
+        return pd.read_parquet(paths["episodes"]), pd.read_parquet(paths["eval"]), str(src)
+    eps, evs, src = fetch_run(client, row["run_id"])
+    if len(eps):  # an empty curve is not cached: it may be filled in later
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        for key, df in (("episodes", eps), ("eval", evs),
+                        ("source", pd.DataFrame({"source": [src]}))):
+            tmp = paths[key].with_suffix(".tmp")
+            df.to_parquet(tmp, index=False)
+            tmp.replace(paths[key])
+    return eps, evs, src
+
+
+def fetch_grid(experiment: str, tracking_uri: str, cache_dir: Path | None = None,
+               *, workers: int = 4) -> GridData:
+    """Fetch an experiment's runs and the curves of the runs to aggregate.
+
+    ``cache_dir`` (None: no cache) holds one parquet set per FINISHED run. A FINISHED
+    run with no episodes at all is left out with a note."""
+    client = MlflowClient(tracking_uri=tracking_uri)
+    runs = list_runs(client, experiment)
+    data = GridData(experiment=experiment, runs=runs)
+    if runs.empty:
+        return data
+    todo = [row for _, row in runs[runs["note"] == ""].iterrows()]
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        results = list(pool.map(lambda row: _cached_run(client, row, cache_dir), todo))
+    for row, (eps, evs, src) in zip(todo, results, strict=True):
+        runs.loc[runs["run_id"] == row["run_id"], "source"] = src
+        if eps.empty:
+            runs.loc[runs["run_id"] == row["run_id"], "note"] = "no episodes recorded"
+            continue
+        data.episodes[row["run_id"]] = eps
+        data.evals[row["run_id"]] = evs
+    return data

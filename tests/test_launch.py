@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -122,6 +126,7 @@ def _finished_by_hash(uri: str, experiment: str) -> dict[str, list[str]]:
     return out
 
 
+@pytest.mark.slow
 def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
         store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tiny_grid(tmp_path / "g.yaml")
@@ -157,3 +162,69 @@ def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
     # A third pass has nothing to do: no new run, exit 0.
     assert run_grid(path, workers=2, progress=False) == 0
     assert len(_runs(store, grid.name)) == n_runs
+
+
+def _ppid(pid: int) -> int:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return int(stat.rsplit(")", 1)[1].split()[1])
+
+
+@pytest.mark.slow
+def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
+        store: str, tmp_path: Path) -> None:
+    path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=6, max_steps=20)
+    grid = parse_grid(yaml.safe_load(path.read_text()))
+    specs = expand(grid)
+    code = ("import sys; from harness.launch import main_grid; "
+            f"sys.exit(main_grid([{str(path)!r}, '--workers', '2', '--no-progress']))")
+    launcher = subprocess.Popen([sys.executable, "-c", code], cwd=REPO,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    try:
+        # Wait for a run's first checkpoint (the store is surely migrated by then: reading
+        # a database while the driver creates it races in MLflow's migration), then
+        # kill -9 the worker that runs it.
+        victim = None
+        ckpts = tracking.harness_home() / "checkpoints" / grid.name
+        deadline = time.time() + 45
+        while victim is None and time.time() < deadline and launcher.poll() is None:
+            time.sleep(0.3)
+            hashes = {p.parent.name for p in ckpts.glob("*/checkpoint.pt")}
+            if not hashes:
+                continue
+            for run in _runs(store, grid.name):
+                if run.status == "RUNNING" and run.tags.get("config_hash") in hashes:
+                    victim = run
+                    break
+        assert victim is not None, "no run reached its first checkpoint"
+        pid = int(victim.tags["pid"])
+        assert _ppid(pid) == launcher.pid  # a worker of the pool, not the driver
+        os.kill(pid, signal.SIGKILL)
+        out, _ = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
+    text = out.decode(errors="replace")
+    assert launcher.returncode == 1, text
+    assert "worker process died" in text
+    # The launcher left nothing RUNNING: the killed run is marked KILLED.
+    statuses = {r.run_id: r for r in _runs(store, grid.name)}
+    assert statuses[victim.run_id].status == "KILLED"
+    assert "killed_reason" in statuses[victim.run_id].tags
+    assert all(r.status != "RUNNING" for r in statuses.values())
+
+    assert run_grid(path, workers=2, progress=False) == 0
+    finished = _finished_by_hash(store, grid.name)
+    assert sorted(finished) == sorted(s.config_hash for s in specs)
+    assert all(len(ids) == 1 for ids in finished.values())  # none duplicated
+    client = MlflowClient(store)
+    # The victim had a checkpoint: the rerun resumed it (same run id, back to FINISHED),
+    # and every episode is in its history exactly once.
+    resumed = client.get_run(victim.run_id)
+    assert resumed.info.status == "FINISHED"
+    assert resumed.data.tags.get("resumed") == "true"
+    for ids in finished.values():
+        steps = [m.step for m in client.get_metric_history(ids[0], "episode/return")]
+        assert sorted(steps) == list(range(1, 7))
+    assert not list((tracking.harness_home() / "checkpoints" / grid.name).glob("*/*.pt"))

@@ -57,8 +57,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         bar.set_postfix(ret=f"{row['return']:.1f}", reached=int(row["reached"]), refresh=False)
         bar.refresh()
 
-    result = train(config, experiment=args.experiment, command=command, on_episode=progress)
-    bar.close()
+    try:
+        result = train(config, experiment=args.experiment, command=command, on_episode=progress)
+    except ValueError as exc:
+        return _fail(str(exc))
+    finally:
+        bar.close()
     note = " (already finished: nothing to do)" if result.skipped else ""
     print(f"{config.run_name}: {result.status}{note} run_id={result.run_id} "
           f"wall={result.wall_s:.1f}s" + (f" reason={result.reason}" if result.reason else ""))

@@ -93,6 +93,7 @@ def train(config: RunConfig, *, experiment: str, grid: str | None = None,
     """
     uri = tracking_uri or resolve_tracking_uri()
     t0 = time.time()
+    resolve_device(config.device)  # a bad device is the caller's error, not a failed run
     for run in existing_runs(experiment, uri).get(config.config_hash(), []):
         if run.status == "FINISHED":
             return TrainResult(run.run_id, "FINISHED", 0.0, skipped=True)

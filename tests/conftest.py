@@ -1,0 +1,16 @@
+"""Shared fixtures: every test gets its own real MLflow sqlite store and HARNESS_HOME."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture
+def store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+    """A fresh local store under ``tmp_path``; returns its tracking URI."""
+    home = tmp_path / "home"
+    monkeypatch.setenv("HARNESS_HOME", str(home))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    return f"sqlite:///{home / 'mlflow.db'}"

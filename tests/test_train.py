@@ -1,0 +1,144 @@
+"""The training loop on the real env, the real TorchRL pieces and a real sqlite MLflow store."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+import torch
+from mlflow.tracking import MlflowClient
+from tensordict import TensorDict
+
+from harness import checkpoint
+from harness.algos import BUILDERS
+from harness.cli import main as cli_main
+from harness.config import make_config
+from harness.exploration import ActionSelection, blend_rate
+from harness.tracking import existing_runs
+from harness.train import train
+
+
+def _history(uri: str, run_id: str, key: str) -> list[tuple[int, float]]:
+    return [(m.step, m.value) for m in MlflowClient(uri).get_metric_history(run_id, key)]
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+@pytest.mark.parametrize("strategy", ["random", "dynamic"])
+def test_smoke_run_finishes_with_its_record(store: str, algo: str, strategy: str) -> None:
+    config = make_config(algo, "smoke", strategy=strategy, reward="all", seed=3)
+    result = train(config, experiment="smoke", command="pytest smoke")
+    assert result.status == "FINISHED", result.reason
+    run = MlflowClient(store).get_run(result.run_id)
+    tags, params, metrics = run.data.tags, run.data.params, run.data.metrics
+    assert {k: tags[k] for k in ("algo", "strategy", "reward", "seed", "profile")} == {
+        "algo": algo, "strategy": strategy, "reward": "all", "seed": "3", "profile": "smoke"}
+    assert tags["config_hash"] == config.config_hash() and tags["git_commit"]
+    assert params["episodes"] == str(config.episodes) and params["lr"] == str(config.lr)
+    assert set(params) == set(config.flat_params())
+    episodes = config.episodes
+    assert [s for s, _ in _history(store, result.run_id, "episode/return")] == list(
+        range(1, episodes + 1))
+    evals = [s for s, _ in _history(store, result.run_id, "eval/reached_rate")]
+    assert evals == [e for e in range(1, episodes + 1)
+                     if e % config.eval_every == 0 or e == episodes]
+    assert metrics["summary/episodes"] == episodes
+    artifacts = {a.path for a in MlflowClient(store).list_artifacts(result.run_id)}
+    assert {"episodes.parquet", "eval.parquet", "config.yaml", "command.txt"} <= artifacts
+    # The checkpoint of a finished run is gone; a second call trains nothing.
+    assert not checkpoint.checkpoint_path("smoke", config).exists()
+    again = train(config, experiment="smoke")
+    assert again.skipped and again.run_id == result.run_id
+
+
+def test_same_seed_same_curve_other_seed_other_curve(store: str) -> None:
+    base = make_config("td3", "smoke", strategy="dynamic", episodes=4)
+    returns = []
+    for experiment, seed in (("a", 1), ("b", 1), ("c", 2)):
+        result = train(base.model_copy(update={"seed": seed}), experiment=experiment)
+        returns.append([v for _, v in _history(store, result.run_id, "episode/return")])
+    assert returns[0] == returns[1]
+    assert returns[0] != returns[2]
+
+
+def test_blend_rate_follows_episode_over_max_and_random_never_reads_the_guide(
+        store: str) -> None:
+    assert [blend_rate("dynamic", e, 4) for e in (1, 2, 4)] == [0.25, 0.5, 1.0]
+    assert blend_rate("random", 1, 4) == 1.0
+    selection = ActionSelection("dynamic", 4)
+    selection.set_episode(1)
+    td = TensorDict({"action": torch.full((6,), 0.8), "guide": torch.full((6,), -0.4)}, [])
+    assert torch.allclose(selection(td)["action"], torch.full((6,), 0.25 * 0.8 - 0.75 * 0.4))
+    random = ActionSelection("random", 4)
+    td = TensorDict({"action": torch.full((6,), 0.3), "guide": torch.full((6,), float("nan"))},
+                    [])
+    assert torch.equal(random(td)["action"], torch.full((6,), 0.3))
+    assert "guide" not in random.in_keys
+    for strategy, expected in (("dynamic", [1 / 3, 2 / 3, 1.0]), ("random", [1.0] * 3)):
+        config = make_config("ddpg", "smoke", strategy=strategy)
+        result = train(config, experiment=strategy)
+        rates = [v for _, v in _history(store, result.run_id, "episode/rate")]
+        assert rates == pytest.approx(expected)
+
+
+def test_stopped_run_resumes_at_next_episode_without_duplicate_steps(store: str) -> None:
+    config = make_config("sac", "smoke", strategy="dynamic", episodes=6, checkpoint_every=2)
+    full = train(config, experiment="uninterrupted")
+    expected = [v for _, v in _history(store, full.run_id, "episode/return")]
+
+    seen: list[int] = []
+
+    def stop_at_5(episode: int, _row: dict) -> None:
+        seen.append(episode)
+        if episode == 5:
+            os.kill(os.getpid(), signal.SIGTERM)  # a real signal, as a scheduler sends it
+
+    first = train(config, experiment="stopped", on_episode=stop_at_5)
+    assert first.status == "KILLED"
+    ckpt = checkpoint.load(checkpoint.checkpoint_path("stopped", config))
+    assert ckpt is not None and ckpt["episode"] == 4 and ckpt["run_id"] == first.run_id
+    resumed_at: list[int] = []
+    second = train(config, experiment="stopped", on_episode=lambda e, _r: resumed_at.append(e))
+    assert second.status == "FINISHED" and second.run_id == first.run_id
+    assert resumed_at[0] == 5  # the episode after the checkpoint
+    history = _history(store, second.run_id, "episode/return")
+    assert [s for s, _ in history] == list(range(1, 7))  # every step once
+    assert [v for _, v in history] == expected  # and the same curve as without the stop
+    runs = existing_runs("stopped", store)[config.config_hash()]
+    assert len(runs) == 1 and runs[0].tags.get("resumed") == "true"
+
+
+def test_non_finite_loss_fails_the_run_with_its_reason(store: str,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    real = BUILDERS["ddpg"]
+
+    def poisoned(*args, **kwargs):
+        algo = real(*args, **kwargs)
+        losses = algo.losses
+        algo.losses = lambda batch, update: {k: v * float("nan")
+                                             for k, v in losses(batch, update).items()}
+        return algo
+
+    monkeypatch.setitem(BUILDERS, "ddpg", poisoned)
+    result = train(make_config("ddpg", "smoke"), experiment="nan")
+    assert result.status == "FAILED"
+    run = MlflowClient(store).get_run(result.run_id)
+    assert run.info.status == "FAILED"
+    assert "non-finite" in run.data.tags["failure_reason"]
+
+
+def test_cli_run_and_bad_override(store: str, capsys: pytest.CaptureFixture) -> None:
+    assert cli_main(["run", "--algo", "ddpg", "--profile", "smoke", "--quiet",
+                     "--set", "episodes=2"]) == 0
+    assert "FINISHED" in capsys.readouterr().out
+    assert cli_main(["run", "--algo", "ddpg", "--profile", "smoke", "--set", "lr=-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: lr")
+    assert cli_main(["run", "--algo", "ddpg", "--set", "nope=1"]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here")
+def test_cuda_smoke(store: str) -> None:
+    result = train(make_config("sac", "smoke", device="cuda"), experiment="cuda")
+    assert result.status == "FINISHED", result.reason

@@ -29,6 +29,7 @@ from harness.grid import Grid, GridError, RunSpec, expand, load
 
 Backend = Literal["local", "ray"]
 _REPO_ROOT = str(Path(__file__).resolve().parent.parent)
+_ONE_THREAD = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 @dataclass
@@ -61,6 +62,8 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     resolved tracking URI and the environment variables the worker must see.
     """
     os.environ.update(payload["env"])
+    for var in _ONE_THREAD:  # before numpy/torch load: one core per run, no oversubscription
+        os.environ.setdefault(var, "1")
     t0 = time.time()
     try:
         import torch

@@ -163,19 +163,21 @@ def claims_table(per_run: pd.DataFrame) -> Table:
         ordered += [r for r in rows if r["claim"] == claim] + [_overall(rows, claim)]
     data = pd.DataFrame(ordered)
     disp = []
-    for r in ordered:
+    for i, r in enumerate(ordered):
+        first = i == 0 or ordered[i - 1]["claim"] != r["claim"]
         unit = claims[r["claim"]]["unit"]
         scope = r["scope"]
         for a in ALGOS:
             scope = scope.replace(a, LABELS[a])
         if r["scope"] == "overall":
-            paper = f"{fmt(r['paper_low'], 2)}-{fmt(r['paper_high'], 2)} {unit}"
+            paper = f"{fmt(r['paper_low'], 2)} to {fmt(r['paper_high'], 2)} {unit}"
             ours = ("n/a" if math.isnan(r["ours"]) else
-                    f"{fmt(r['ours'], 2)}-{fmt(r['ours_hi'], 2)} {unit}")
+                    f"{fmt(r['ours'], 2)} to {fmt(r['ours_hi'], 2)} {unit}")
         else:
             paper = "n/a" if math.isnan(r["paper_value"]) else f"{fmt(r['paper_value'], 2)}"
             ours = fmt_ci(r["ours"], r["ours_lo"], r["ours_hi"], 2)
-        disp.append({"Claim": claims[r["claim"]]["text"], "Scope": scope, "Paper": paper,
-                     "Ours [95% CI]": ours, "Verdict": r["verdict"], "Note": r["note"]})
+        text = claims[r["claim"]]["text"] if first else ""
+        disp.append({"Claim": text, "Scope": scope, "Paper": paper, "Ours [95% CI]": ours,
+                     "Verdict": r["verdict"], "Note": r["note"]})
     return Table("claims", "Headline claims: the paper beside our measurements", data,
                  pd.DataFrame(disp))

@@ -19,6 +19,7 @@ import pandas as pd
 
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
+from mlflow.artifacts import download_artifacts  # noqa: E402
 from mlflow.exceptions import MlflowException  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
@@ -30,7 +31,7 @@ EPISODE_METRICS = {f"episode/{c}": c for c in EPISODE_COLUMNS[1:]}
 EVAL_METRICS = {f"eval/{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
-               "source", "note")
+               "artifact_uri", "source", "note")
 
 
 @dataclass
@@ -76,6 +77,7 @@ def _run_row(run) -> dict:
         "grid": tags.get("grid", ""),
         "start_time": int(info.start_time or 0),
         "end_time": int(info.end_time or 0),
+        "artifact_uri": info.artifact_uri or "",
         "source": "",
         "note": "",
     }
@@ -114,10 +116,13 @@ def list_runs(client: MlflowClient, experiment: str) -> pd.DataFrame:
     return runs
 
 
-def _read_artifact(client: MlflowClient, run_id: str, name: str) -> pd.DataFrame | None:
+def _read_artifact(client: MlflowClient, artifact_uri: str, name: str
+                   ) -> pd.DataFrame | None:
+    # by URI: ~5x faster than client.download_artifacts (no run look-up per file)
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            path = client.download_artifacts(run_id, name, tmp)
+            path = download_artifacts(artifact_uri=f"{artifact_uri.rstrip('/')}/{name}",
+                                      dst_path=tmp, tracking_uri=client.tracking_uri)
         except (MlflowException, OSError):
             return None
         return pd.read_parquet(path)
@@ -145,17 +150,21 @@ def _tidy(df: pd.DataFrame, columns: tuple[str, ...]) -> pd.DataFrame:
     return out.sort_values("episode", kind="mergesort").reset_index(drop=True)
 
 
-def fetch_run(client: MlflowClient, run_id: str) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+def fetch_run(client: MlflowClient, run_id: str, artifact_uri: str | None = None
+              ) -> tuple[pd.DataFrame, pd.DataFrame, str]:
     """Per-episode and per-evaluation frames of one run, straight from MLflow.
 
     Returns ``(episodes, evals, source)``; ``source`` is ``artifact`` or ``history``
-    (the ``episode/*`` metric history, used when ``episodes.parquet`` is missing)."""
-    eps = _read_artifact(client, run_id, "episodes.parquet")
+    (the ``episode/*`` metric history, used when ``episodes.parquet`` is missing).
+    ``artifact_uri`` (the run's, looked up when None) saves a query."""
+    if artifact_uri is None:
+        artifact_uri = client.get_run(run_id).info.artifact_uri
+    eps = _read_artifact(client, artifact_uri, "episodes.parquet")
     source = "artifact"
     if eps is None:
         eps = _from_history(client, run_id, EPISODE_METRICS)
         source = "history"
-    evs = _read_artifact(client, run_id, "eval.parquet")
+    evs = _read_artifact(client, artifact_uri, "eval.parquet")
     if evs is None:
         evs = _from_history(client, run_id, EVAL_METRICS)
     return _tidy(eps, EPISODE_COLUMNS), _tidy(evs, EVAL_COLUMNS), source
@@ -164,20 +173,20 @@ def fetch_run(client: MlflowClient, run_id: str) -> tuple[pd.DataFrame, pd.DataF
 def _cached_run(client: MlflowClient, row: pd.Series, cache_dir: Path | None
                 ) -> tuple[pd.DataFrame, pd.DataFrame, str]:
     if cache_dir is None:
-        return fetch_run(client, row["run_id"])
+        return fetch_run(client, row["run_id"], row["artifact_uri"])
     stem = f"{row['run_id']}-{row['end_time']}-{row['status']}"
-    paths = {k: cache_dir / f"{stem}.{k}.parquet" for k in ("episodes", "eval", "source")}
-    if all(p.exists() for p in paths.values()):
-        src = pd.read_parquet(paths["source"])["source"].iloc[0]
-        return pd.read_parquet(paths["episodes"]), pd.read_parquet(paths["eval"]), str(src)
-    eps, evs, src = fetch_run(client, row["run_id"])
+    p_eps, p_ev = cache_dir / f"{stem}.episodes.parquet", cache_dir / f"{stem}.eval.parquet"
+    if p_eps.exists() and p_ev.exists():
+        eps = pd.read_parquet(p_eps)
+        src = str(eps["_source"].iloc[0])
+        return eps.drop(columns="_source"), pd.read_parquet(p_ev), src
+    eps, evs, src = fetch_run(client, row["run_id"], row["artifact_uri"])
     if len(eps):  # an empty curve is not cached: it may be filled in later
         cache_dir.mkdir(parents=True, exist_ok=True)
-        for key, df in (("episodes", eps), ("eval", evs),
-                        ("source", pd.DataFrame({"source": [src]}))):
-            tmp = paths[key].with_suffix(".tmp")
+        for path, df in ((p_ev, evs), (p_eps, eps.assign(_source=src))):
+            tmp = path.with_suffix(".tmp")
             df.to_parquet(tmp, index=False)
-            tmp.replace(paths[key])
+            tmp.replace(path)  # episodes last: its presence marks a complete entry
     return eps, evs, src
 
 

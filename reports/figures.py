@@ -107,8 +107,8 @@ def text_table(table: Table, wrap: int = 40) -> list[str]:
     d = table.display
     cols = [str(c) for c in d.columns]
     rows = [[str(v) for v in row] for row in d.itertuples(index=False)]
-    widths = [min(wrap, max([len(c), *(len(r[i]) for r in rows)])) for i, c in
-              enumerate(cols)]
+    widths = [min(wrap, max([6, *map(len, c.split()), *(len(r[i]) for r in rows)]))
+              for i, c in enumerate(cols)]
 
     def block(cells: list[str]) -> list[str]:
         parts = [textwrap.wrap(c, w) or [""] for c, w in zip(cells, widths, strict=True)]

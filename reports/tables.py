@@ -205,7 +205,7 @@ def _config_table(name: str, caption: str, agg: pd.DataFrame, keys: list[Key],
                 v = ref.get(src[6:], math.nan)
                 v = math.nan if v is None else float(v)
                 data[f"{src[6:]}_paper"] = v
-                disp[label] = fmt(v, 2)
+                disp[label] = fmt(v, digits)
                 continue
             vals = [float(row[f"{src}{s}"]) if have else math.nan for s in ("", "_lo", "_hi")]
             data.update({f"{src}{s}": v for s, v in zip(("", "_lo", "_hi"), vals,

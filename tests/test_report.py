@@ -1,0 +1,197 @@
+"""The report end to end, on a real sqlite MLflow store with synthetic runs written per
+``docs/mlflow_schema.md`` (by ``benchmarks/report_speed.write_run``). Curves are tiny
+and designed so that every number asserted below is worked out by hand."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.tracking import MlflowClient
+from pypdf import PdfReader
+
+from reports.build import build_report, main
+from reports.fetch import fetch_grid
+
+_spec = importlib.util.spec_from_file_location(
+    "report_speed", Path(__file__).resolve().parents[1] / "benchmarks" / "report_speed.py")
+report_speed = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(report_speed)
+write_run = report_speed.write_run
+
+
+def plateau(jump: int, lo: float, hi: float, n: int = 100) -> np.ndarray:
+    """0 for ``jump`` episodes, then lo, hi, lo, hi, ... (see test_report_metrics)."""
+    r = np.zeros(n)
+    r[jump:] = np.where(np.arange(n - jump) % 2 == 0, lo, hi)
+    return r
+
+
+def make_store(root: Path, name: str) -> tuple[str, MlflowClient, str]:
+    uri = f"sqlite:///{root}/mlflow.db"
+    mlflow.set_tracking_uri(uri)
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment(name, artifact_location=str(root / "artifacts"))
+    return uri, client, exp
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    """SAC only: dynamic/all (2 seeds), random/all (2), dynamic/target_obstacle (1),
+    plus a FAILED, a RUNNING and a superseded run. Reports built twice."""
+    root = tmp_path_factory.mktemp("grid")
+    uri, client, exp = make_store(root, "tiny")
+    w = root / "work"
+    kw = {"algo": "sac", "grid": "tiny"}
+    for seed, jump in ((0, 40), (1, 50)):
+        r = plateau(jump, 9.0, 11.0)
+        ev = pd.DataFrame({"episode": [50, 100], "reached_rate": [0.2, 0.8],
+                           "success_rate": [0.5, 1.0], "return": [3.0, 10.0]})
+        write_run(client, exp, w, strategy="dynamic", reward="all", seed=seed, returns=r,
+                  reached=(r == 11.0), evals=ev, **kw)
+    write_run(client, exp, w, strategy="random", reward="all", seed=0,  # superseded
+              returns=np.full(100, 50.0), **kw)
+    for seed in (0, 1):
+        write_run(client, exp, w, strategy="random", reward="all", seed=seed,
+                  returns=np.full(100, -5.0), **kw)
+    write_run(client, exp, w, strategy="dynamic", reward="target_obstacle", seed=0,
+              returns=plateau(40, 7.0, 13.0), **kw)
+    write_run(client, exp, w, strategy="dynamic", reward="energy_time", seed=0,
+              returns=np.ones(10), status="FAILED", failure_reason="nan_loss", **kw)
+    write_run(client, exp, w, strategy="dynamic", reward="energy_time", seed=1,
+              status="RUNNING", **kw)
+    out1, out2 = root / "out1", root / "out2"
+    pdf1 = build_report("tiny", uri, out1, commit="c0ffee", profile="smoke")
+    shutil.rmtree(root / "artifacts")  # the second report must come from the cache alone
+    pdf2 = build_report("tiny", uri, out2, cache_dir=out1 / ".cache", commit="c0ffee",
+                        profile="smoke")
+    return {"uri": uri, "out1": out1, "out2": out2, "pdf1": pdf1, "pdf2": pdf2}
+
+
+def csv(grid, name: str) -> pd.DataFrame:
+    return pd.read_csv(grid["out1"] / f"{name}.csv")
+
+
+def test_designed_curves_give_the_expected_numbers(grid):
+    t4 = csv(grid, "table4").set_index(["algo", "strategy"])
+    dyn = t4.loc[("sac", "dynamic")]
+    # seeds: success 60 % and 50 %; two-seed bootstrap interval is their range
+    assert (dyn["success_pct"], dyn["success_pct_lo"], dyn["success_pct_hi"]) == (55, 50, 60)
+    assert dyn["success_rate_paper"] == 93.22
+    # reached on the 11-episodes: 30 % and 25 %
+    assert (dyn["reached_pct"], dyn["reached_pct_lo"], dyn["reached_pct_hi"]) == (
+        27.5, 25, 30)
+    assert (dyn["mean_return"], dyn["mean_return_lo"], dyn["mean_return_hi"]) == (5.5, 5, 6)
+    # convergence episodes 45 and 55
+    assert (dyn["conv_episode"], dyn["conv_episode_lo"], dyn["conv_episode_hi"]) == (
+        50, 45, 55)
+    assert dyn["n_seeds"] == 2 and dyn["n_converged"] == 2
+    rnd = t4.loc[("sac", "random")]
+    assert rnd["n_seeds"] == 2 and rnd["mean_return"] == -5  # the +50 run is superseded
+    assert rnd["n_converged"] == 0 and np.isnan(rnd["conv_episode"])
+    assert t4.loc[("ddpg", "dynamic"), "n_seeds"] == 0
+    assert np.isnan(t4.loc[("ddpg", "dynamic"), "success_pct"])
+
+    t5 = csv(grid, "table5").set_index(["algo", "reward"])
+    assert t5.loc[("sac", "all"), "std_after"] == pytest.approx(1.0)
+    assert t5.loc[("sac", "all"), "std_all"] == pytest.approx(
+        (np.sqrt(24.6) + np.sqrt(25.5)) / 2, abs=1e-5)
+    assert t5.loc[("sac", "target_obstacle"), "std_after"] == pytest.approx(3.0)
+    assert t5.loc[("sac", "energy_time"), "n_seeds"] == 0
+    md = (grid["out1"] / "table4.md").read_text()
+    assert "55.0 [50.0, 60.0]" in md and "n/a" in md
+
+    ev = csv(grid, "greedy_eval").set_index(["algo", "strategy", "reward"])
+    row = ev.loc[("sac", "dynamic", "all")]
+    assert row["eval_reached_last_pct"] == 80 and row["eval_reached_mean_pct"] == 50
+    assert row["eval_return_last"] == 10 and row["n_evals"] == 4
+
+
+def test_claims(grid):
+    c = csv(grid, "claims").set_index(["claim", "scope"])
+    conv = c.loc[("convergence_speedup", "sac")]
+    assert conv["verdict"] == "not measurable"
+    assert "random converged in 0/2 seeds" in conv["note"] and ">= 2.00x" in conv["note"]
+    gain = c.loc[("success_gain", "sac")]  # 55 - 0 points < 72.72
+    assert (gain["ours"], gain["ours_lo"], gain["ours_hi"]) == (55, 50, 60)
+    assert gain["verdict"] == "does not hold"
+    rew = c.loc[("reward_gain", "sac")]  # (5.5 - (-5)) / 5
+    assert rew["ours"] == pytest.approx(2.1) and rew["verdict"] == "holds"
+    assert (rew["ours_lo"], rew["ours_hi"]) == pytest.approx((2.0, 2.2))
+    assert rew["paper_value"] == pytest.approx(2.7015, abs=1e-4)
+    std = c.loc[("std_reduction", "sac vs target_obstacle")]  # (3 - 1) / 3
+    assert std["ours"] == pytest.approx(200 / 3) and std["verdict"] == "holds"
+    assert c.loc[("std_reduction", "sac vs energy_time"), "verdict"] == "not measurable"
+    assert c.loc[("success_gain", "ddpg"), "note"] == "configuration missing"
+    assert c.loc[("success_gain", "overall"), "verdict"] == "does not hold"
+    assert c.loc[("reward_gain", "overall"), "verdict"] == "holds"
+    assert c.loc[("convergence_speedup", "overall"), "verdict"] == "not measurable"
+
+
+def test_excluded_runs_are_listed(grid):
+    ex = csv(grid, "excluded_runs").fillna("")
+    got = {(r.run_name, r.status, r.failure_reason) for r in ex.itertuples()}
+    assert got == {("sac-dynamic-energy_time-s0", "FAILED", "nan_loss"),
+                   ("sac-dynamic-energy_time-s1", "RUNNING", ""),
+                   ("sac-random-all-s0", "FINISHED", "")}
+    assert "superseded" in " ".join(ex["note"])
+    assert len(csv(grid, "runs")) == 5
+
+
+def test_two_reports_are_byte_identical(grid):
+    names = sorted(p.name for p in grid["out1"].iterdir() if p.is_file())
+    assert names == sorted(p.name for p in grid["out2"].iterdir() if p.is_file())
+    assert {"table4.md", "table4.tex", "table4.csv", "table5.csv", "claims.csv",
+            "fig9.png", "fig10.pdf", "report.md", "report.pdf"} <= set(names)
+    for name in names:
+        a = (grid["out1"] / name).read_bytes()
+        assert a == (grid["out2"] / name).read_bytes(), name
+
+
+def test_pdf_pages(grid):
+    reader = PdfReader(grid["pdf1"])
+    text = [p.extract_text() for p in reader.pages]
+    # title, Table 4, Table 5, Fig. 9, Fig. 10, claims, greedy eval, runs, left out
+    assert len(reader.pages) == 9
+    assert "tiny" in text[0] and "c0ffee" in text[0] and "smoke" in text[0]
+    assert "1 failed" in text[0] and "1 unfinished" in text[0]
+    assert "Table 4" in text[1] and "93.22" in text[1]
+    assert "Table 5" in text[2]
+    assert "Figure 9" in text[3] and "Figure 10" in text[4]
+    assert "Headline claims" in text[5] and "does not hold" in text[5]
+    assert "Greedy evaluation" in text[6]
+    assert "nan_loss" in text[8] and "RUNNING" in text[8]
+
+
+def test_history_fallback_and_cache(tmp_path):
+    uri, client, exp = make_store(tmp_path, "hist")
+    r = plateau(40, 9.0, 11.0)
+    ev = pd.DataFrame({"episode": [50, 100], "reached_rate": [0.2, 0.8],
+                       "success_rate": [0.5, 1.0], "return": [3.0, 10.0]})
+    a = write_run(client, exp, tmp_path / "w", algo="td3", strategy="dynamic",
+                  reward="all", seed=0, returns=r, evals=ev)
+    h = write_run(client, exp, tmp_path / "w", algo="td3", strategy="dynamic",
+                  reward="all", seed=1, returns=r, evals=ev, artifact=False, history=True)
+    data = fetch_grid("hist", uri, tmp_path / "cache")
+    assert dict(zip(data.runs["run_id"], data.runs["source"], strict=True)) == {
+        a: "artifact", h: "history"}
+    pd.testing.assert_series_equal(data.episodes[a]["return"], data.episodes[h]["return"])
+    pd.testing.assert_frame_equal(data.evals[a], data.evals[h])
+    assert len(list((tmp_path / "cache").glob("*.episodes.parquet"))) == 2
+
+
+def test_no_finished_run_is_an_error(tmp_path, capsys):
+    uri, client, exp = make_store(tmp_path, "empty")
+    write_run(client, exp, tmp_path / "w", algo="sac", strategy="dynamic", reward="all",
+              seed=0, status="RUNNING")
+    with pytest.raises(ValueError, match="no FINISHED run"):
+        build_report("empty", uri, tmp_path / "out")
+    assert main(["--experiment", "empty", "--tracking-uri", uri,
+                 "--out", str(tmp_path / "out")]) == 2
+    assert main(["--experiment", "nope", "--tracking-uri", uri]) == 2
+    assert "no MLflow experiment" in capsys.readouterr().err

@@ -96,9 +96,7 @@ class UR5DynamicObstacleEnv(gym.Env):
                 guide_damping=guide_damping,
             ),
         )  # fmt: skip
-        low, high = (
-            obstacle_region if obstacle_region is not None else (OBSTACLE_LOW, OBSTACLE_HIGH)
-        )
+        low, high = _check_region(obstacle_region)
 
         self.reward_subset = reward_subset
         self.max_steps = int(max_steps)
@@ -311,3 +309,15 @@ def _check_kwargs(
             f"dt * physics_hz must be a whole number of sub-steps, got {dt * physics_hz}"
         )
     return n_sub
+
+
+def _check_region(region: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The obstacle's centre box as (low, high) 3-tuples; the default when None."""
+    if region is None:
+        return OBSTACLE_LOW, OBSTACLE_HIGH
+    arr = np.asarray(region, dtype=float)
+    if arr.shape != (2, 3) or not np.isfinite(arr).all():
+        raise ValueError(f"obstacle_region must be ((x, y, z) low, (x, y, z) high), got {region}")
+    if np.any(arr[1] < arr[0]):
+        raise ValueError(f"obstacle_region high {arr[1].tolist()} is below low {arr[0].tolist()}")
+    return tuple(arr[0].tolist()), tuple(arr[1].tolist())

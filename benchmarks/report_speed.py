@@ -34,14 +34,14 @@ def write_run(client: MlflowClient, experiment_id: str, workdir: Path, *, algo: 
               reached: np.ndarray | None = None, evals: pd.DataFrame | None = None,
               status: str = "FINISHED", failure_reason: str | None = None,
               profile: str = "quick", grid: str = "", history: bool = False,
-              artifact: bool = True) -> str:
+              artifact: bool = True, heartbeat: float = 0.0) -> str:
     """Write one run as ``harness/tracking.py`` would (tags, optionally the
     ``episode/*`` and ``eval/*`` metric histories, ``episodes.parquet`` and
     ``eval.parquet``) and leave it in ``status``. Returns the run id."""
     digest = hashlib.sha1(f"{algo}/{strategy}/{reward}/{seed}".encode()).hexdigest()
     tags = {"algo": algo, "strategy": strategy, "reward": reward, "seed": str(seed),
             "profile": profile, "config_hash": digest[:12],
-            "git_commit": "abc1234", "heartbeat": "0",
+            "git_commit": "abc1234", "heartbeat": str(heartbeat),
             "mlflow.runName": f"{algo}-{strategy}-{reward}-s{seed}"}
     if grid:
         tags["grid"] = grid

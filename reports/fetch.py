@@ -13,6 +13,7 @@ import os
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pandas as pd
@@ -31,7 +32,7 @@ EPISODE_METRICS = {f"episode/{c}": c for c in EPISODE_COLUMNS[1:]}
 EVAL_METRICS = {f"eval/{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
-               "artifact_uri", "source", "note")
+               "heartbeat", "artifact_uri", "source", "note")
 
 
 @dataclass
@@ -59,6 +60,14 @@ class GridData:
         return self.runs[self.runs["note"] != ""]
 
 
+def _utc(unix: str) -> str:
+    try:
+        t = float(unix)
+    except ValueError:
+        return ""
+    return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M:%S UTC") if t else ""
+
+
 def _run_row(run) -> dict:
     tags = run.data.tags
     info = run.info
@@ -77,6 +86,7 @@ def _run_row(run) -> dict:
         "grid": tags.get("grid", ""),
         "start_time": int(info.start_time or 0),
         "end_time": int(info.end_time or 0),
+        "heartbeat": _utc(tags.get("heartbeat", "")),
         "artifact_uri": info.artifact_uri or "",
         "source": "",
         "note": "",
@@ -108,6 +118,8 @@ def list_runs(client: MlflowClient, experiment: str) -> pd.DataFrame:
     runs.loc[untagged, "note"] = "missing algo/strategy/reward/seed tags"
     unfinished = ~untagged & (runs["status"] != "FINISHED")
     runs.loc[unfinished, "note"] = "status " + runs.loc[unfinished, "status"]
+    alive = unfinished & (runs["status"] == "RUNNING") & (runs["heartbeat"] != "")
+    runs.loc[alive, "note"] += ", last heartbeat " + runs.loc[alive, "heartbeat"]
     key = [*CONFIG_KEYS, "seed"]
     ok = runs[runs["note"] == ""].sort_values(["end_time", "start_time", "run_id"],
                                               kind="mergesort")

@@ -107,7 +107,7 @@ def text_table(table: Table, wrap: int = 40) -> list[str]:
     d = table.display
     cols = [str(c) for c in d.columns]
     rows = [[str(v) for v in row] for row in d.itertuples(index=False)]
-    widths = [min(wrap, max([6, *map(len, c.split()), *(len(r[i]) for r in rows)]))
+    widths = [min(wrap, max([9, *map(len, c.split()), *(len(r[i]) for r in rows)]))
               for i, c in enumerate(cols)]
 
     def block(cells: list[str]) -> list[str]:
@@ -129,7 +129,7 @@ def table_pages(table: Table, wrap: int = 40) -> list[Figure]:
     if not table.display.shape[0]:
         lines.append("(none)")
     width = max(len(x) for x in lines)
-    size = min(8.0, 0.92 * A4_LANDSCAPE[0] * 72 / (0.61 * width))
+    size = min(8.0, 0.92 * A4_LANDSCAPE[0] * 72 / (0.63 * width))
     per_page = max(10, int(0.82 * A4_LANDSCAPE[1] * 72 / (1.25 * size)))
     head, body = lines[:2], lines[2:]
     chunks = [body[i:i + per_page - 2] for i in range(0, max(len(body), 1), per_page - 2)]

@@ -32,20 +32,26 @@ def plateau(jump: int, lo: float, hi: float, n: int = 100) -> np.ndarray:
     return r
 
 
-def make_store(root: Path, name: str) -> tuple[str, MlflowClient, str]:
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> tuple[Path, str, MlflowClient]:
+    """One sqlite MLflow store for the module (creating one costs a schema migration)."""
+    root = tmp_path_factory.mktemp("mlflow")
     uri = f"sqlite:///{root}/mlflow.db"
     mlflow.set_tracking_uri(uri)
-    client = MlflowClient(tracking_uri=uri)
-    exp = client.create_experiment(name, artifact_location=str(root / "artifacts"))
-    return uri, client, exp
+    return root, uri, MlflowClient(tracking_uri=uri)
+
+
+def new_experiment(store, name: str) -> tuple[str, MlflowClient, str, Path]:
+    root, uri, client = store
+    exp = client.create_experiment(name, artifact_location=str(root / name / "artifacts"))
+    return uri, client, exp, root / name
 
 
 @pytest.fixture(scope="module")
-def grid(tmp_path_factory):
+def grid(store):
     """SAC only: dynamic/all (2 seeds), random/all (2), dynamic/target_obstacle (1),
     plus a FAILED, a RUNNING and a superseded run. Reports built twice."""
-    root = tmp_path_factory.mktemp("grid")
-    uri, client, exp = make_store(root, "tiny")
+    uri, client, exp, root = new_experiment(store, "tiny")
     w = root / "work"
     kw = {"algo": "sac", "grid": "tiny"}
     for seed, jump in ((0, 40), (1, 50)):
@@ -64,7 +70,7 @@ def grid(tmp_path_factory):
     write_run(client, exp, w, strategy="dynamic", reward="energy_time", seed=0,
               returns=np.ones(10), status="FAILED", failure_reason="nan_loss", **kw)
     write_run(client, exp, w, strategy="dynamic", reward="energy_time", seed=1,
-              status="RUNNING", **kw)
+              status="RUNNING", heartbeat=86400.0, **kw)
     out1, out2 = root / "out1", root / "out2"
     pdf1 = build_report("tiny", uri, out1, commit="c0ffee", profile="smoke")
     shutil.rmtree(root / "artifacts")  # the second report must come from the cache alone
@@ -140,6 +146,7 @@ def test_excluded_runs_are_listed(grid):
                    ("sac-dynamic-energy_time-s1", "RUNNING", ""),
                    ("sac-random-all-s0", "FINISHED", "")}
     assert "superseded" in " ".join(ex["note"])
+    assert "last heartbeat 1970-01-02 00:00:00 UTC" in " ".join(ex["note"])
     assert len(csv(grid, "runs")) == 5
 
 
@@ -168,8 +175,8 @@ def test_pdf_pages(grid):
     assert "nan_loss" in text[8] and "RUNNING" in text[8]
 
 
-def test_history_fallback_and_cache(tmp_path):
-    uri, client, exp = make_store(tmp_path, "hist")
+def test_history_fallback_and_cache(store, tmp_path):
+    uri, client, exp, _ = new_experiment(store, "hist")
     r = plateau(40, 9.0, 11.0)
     ev = pd.DataFrame({"episode": [50, 100], "reached_rate": [0.2, 0.8],
                        "success_rate": [0.5, 1.0], "return": [3.0, 10.0]})
@@ -185,8 +192,8 @@ def test_history_fallback_and_cache(tmp_path):
     assert len(list((tmp_path / "cache").glob("*.episodes.parquet"))) == 2
 
 
-def test_no_finished_run_is_an_error(tmp_path, capsys):
-    uri, client, exp = make_store(tmp_path, "empty")
+def test_no_finished_run_is_an_error(store, tmp_path, capsys):
+    uri, client, exp, _ = new_experiment(store, "empty")
     write_run(client, exp, tmp_path / "w", algo="sac", strategy="dynamic", reward="all",
               seed=0, status="RUNNING")
     with pytest.raises(ValueError, match="no FINISHED run"):
@@ -195,3 +202,7 @@ def test_no_finished_run_is_an_error(tmp_path, capsys):
                  "--out", str(tmp_path / "out")]) == 2
     assert main(["--experiment", "nope", "--tracking-uri", uri]) == 2
     assert "no MLflow experiment" in capsys.readouterr().err
+    grid_yaml = tmp_path / "g.yaml"
+    grid_yaml.write_text("name: empty\nprofile: smoke\n")
+    assert main(["--grid", str(grid_yaml), "--tracking-uri", uri]) == 2
+    assert "'empty' has no FINISHED run" in capsys.readouterr().err

@@ -11,6 +11,8 @@ import os
 import socket
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -240,40 +242,43 @@ class RunTracker:
         if now - self._last_beat >= self._heartbeat_every_s:
             self.heartbeat()
 
+    @contextmanager
+    def _timed(self) -> Iterator[None]:
+        t0 = time.time()
+        try:
+            yield
+        finally:
+            self.log_seconds += time.time() - t0
+
     def flush(self) -> None:
         """Send the buffered metric points."""
-        t0 = time.time()
-        while self._pending:
-            chunk, self._pending = self._pending[:_BATCH_LIMIT], self._pending[_BATCH_LIMIT:]
-            self.client.log_batch(self.run_id, metrics=chunk)
+        with self._timed():
+            while self._pending:
+                chunk, self._pending = self._pending[:_BATCH_LIMIT], self._pending[_BATCH_LIMIT:]
+                self.client.log_batch(self.run_id, metrics=chunk)
         self._last_flush = time.time()
-        self.log_seconds += self._last_flush - t0
 
     def heartbeat(self) -> None:
         """Tell the launcher this run is alive."""
-        t0 = time.time()
-        self.client.set_tag(self.run_id, "heartbeat", f"{t0:.1f}")
+        with self._timed():
+            self.client.set_tag(self.run_id, "heartbeat", f"{time.time():.1f}")
         self._last_beat = time.time()
-        self.log_seconds += self._last_beat - t0
 
     def log_text(self, text: str, name: str) -> None:
         """Store ``text`` as the artifact ``name``."""
-        t0 = time.time()
-        self.client.log_text(self.run_id, text, name)
-        self.log_seconds += time.time() - t0
+        with self._timed():
+            self.client.log_text(self.run_id, text, name)
 
     def log_table(self, frame: pd.DataFrame, name: str) -> None:
         """Store ``frame`` as a parquet artifact ``name``."""
-        t0 = time.time()
-        with tempfile.TemporaryDirectory() as tmp:
+        with self._timed(), tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / name
             frame.to_parquet(path, index=False)
             self.client.log_artifact(self.run_id, str(path))
-        self.log_seconds += time.time() - t0
 
     def log_bytes(self, data: bytes, name: str) -> None:
         """Store raw bytes (e.g. a GIF) as the artifact ``name``."""
-        with tempfile.TemporaryDirectory() as tmp:
+        with self._timed(), tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / name
             path.write_bytes(data)
             self.client.log_artifact(self.run_id, str(path))
@@ -282,14 +287,15 @@ class RunTracker:
                summary: dict[str, Any] | None = None) -> None:
         """Flush, log the summary, and end the run with ``status`` (FINISHED/FAILED/KILLED)."""
         self.flush()
-        if summary:
-            ts = int(time.time() * 1000)
-            metrics = [Metric(f"summary/{k}", float(v), ts, 0) for k, v in summary.items()]
-            self.client.log_batch(self.run_id, metrics=metrics)
-        if reason:
-            key = "failure_reason" if status == "FAILED" else "killed_reason"
-            self.client.set_tag(self.run_id, key, reason[:4900])
-        self.client.set_terminated(self.run_id, status=status)
+        with self._timed():
+            if summary:
+                ts = int(time.time() * 1000)
+                metrics = [Metric(f"summary/{k}", float(v), ts, 0) for k, v in summary.items()]
+                self.client.log_batch(self.run_id, metrics=metrics)
+            if reason:
+                key = "failure_reason" if status == "FAILED" else "killed_reason"
+                self.client.set_tag(self.run_id, key, reason[:4900])
+            self.client.set_terminated(self.run_id, status=status)
 
 
 def read_artifact_text(client: MlflowClient, run_id: str, name: str) -> str:

@@ -49,6 +49,7 @@ class TrainResult:
     wall_s: float
     reason: str | None = None
     skipped: bool = False  # an identical FINISHED run existed: nothing was trained
+    tracking_s: float = 0.0  # wall time spent in MLflow calls
 
 
 class Interrupted(Exception):
@@ -117,7 +118,8 @@ def train(config: RunConfig, *, experiment: str, grid: str | None = None,
         return TrainResult(tracker.run_id, "FAILED", time.time() - t0, reason)
     tracker.finish("FINISHED", summary={**summary, "wall_s": time.time() - t0})
     checkpoint.remove(path)
-    return TrainResult(tracker.run_id, "FINISHED", time.time() - t0)
+    return TrainResult(tracker.run_id, "FINISHED", time.time() - t0,
+                       tracking_s=tracker.log_seconds)
 
 
 class _Loop:

@@ -85,10 +85,9 @@ def convergence(
 
     Edge cases: a curve whose total change ``|L − L0|`` is within ``flat_tol`` standard
     errors of a moving average (the std of the last ``tail`` share of raw returns over
-    √window) has no trend to settle (``flat``, NaN); a
-    curve that only settles inside the tail window that defines L, or ends on the wrong
-    side of the threshold, is ``not_converged`` (NaN); fewer than two smoothed points
-    is ``too_short`` (NaN).
+    √window) has no trend to settle (``flat``, NaN); a curve that only settles inside
+    the tail window that defines L, or ends on the wrong side of the threshold, is
+    ``not_converged`` (NaN); fewer than two smoothed points is ``too_short`` (NaN).
     """
     r = np.asarray(returns, dtype=float)
     n = r.size

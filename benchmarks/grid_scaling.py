@@ -5,7 +5,7 @@ a fresh temporary store, so worker start-up (spawn + imports), MLflow writes and
 driver's planning are all in the figure. Efficiency = t1 / (2 * t2); 1.0 is perfect.
 The last line printed is ``grid_scaling: efficiency=<x.xx>``.
 
-    .venv/bin/python benchmarks/grid_scaling.py [--runs 4] [--episodes 20] [--max-steps 50]
+    .venv/bin/python benchmarks/grid_scaling.py [--runs 4] [--episodes 30] [--max-steps 50]
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=4)
     p.add_argument("--algo", default="td3")
-    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--max-steps", type=int, default=50)
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

@@ -10,7 +10,7 @@ import hashlib
 import json
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
 
 Algo = Literal["ddpg", "td3", "sac"]
 Strategy = Literal["random", "dynamic"]
@@ -63,6 +63,13 @@ class RunConfig(BaseModel):
         default_factory=dict, description="extra keyword arguments for the environment"
     )
 
+    @model_validator(mode="after")
+    def _batch_splits_between_q_critics(self) -> RunConfig:
+        # TorchRL's SAC (with a value network) trains each Q-critic on half the batch.
+        if self.algo == "sac" and self.batch_size % 2:
+            raise ValueError(f"batch_size: SAC needs an even batch, got {self.batch_size}")
+        return self
+
     def config_hash(self) -> str:
         """Stable 12-hex-digit hash of everything that determines the run's result."""
         data = {k: v for k, v in self.model_dump().items() if k not in _NOT_HASHED}
@@ -94,7 +101,7 @@ PROFILES: dict[str, dict[str, Any]] = {
     ),
     # The default study on a 2-core machine (see docs/profiles.md for the arithmetic).
     "quick": dict(
-        episodes=100, max_steps=100, batch_size=64, buffer_size=100_000, hidden=64,
+        episodes=100, max_steps=60, batch_size=64, buffer_size=100_000, hidden=64,
         eval_every=20, eval_episodes=3, checkpoint_every=10,
     ),
     # Table 3 exactly, for a cluster.

@@ -87,6 +87,15 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
                 "reason": f"{type(exc).__name__}: {exc}", "run_id": ""}
 
 
+def warm_up() -> int:
+    """Import what a run needs (torch, TorchRL, PyBullet, MLflow) in this worker; its pid."""
+    for var in _ONE_THREAD:
+        os.environ.setdefault(var, "1")
+    import harness.train  # noqa: F401
+
+    return os.getpid()
+
+
 class _LocalPool:
     """A spawn process pool that is rebuilt when a worker dies abruptly."""
 
@@ -98,8 +107,17 @@ class _LocalPool:
     def _new(self) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
 
+    def warm(self) -> None:
+        """Start every worker on its imports now (while the driver sets MLflow up)."""
+        for _ in range(self.workers):
+            self.pool.submit(warm_up)
+
     def submit(self, payload: dict[str, Any]) -> cf.Future:
-        future = self.pool.submit(execute_run, payload)
+        try:
+            future = self.pool.submit(execute_run, payload)
+        except BrokenProcessPool:  # broke while idle (a worker was killed): start afresh
+            self.pool, self.current = self._new(), set()
+            future = self.pool.submit(execute_run, payload)
         self.current.add(future)
         return future
 
@@ -275,10 +293,20 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     from harness import tracking
 
     uri = tracking_uri or tracking.resolve_tracking_uri()
+    planned, orphans = plan(grid, uri, stale_after_s, dry_run=True)  # read-only
     if dry_run:
-        planned, orphans = plan(grid, uri, stale_after_s, dry_run=True)
         _print_plan(grid, planned, orphans)
         return 0
+    if backend == "ray" and ray_address and uri.startswith("sqlite:"):
+        print(f"warning: the Ray workers log to {uri}: on a multi-node cluster set "
+              "MLFLOW_TRACKING_URI to a tracking server every node can reach",
+              file=sys.stderr)
+    pool: _LocalPool | _RayPool | None = None
+    n_todo = sum(p.action in ("start", "resume") for p in planned)
+    if n_todo and backend == "local":
+        # Workers import torch & co. while the driver creates the store and plans.
+        pool = _LocalPool(min(workers or os.cpu_count() or 1, n_todo))
+        pool.warm()
     tracking.ensure_experiment(grid.name, uri)
     planned, orphans = plan(grid, uri, stale_after_s, dry_run=False)
     if orphans:
@@ -293,22 +321,23 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
                 p.spec, "RUNNING", reason="running elsewhere (live process); skipped",
                 run_id=p.run_id)
     todo = [p.spec for p in planned if p.action in ("start", "resume")]
-    env = {"MLFLOW_TRACKING_URI": uri, "HARNESS_HOME": str(tracking.harness_home())}
-    payloads = [{
-        "config": s.config.model_dump(), "experiment": grid.name, "grid": grid.name,
-        "studies": list(s.studies), "command": command or shlex.join(sys.argv),
-        "tracking_uri": uri, "env": env,
-    } for s in todo]
-    if todo:
-        try:
-            pool: _LocalPool | _RayPool
-            if backend == "ray":
-                pool = _RayPool(workers, ray_address)
-            else:
-                pool = _LocalPool(min(workers or os.cpu_count() or 1, len(todo)))
-        except Exception as exc:  # e.g. no Ray cluster at the address given
-            print(f"error: backend {backend}: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return 2
+    if not todo and pool is not None:
+        pool.close()
+    elif todo:
+        if pool is None:
+            try:
+                pool = (_RayPool(workers, ray_address) if backend == "ray"
+                        else _LocalPool(min(workers or os.cpu_count() or 1, len(todo))))
+            except Exception as exc:  # e.g. no Ray cluster at the address given
+                print(f"error: backend {backend}: {type(exc).__name__}: {exc}",
+                      file=sys.stderr)
+                return 2
+        env = {"MLFLOW_TRACKING_URI": uri, "HARNESS_HOME": str(tracking.harness_home())}
+        payloads = [{
+            "config": s.config.model_dump(), "experiment": grid.name, "grid": grid.name,
+            "studies": list(s.studies), "command": command or shlex.join(sys.argv),
+            "tracking_uri": uri, "env": env,
+        } for s in todo]
         if _run_all(grid, pool, todo, payloads, outcomes, len(planned), progress):
             # A worker died: leave its run KILLED in the store, not RUNNING.
             tracking.mark_orphans(grid.name, uri, stale_after_s=stale_after_s)

@@ -101,8 +101,8 @@ PROFILES: dict[str, dict[str, Any]] = {
     ),
     # The default study on a 2-core machine (see docs/profiles.md for the arithmetic).
     "quick": dict(
-        episodes=100, max_steps=60, batch_size=64, buffer_size=100_000, hidden=64,
-        eval_every=20, eval_episodes=3, checkpoint_every=10,
+        episodes=200, max_steps=30, batch_size=64, buffer_size=100_000, hidden=64,
+        eval_every=20, eval_episodes=3, checkpoint_every=20,
     ),
     # Table 3 exactly, for a cluster.
     "paper": dict(),

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import multiprocessing
+import multiprocessing.util
 import os
 import shlex
 import sys
@@ -64,6 +65,7 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     os.environ.update(payload["env"])
     for var in _ONE_THREAD:  # before numpy/torch load: one core per run, no oversubscription
         os.environ.setdefault(var, "1")
+    _exit_fast_when_done()
     t0 = time.time()
     try:
         import torch
@@ -87,10 +89,25 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
                 "reason": f"{type(exc).__name__}: {exc}", "run_id": ""}
 
 
+_FAST_EXIT: list[bool] = []
+
+
+def _exit_fast_when_done() -> None:
+    """In a pool worker: skip the interpreter teardown (torch & co., ~1.5 s) at exit.
+
+    A spawned child ends with ``sys.exit``; multiprocessing runs its finalizers first
+    (the result queue is flushed at priority -5), then this one ends the process.
+    """
+    if not _FAST_EXIT and multiprocessing.parent_process() is not None:
+        multiprocessing.util.Finalize(None, os._exit, args=(0,), exitpriority=-100)
+        _FAST_EXIT.append(True)
+
+
 def warm_up() -> int:
     """Import what a run needs (torch, TorchRL, PyBullet, MLflow) in this worker; its pid."""
     for var in _ONE_THREAD:
         os.environ.setdefault(var, "1")
+    _exit_fast_when_done()
     import harness.train  # noqa: F401
 
     return os.getpid()
@@ -297,16 +314,31 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     if dry_run:
         _print_plan(grid, planned, orphans)
         return 0
-    if backend == "ray" and ray_address and uri.startswith("sqlite:"):
-        print(f"warning: the Ray workers log to {uri}: on a multi-node cluster set "
-              "MLFLOW_TRACKING_URI to a tracking server every node can reach",
-              file=sys.stderr)
     pool: _LocalPool | _RayPool | None = None
     n_todo = sum(p.action in ("start", "resume") for p in planned)
     if n_todo and backend == "local":
         # Workers import torch & co. while the driver creates the store and plans.
         pool = _LocalPool(min(workers or os.cpu_count() or 1, n_todo))
         pool.warm()
+    try:
+        return _launch(grid, pool, uri, workers=workers, backend=backend,
+                       ray_address=ray_address, stale_after_s=stale_after_s,
+                       command=command, progress=progress)
+    finally:
+        if pool is not None:
+            pool.close()  # a no-op when the run closed it already
+
+
+def _launch(grid: Grid, pool: _LocalPool | _RayPool | None, uri: str, *,
+            workers: int | None, backend: Backend, ray_address: str | None,
+            stale_after_s: float, command: str | None, progress: bool) -> int:
+    """:func:`run_grid` once the grid is valid (and the local pool, if any, warming up)."""
+    from harness import tracking
+
+    if backend == "ray" and ray_address and uri.startswith("sqlite:"):
+        print(f"warning: the Ray workers log to {uri}: on a multi-node cluster set "
+              "MLFLOW_TRACKING_URI to a tracking server every node can reach",
+              file=sys.stderr)
     tracking.ensure_experiment(grid.name, uri)
     planned, orphans = plan(grid, uri, stale_after_s, dry_run=False)
     if orphans:
@@ -321,9 +353,7 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
                 p.spec, "RUNNING", reason="running elsewhere (live process); skipped",
                 run_id=p.run_id)
     todo = [p.spec for p in planned if p.action in ("start", "resume")]
-    if not todo and pool is not None:
-        pool.close()
-    elif todo:
+    if todo:
         if pool is None:
             try:
                 pool = (_RayPool(workers, ray_address) if backend == "ray"

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from harness.cli import main as cli_main
 from harness.config import PROFILES, RunConfig
 from harness.grid import Grid, GridError, expand, load_grid, parse_grid
 from harness.launch import main_grid
@@ -163,8 +164,10 @@ def test_malformed_grid_is_refused_before_mlflow(
 ) -> None:
     path = tmp_path / "x.yaml"
     path.write_text(data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False))
-    for argv in ([str(path)], [str(path), "--dry-run"]):
-        assert main_grid(argv) == 2
+    calls = [lambda: main_grid([str(path)]), lambda: main_grid([str(path), "--dry-run"]),
+             lambda: cli_main(["grid", str(path), "--workers", "2"])]
+    for call in calls:
+        assert call() == 2
         out, err = capsys.readouterr()
         lines = err.splitlines()
         assert len(lines) == 1, err

@@ -137,8 +137,11 @@ def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
     broken.mkdir(parents=True)
     (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")
 
-    assert run_grid(path, workers=2, progress=False, command="harness grid g.yaml") == 1
-    out = capsys.readouterr().out
+    assert run_grid(path, workers=2, command="harness grid g.yaml") == 1
+    out, err = capsys.readouterr()
+    # The progress bar (stderr): done/total, running, failed; the failure as one line.
+    assert "grid tiny: 100%" in err and "2/2" in err and "failed=1" in err
+    assert f"{bad.run_name}: FAILED: " in err
     assert f"{good.run_name}  {good.config_hash}  FINISHED" in out
     assert f"{bad.run_name}   {bad.config_hash}  FAILED" in out
     assert "grid tiny: 2 runs: 1 FAILED, 1 FINISHED" in out
@@ -175,9 +178,8 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
     path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=6, max_steps=20)
     grid = parse_grid(yaml.safe_load(path.read_text()))
     specs = expand(grid)
-    code = ("import sys; from harness.launch import main_grid; "
-            f"sys.exit(main_grid([{str(path)!r}, '--workers', '2', '--no-progress']))")
-    launcher = subprocess.Popen([sys.executable, "-c", code], cwd=REPO,
+    launcher = subprocess.Popen([sys.executable, "-m", "harness.cli", "grid", str(path),
+                                 "--workers", "2", "--no-progress"], cwd=REPO,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 start_new_session=True)
     try:

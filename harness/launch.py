@@ -307,10 +307,18 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     if workers is not None and workers < 1:
         print(f"error: workers: must be at least 1 (got {workers})", file=sys.stderr)
         return 2
+    if not stale_after_s > 0:
+        print(f"error: stale-after: must be > 0 seconds (got {stale_after_s})", file=sys.stderr)
+        return 2
     from harness import tracking
 
     uri = tracking_uri or tracking.resolve_tracking_uri()
-    planned, orphans = plan(grid, uri, stale_after_s, dry_run=True)  # read-only
+    try:
+        planned, orphans = plan(grid, uri, stale_after_s, dry_run=True)  # read-only
+    except Exception as exc:  # an unreachable tracking server, a foreign database, ...
+        print(f"error: tracking store {uri}: {type(exc).__name__}: {exc}".splitlines()[0],
+              file=sys.stderr)
+        return 2
     if dry_run:
         _print_plan(grid, planned, orphans)
         return 0

@@ -185,10 +185,10 @@ def test_missing_file(tmp_path: Path, _store: Path, capsys: pytest.CaptureFixtur
 
 
 @pytest.mark.parametrize("argv", [["--workers", "0"], ["--workers", "two"],
-                                  ["--backend", "slurm"]])
+                                  ["--backend", "slurm"], ["--stale-after", "0"]])
 def test_bad_arguments(argv: list[str], _store: Path, capsys: pytest.CaptureFixture) -> None:
     assert main_grid([str(GRIDS / "smoke.yaml"), *argv]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
-    assert "workers" in err or "backend" in err
+    assert any(word in err for word in ("workers", "backend", "stale-after"))
     assert not _store.exists()

@@ -148,7 +148,9 @@ class _LocalPool:
         except BrokenProcessPool:
             # Every run in flight is lost with the pool; the queue is still ours.
             if handle in self.current:
-                self.pool.shutdown(wait=False, cancel_futures=True)
+                # Joins the broken pool: its other workers are gone (or have ended their
+                # runs KILLED on SIGTERM) before anything is planned or marked again.
+                self.pool.shutdown(wait=True, cancel_futures=True)
                 self.pool, self.current = self._new(), set()
             return {"status": "FAILED", "worker_died": True, "reason": "worker process died "
                     "(killed or out of memory); a rerun of the grid resumes it"}

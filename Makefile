@@ -27,9 +27,11 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
+# The report is written even when some run failed (it lists them); the exit code is the
+# grid's.
 ablations: $(STAMP)
-	$(VENV)/bin/harness grid $(GRID) $(ARGS)
-	$(VENV)/bin/harness report $(GRID)
+	$(VENV)/bin/harness grid $(GRID) $(ARGS); status=$$?; \
+	$(VENV)/bin/harness report $(GRID) || exit $$?; exit $$status
 
 report: $(STAMP)
 	$(VENV)/bin/harness report $(GRID)

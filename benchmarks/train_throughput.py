@@ -29,16 +29,18 @@ from harness.train import train
 WIDTH, BATCH, OBS, ACT = 256, 256, 12, 6
 
 
-def harness_steps_per_s(steps: int, seed: int) -> tuple[float, float]:
-    """Steady-state env steps/s of ``train`` once updates run, and its MLflow share."""
+def harness_steps_per_s(steps: int, seed: int, algo: str = "sac",
+                        device: str = "cpu") -> tuple[float, float]:
+    """Steady-state env steps/s of ``train`` at the paper profile once updates run,
+    and the share of wall time spent in MLflow."""
     max_steps = 100
     warm_episodes = 3  # > BATCH transitions: every later step does one update
     # One extra episode at the end: the last episode's greedy evaluation is not timed.
     last = warm_episodes + steps // max_steps
     episodes = last + 1
-    config = make_config("sac", "paper", episodes=episodes, max_steps=max_steps,
+    config = make_config(algo, "paper", episodes=episodes, max_steps=max_steps,
                          eval_every=10_000, eval_episodes=1, checkpoint_every=10_000,
-                         gif=False, seed=seed)
+                         gif=False, seed=seed, device=device)
     marks: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as home:
         os.environ["HARNESS_HOME"] = home

@@ -93,7 +93,7 @@ def _cmd_ui(args: argparse.Namespace) -> int:
 
     uri = resolve_tracking_uri()
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
-           "--host", "127.0.0.1", "--port", str(args.port)]
+           "--host", "127.0.0.1", "--port", str(args.port), "--workers", "1"]
     print(f"MLflow UI on http://127.0.0.1:{args.port} for {uri}", file=sys.stderr)
     return subprocess.call(cmd)
 

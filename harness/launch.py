@@ -339,6 +339,17 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
             pool.close()  # a no-op when the run closed it already
 
 
+# Relative cost of one env step with its update, measured at the quick and paper
+# profiles (docs/profiles.md): SAC updates four networks and samples its policy twice.
+_STEP_COST = {"ddpg": 1.0, "td3": 1.0, "sac": 1.7}
+
+
+def _expected_cost(spec: RunSpec) -> float:
+    """Relative wall time of a run, for scheduling the longest ones first."""
+    cfg = spec.config
+    return _STEP_COST.get(cfg.algo, 1.0) * cfg.episodes * cfg.max_steps * cfg.updates_per_step
+
+
 def _launch(grid: Grid, pool: _LocalPool | _RayPool | None, uri: str, *,
             workers: int | None, backend: Backend, ray_address: str | None,
             stale_after_s: float, command: str | None, progress: bool) -> int:
@@ -362,7 +373,8 @@ def _launch(grid: Grid, pool: _LocalPool | _RayPool | None, uri: str, *,
             outcomes[p.spec.config_hash] = Outcome(
                 p.spec, "RUNNING", reason="running elsewhere (live process); skipped",
                 run_id=p.run_id)
-    todo = [p.spec for p in planned if p.action in ("start", "resume")]
+    todo = sorted((p.spec for p in planned if p.action in ("start", "resume")),
+                  key=_expected_cost, reverse=True)  # longest first: the pool drains evenly
     if todo:
         if pool is None:
             try:

@@ -99,7 +99,11 @@ def train(config: RunConfig, *, experiment: str, grid: str | None = None,
         if run.status == "FINISHED":
             return TrainResult(run.run_id, "FINISHED", 0.0, skipped=True)
     path = checkpoint.checkpoint_path(experiment, config)
-    state = checkpoint.load(path)
+    try:
+        state = checkpoint.load(path)
+    except Exception as exc:  # nothing is overwritten: a person decides what to do
+        raise ValueError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc}); "
+                         "move it away to start this run afresh") from exc
     tracker = RunTracker.start(config, experiment, tracking_uri=uri, grid=grid,
                                studies=studies, command=command,
                                resume_run_id=state["run_id"] if state else None)

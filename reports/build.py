@@ -97,7 +97,8 @@ def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | 
         f"{n('RUNNING') + n('SCHEDULED')} unfinished, {n('KILLED')} killed",
         f"left out:          {len(data.excluded)} (listed at the end)",
         "success:           share of training episodes with return > 0 (paper)",
-        "reached:           share of training episodes ending within the target radius",
+        "reached:           share of training episodes in which the end-effector came",
+        "                   within the target radius (4 cm) at some step",
         f"smoothing window:  {window or 'max(5, episodes // 50)'} episodes (moving average)",
         f"intervals:         95 % percentile bootstrap over seeds, "
         f"{metrics.N_RESAMPLES} resamples, seed {metrics.BOOTSTRAP_SEED}",

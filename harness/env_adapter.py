@@ -22,7 +22,8 @@ from harness.config import RunConfig
 ENV_ID = "UR5DynamicObstacle-v0"
 TERM_KEYS = ("r_target", "r_obstacle", "r_energy", "r_time")
 OUTCOME_KEYS = ("success", "reached", "collided", "d_target")
-INFO_KEYS = ("guide", *TERM_KEYS, *OUTCOME_KEYS)
+# The entries of the env's info (envs.env.INFO_KEYS) that training reads into its tensordicts.
+READ_INFO_KEYS = ("guide", *TERM_KEYS, *OUTCOME_KEYS)
 EVAL_SEED_OFFSET = 1_000_003  # evaluation scenarios never coincide with training ones
 
 
@@ -58,6 +59,6 @@ def make_env(config: RunConfig, seed: int, first_episode: int = 0,
     # Specs given up front: without them TorchRL runs a dummy rollout to infer them,
     # which would consume a seeded episode.
     specs = {key: Unbounded(shape=(6,) if key == "guide" else (), dtype=torch.float32)
-             for key in INFO_KEYS}
-    env.set_info_dict_reader(_Float32InfoReader(list(INFO_KEYS), spec=specs))
+             for key in READ_INFO_KEYS}
+    env.set_info_dict_reader(_Float32InfoReader(list(READ_INFO_KEYS), spec=specs))
     return env

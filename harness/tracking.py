@@ -25,10 +25,6 @@ from mlflow.tracking import MlflowClient
 
 from harness.config import RunConfig
 
-EPISODE_KEYS = (
-    "return", "success", "reached", "collided", "d_target", "length", "rate", "explore",
-)
-LOSS_KEYS = ("loss_actor", "loss_critic")
 _BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Collection, Sequence
 
 import pybullet as pb
@@ -11,6 +12,19 @@ from pybullet_utils import bullet_client
 # Distances are queried up to this far (m); anything farther reads as this value. The
 # whole scene fits well inside it, so in practice every query returns a real distance.
 MAX_DISTANCE = 5.0
+
+
+class _DirectClient(bullet_client.BulletClient):
+    """A ``BulletClient`` on a new DIRECT server.
+
+    ``BulletClient.__init__`` always passes ``options=''`` to ``connect``, which makes
+    PyBullet print ``argv[0]=`` once per env (dozens of lines in a grid's output).
+    """
+
+    def __init__(self) -> None:  # the attributes BulletClient's own __init__ sets
+        self._shapes: dict = {}
+        self._pid = os.getpid()
+        self._client = pb.connect(pb.DIRECT)
 
 
 class Sim:
@@ -23,7 +37,7 @@ class Sim:
     """
 
     def __init__(self, physics_hz: float, n_substeps: int, gravity: float = -9.81) -> None:
-        self.p = bullet_client.BulletClient(connection_mode=pb.DIRECT)
+        self.p = _DirectClient()
         self.client_id: int = self.p._client  # BulletClient keeps its id private
         self.p.setGravity(0.0, 0.0, gravity)
         self.p.setTimeStep(1.0 / physics_hz)

@@ -10,6 +10,7 @@ a stopped run resumes exactly.
 from __future__ import annotations
 
 import io
+import logging
 import math
 import signal
 import threading
@@ -34,6 +35,9 @@ from harness.config import RunConfig
 from harness.env_adapter import EVAL_SEED_OFFSET, OUTCOME_KEYS, TERM_KEYS, make_env
 from harness.exploration import ActionSelection
 from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri
+
+# TorchRL announces every storage it allocates at INFO: one line per run in a grid's output.
+logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 # What one transition keeps in the replay buffer (Algorithm 1, line 8).
 _STORED = ("observation", "action", ("next", "observation"), ("next", "reward"),

@@ -71,7 +71,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.grid import GridError, load_grid
-    from harness.tracking import git_commit, resolve_tracking_uri
+    from harness.tracking import git_commit, resolve_tracking_uri, store_exists
     from reports.build import build_report
 
     try:
@@ -79,9 +79,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     except GridError as exc:
         return _fail(str(exc))
     out = Path(args.out) if args.out else Path("reports") / grid.name
+    uri = resolve_tracking_uri()
+    if not store_exists(uri):  # reading must not create an empty store
+        return _fail(f"no MLflow store at {uri}: run the grid first (harness grid {args.file})")
     try:
-        pdf = build_report(grid.name, resolve_tracking_uri(), out, commit=git_commit(),
-                           profile=grid.profile)
+        pdf = build_report(grid.name, uri, out, commit=git_commit(), profile=grid.profile)
     except ValueError as exc:
         return _fail(str(exc))
     print(f"report written: {pdf}")

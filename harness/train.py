@@ -144,8 +144,10 @@ class _Loop:
         self.episode = 1 + (state["episode"] if state else 0)
         self.env = make_env(config, seed=config.seed, first_episode=self.episode - 1)
         obs_dim = self.env.observation_spec["observation"].shape[-1]
-        self.algo: Algorithm = BUILDERS[config.algo](config, obs_dim, self.env.action_spec,
-                                                     self.device)
+        # The spec's bounds must live where the actions are computed (noise projection,
+        # TD3's target smoothing).
+        action_spec = self.env.action_spec.to(self.device)
+        self.algo: Algorithm = BUILDERS[config.algo](config, obs_dim, action_spec, self.device)
         self.selection = ActionSelection(config.strategy, config.episodes)
         self.buffer = ReplayBuffer(
             storage=LazyTensorStorage(config.buffer_size, device=self.device),

@@ -25,6 +25,9 @@ REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
 # left out of the config hash, so a run resumed on a GPU or with other logging is the
 # same run.
 _NOT_HASHED = frozenset({"device", "checkpoint_every", "gif", "threads"})
+# Fields that only mean something to one algorithm are hashed only for it, so adding one
+# leaves the other algorithms' recorded runs recognisable.
+_ALGO_ONLY = {"sac_target_q": "sac"}
 
 
 class RunConfig(BaseModel):
@@ -51,6 +54,9 @@ class RunConfig(BaseModel):
     noise_kappa: float = Field(0.01, ge=0, lt=1, description="per-episode noise decay κ")
     noise_floor: float = Field(0.05, ge=0, description="σ never decays below this")
     alpha_init: PositiveFloat = Field(0.9, description="SAC entropy coefficient at start")
+    sac_target_q: bool = Field(
+        False, description="SAC: also keep target Q-critics (TorchRL's default); the paper's "
+        "Table 2 has none, V's target comes from the live Q-critics")
     hidden: PositiveInt = Field(256, description="hidden width of every network")
 
     eval_every: PositiveInt = Field(100, description="greedy evaluation every K episodes")
@@ -72,7 +78,8 @@ class RunConfig(BaseModel):
 
     def config_hash(self) -> str:
         """Stable 12-hex-digit hash of everything that determines the run's result."""
-        data = {k: v for k, v in self.model_dump().items() if k not in _NOT_HASHED}
+        data = {k: v for k, v in self.model_dump().items()
+                if k not in _NOT_HASHED and _ALGO_ONLY.get(k, self.algo) == self.algo}
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 

@@ -201,6 +201,8 @@ class RunTracker:
             history = client.get_metric_history(resume_run_id, "episode/return")
             logged = max((m.step for m in history), default=0)
             client.log_batch(resume_run_id, tags=live + [RunTag("resumed", "true")])
+            if "killed_reason" in client.get_run(resume_run_id).data.tags:
+                client.delete_tag(resume_run_id, "killed_reason")  # it is alive again
             tracker = cls(client, resume_run_id, logged_until=logged)
         else:
             exp_id = ensure_experiment(experiment, client.tracking_uri)
@@ -249,9 +251,10 @@ class RunTracker:
     def flush(self) -> None:
         """Send the buffered metric points."""
         with self._timed():
-            while self._pending:
-                chunk, self._pending = self._pending[:_BATCH_LIMIT], self._pending[_BATCH_LIMIT:]
+            while self._pending:  # dropped from the queue only once the store has them
+                chunk = self._pending[:_BATCH_LIMIT]
                 self.client.log_batch(self.run_id, metrics=chunk)
+                self._pending = self._pending[len(chunk):]
         self._last_flush = time.time()
 
     def heartbeat(self) -> None:

@@ -56,8 +56,12 @@ class TrainResult:
     tracking_s: float = 0.0  # wall time spent in MLflow calls
 
 
-class Interrupted(Exception):
-    """SIGTERM/SIGINT arrived: the run ends KILLED, its checkpoint kept for a resume."""
+class Interrupted(BaseException):
+    """SIGTERM/SIGINT arrived: the run ends KILLED, its checkpoint kept for a resume.
+
+    A BaseException, like KeyboardInterrupt: library code that catches ``Exception``
+    (MLflow's store re-wraps errors) must not turn a stop into a failure.
+    """
 
 
 def resolve_device(name: str) -> str:

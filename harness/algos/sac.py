@@ -17,6 +17,9 @@ from harness.config import RunConfig
 def build(config: RunConfig, obs_dim: int, action_spec: TensorSpec, device: str) -> Algorithm:
     """SAC v1: the value network of Table 2 is passed to TorchRL's ``SACLoss``.
 
+    Networks as in Table 2: actor, V-critic and its target, two Q-critics. TorchRL would
+    also keep target Q-critics (``delay_qvalue``); ``sac_target_q`` turns that on.
+
     α starts at ``alpha_init`` (0.9, Table 3) and is tuned towards the default target
     entropy (−|A|).
     """
@@ -30,7 +33,8 @@ def build(config: RunConfig, obs_dim: int, action_spec: TensorSpec, device: str)
     qvalue = q_critic(obs_dim, act_dim, config.hidden).to(device)
     value = ValueOperator(mlp(obs_dim, 1, config.hidden), in_keys=[OBS_KEY]).to(device)
     loss = SACLoss(actor, qvalue, value_network=value, num_qvalue_nets=2, loss_function="l2",
-                   alpha_init=config.alpha_init, action_spec=action_spec, delay_value=True)
+                   alpha_init=config.alpha_init, action_spec=action_spec, delay_value=True,
+                   delay_qvalue=config.sac_target_q)
     loss.make_value_estimator(gamma=config.gamma)
 
     def losses(batch: TensorDictBase, update: int) -> dict[str, torch.Tensor]:

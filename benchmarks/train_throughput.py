@@ -64,9 +64,7 @@ class _Plain(nn.Module):
         super().__init__()
         self.actor = _mlp(OBS, 2 * ACT)
         self.q = nn.ModuleList([_mlp(OBS + ACT, 1), _mlp(OBS + ACT, 1)])
-        self.q_target = nn.ModuleList([_mlp(OBS + ACT, 1), _mlp(OBS + ACT, 1)])
         self.v, self.v_target = _mlp(OBS, 1), _mlp(OBS, 1)
-        self.q_target.load_state_dict(self.q.state_dict())
         self.v_target.load_state_dict(self.v.state_dict())
         self.log_alpha = nn.Parameter(torch.tensor(0.9).log())
 
@@ -101,11 +99,11 @@ def plain_steps_per_s(steps: int) -> float:
         sa = torch.cat([obs, act], -1)
         q_loss = sum((net.q[i](sa[i * half:(i + 1) * half]).squeeze(-1)
                       - target[i * half:(i + 1) * half]).pow(2).mean() for i in range(2))
-        # V-loss: V(s) towards min target-Q at a fresh action minus α log π.
+        # V-loss: V(s) towards min Q at a fresh action minus α log π (Q held fixed).
         with torch.no_grad():
             a_v, logp_v = net.sample(obs)
             sa_v = torch.cat([obs, a_v], -1)
-            v_target = torch.min(*(q(sa_v) for q in net.q_target)).squeeze(-1) - alpha * logp_v
+            v_target = torch.min(*(q(sa_v) for q in net.q)).squeeze(-1) - alpha * logp_v
         v_loss = (net.v(obs).squeeze(-1) - v_target).pow(2).mean()
         # Actor loss through the (frozen) critics, then the α loss.
         a_pi, logp = net.sample(obs)
@@ -120,9 +118,8 @@ def plain_steps_per_s(steps: int) -> float:
         for opt in (opt_actor, opt_critic, opt_alpha):
             opt.step()
         with torch.no_grad():
-            for src, dst in ((net.v, net.v_target), (net.q, net.q_target)):
-                for p, tp in zip(src.parameters(), dst.parameters(), strict=True):
-                    tp.lerp_(p, 0.005)
+            for p, tp in zip(net.v.parameters(), net.v_target.parameters(), strict=True):
+                tp.lerp_(p, 0.005)
 
     for _ in range(20):
         update()

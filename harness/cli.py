@@ -38,6 +38,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     try:
         overrides = _overrides(args.set)
+        own = sorted(set(overrides) & {"algo", "profile", "strategy", "reward", "seed"})
+        if own:
+            return _fail(f"--set {own[0]}: use --{own[0]} for this field")
         for name in ("episodes", "max_steps", "device"):
             if getattr(args, name) is not None:
                 overrides[name] = getattr(args, name)

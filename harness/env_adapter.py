@@ -21,7 +21,9 @@ from harness.config import RunConfig
 
 ENV_ID = "UR5DynamicObstacle-v0"
 TERM_KEYS = ("r_target", "r_obstacle", "r_energy", "r_time")
-OUTCOME_KEYS = ("success", "reached", "collided", "d_target")
+# Task-level outcomes read at an episode's last step (success, the paper's return > 0,
+# is computed by the loop from the return).
+OUTCOME_KEYS = ("reached", "collided", "d_target")
 # The entries of the env's info (envs.env.INFO_KEYS) that training reads into its tensordicts.
 READ_INFO_KEYS = ("guide", *TERM_KEYS, *OUTCOME_KEYS)
 EVAL_SEED_OFFSET = 1_000_003  # evaluation scenarios never coincide with training ones

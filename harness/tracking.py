@@ -109,6 +109,15 @@ def existing_runs(experiment: str, tracking_uri: str | None = None) -> dict[str,
             return out
 
 
+def run_exists(run_id: str, tracking_uri: str | None = None) -> bool:
+    """Whether the store holds an active (not deleted) run ``run_id``."""
+    try:
+        run = MlflowClient(tracking_uri or resolve_tracking_uri()).get_run(run_id)
+    except MlflowException:
+        return False
+    return run.info.lifecycle_stage == "active"
+
+
 def _process_alive(host: str, pid: str) -> bool | None:
     """True/False when the run's process is on this host; None when it is elsewhere."""
     if host != socket.gethostname() or not pid.isdigit():

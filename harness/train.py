@@ -34,7 +34,7 @@ from harness.algos import BUILDERS, Algorithm
 from harness.config import RunConfig
 from harness.env_adapter import EVAL_SEED_OFFSET, OUTCOME_KEYS, TERM_KEYS, make_env
 from harness.exploration import ActionSelection
-from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri
+from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_exists
 
 # TorchRL announces every storage it allocates at INFO: one line per run in a grid's output.
 logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -68,8 +68,12 @@ def resolve_device(name: str) -> str:
     """``auto`` → cuda when available, else cpu; anything else is checked and returned."""
     if name == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device: {name!r} requested but CUDA is not available")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"device: {name!r} requested but CUDA is not available")
+        index = torch.device(name).index
+        if index is not None and index >= torch.cuda.device_count():
+            raise ValueError(f"device: {name!r} but only {torch.cuda.device_count()} GPU(s)")
     return name
 
 
@@ -112,6 +116,9 @@ def train(config: RunConfig, *, experiment: str, grid: str | None = None,
     except Exception as exc:  # nothing is overwritten: a person decides what to do
         raise ValueError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc}); "
                          "move it away to start this run afresh") from exc
+    if state and not run_exists(state["run_id"], uri):
+        raise ValueError(f"checkpoint {path} belongs to MLflow run {state['run_id']}, which "
+                         f"is not in {uri}; move the checkpoint away to start afresh")
     tracker = RunTracker.start(config, experiment, tracking_uri=uri, grid=grid,
                                studies=studies, command=command,
                                resume_run_id=state["run_id"] if state else None)
@@ -169,6 +176,9 @@ class _Loop:
         for name, opt in self.algo.optimizers.items():
             opt.load_state_dict(state["optimizers"][name])
         self.buffer.load_state_dict(state["buffer"])
+        # Checkpoints load onto the CPU and an empty storage adopts the tensors it is given.
+        storage = self.buffer.storage
+        storage._storage = storage._storage.to(self.device)
         self.rows, self.evals, self.updates = state["rows"], state["evals"], state["updates"]
         self._rng = state["rng"]  # restored once the collector is built (it draws at init)
 

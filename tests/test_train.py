@@ -136,6 +136,19 @@ def test_cli_run_and_bad_override(store: str, capsys: pytest.CaptureFixture) -> 
     assert len(err) == 1 and err[0].startswith("error: lr")
     assert cli_main(["run", "--algo", "ddpg", "--set", "nope=1"]) == 2
     assert "nope" in capsys.readouterr().err
+    assert cli_main(["run", "--algo", "ddpg", "--set", "seed=1"]) == 2
+    assert capsys.readouterr().err.strip() == "error: --set seed: use --seed for this field"
+
+
+def test_checkpoint_of_a_run_no_longer_in_the_store_is_a_clear_error(store: str) -> None:
+    config = make_config("td3", "smoke", episodes=4, checkpoint_every=2)
+    first = train(config, experiment="gone",
+                  on_episode=lambda e, _r: os.kill(os.getpid(), signal.SIGINT) if e == 3 else None)
+    assert first.status == "KILLED"
+    MlflowClient(store).delete_run(first.run_id)
+    with pytest.raises(ValueError, match="move the checkpoint away"):
+        train(config, experiment="gone")
+    assert checkpoint.checkpoint_path("gone", config).exists()  # nothing thrown away
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here")

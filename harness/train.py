@@ -313,43 +313,45 @@ class _EpisodeAccumulator:
         return {**row, **self.terms}
 
 
-def evaluate(algo: Algorithm, config: RunConfig) -> dict[str, float]:
-    """Greedy evaluation: the policy alone (no guide, no noise) on fixed scenarios."""
-    env = make_env(config, seed=config.seed + EVAL_SEED_OFFSET)
-    returns, reached = [], []
+def _greedy_episodes(algo: Algorithm, config: RunConfig, episodes: int, render: bool = False,
+                     callback: Callable[[Any, Any], None] | None = None) -> list[Any]:
+    """Roll out the policy alone (no guide, no noise) on the fixed evaluation scenarios.
+
+    Returns one tensordict per episode; ``callback(env, td)`` runs after every step.
+    """
+    env = make_env(config, seed=config.seed + EVAL_SEED_OFFSET, render=render)
     try:
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-            for _ in range(config.eval_episodes):
-                td = env.rollout(config.max_steps, algo.policy, break_when_any_done=True,
-                                 auto_cast_to_device=True)
-                returns.append(float(td["next", "reward"].sum()))
-                reached.append(float(td["next", "reached"][-1]))
+            if callback is not None:
+                callback(env, None)  # the start pose
+            return [env.rollout(config.max_steps, algo.policy, break_when_any_done=True,
+                                auto_cast_to_device=True, callback=callback)
+                    for _ in range(episodes)]
     finally:
         env.close()
-    return {"reached_rate": float(np.mean(reached)),
-            "success_rate": float(np.mean(np.array(returns) > 0)),
-            "return": float(np.mean(returns))}
+
+
+def evaluate(algo: Algorithm, config: RunConfig) -> dict[str, float]:
+    """Greedy evaluation: reached rate, success rate and mean return of the policy alone."""
+    tds = _greedy_episodes(algo, config, config.eval_episodes)
+    returns = np.array([float(td["next", "reward"].sum()) for td in tds])
+    return {"reached_rate": float(np.mean([float(td["next", "reached"][-1]) for td in tds])),
+            "success_rate": float(np.mean(returns > 0)), "return": float(returns.mean())}
 
 
 def greedy_gif(algo: Algorithm, config: RunConfig, every: int = 2) -> bytes:
     """One greedy episode rendered headless, every ``every``-th step, as a GIF."""
     import imageio.v3 as iio
 
-    env = make_env(config, seed=config.seed + EVAL_SEED_OFFSET, render=True)
-    frames = [env._env.render()]
+    frames: list[np.ndarray] = []
     steps = [0]
 
     def grab(environment: Any, _td: Any) -> None:
-        steps[0] += 1
         if steps[0] % every == 0:
             frames.append(environment._env.render())
+        steps[0] += 1
 
-    try:
-        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-            env.rollout(config.max_steps, algo.policy, break_when_any_done=True,
-                        auto_cast_to_device=True, callback=grab)
-    finally:
-        env.close()
+    _greedy_episodes(algo, config, 1, render=True, callback=grab)
     buf = io.BytesIO()
     iio.imwrite(buf, np.stack(frames), extension=".gif", duration=50 * every, loop=0)
     return buf.getvalue()

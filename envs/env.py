@@ -6,7 +6,11 @@ distances → reward terms → guide for the new state.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
+import numbers
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -32,6 +36,10 @@ INFO_KEYS = (
     "d_target",
 )
 RENDER_SIZE = (320, 240)  # width, height
+# What an action of 1 means (docs/readings.md): ``urdf`` = each joint's URDF velocity
+# limit; ``table1`` = Table 1's "joints action bound [−2π, 2π]" read as ±2π rad/s.
+ACTION_SCALES: tuple[str, ...] = ("urdf", "table1")
+TABLE1_VELOCITY = 2.0 * math.pi  # rad/s, every joint, under action_scale="table1"
 
 
 class UR5DynamicObstacleEnv(gym.Env):
@@ -40,12 +48,14 @@ class UR5DynamicObstacleEnv(gym.Env):
     Observation (float32, 12): q1..q6 (rad), end-effector x, y, z (m), d_target (m),
     d_obstacle1 (m, arm ↔ moving sphere), d_obstacle2 (m, arm ↔ ground and platform);
     distances clipped at 0 (penetration) and at ``envs.sim.MAX_DISTANCE``.
-    Action (float32, 6) in [-1, 1]: joint i turns at a_i × its URDF velocity limit.
+    Action (float32, 6) in [-1, 1]: joint i turns at a_i × its velocity scale (the URDF
+    velocity limit, or 2π rad/s with ``action_scale="table1"``).
 
     Args:
         reward_subset: ``all`` | ``target_obstacle`` | ``energy_time`` (paper Table 5).
         max_steps: steps before truncation (paper MAX_STEPS).
-        max_return: episode return cap; the step reaching it is clipped and terminates.
+        max_return: episode return cap; the step reaching it is clipped and ends the
+            episode, as ``return_cap`` says.
         dt: seconds per env step. physics_hz: physics sub-step rate (dt·physics_hz integer).
         obstacle_speed: m/s. obstacle_noise: σ in cm/s, per axis per step.
         obstacle_radius, target_radius: m.
@@ -56,7 +66,14 @@ class UR5DynamicObstacleEnv(gym.Env):
         randomize_target: draw the target's place on the platform per episode.
         obstacle_enabled: False builds no obstacle (d_obstacle1 reads MAX_DISTANCE).
         obstacle_region: ((x, y, z) low, (x, y, z) high) box of the obstacle's centre.
+        r_time_far: ``equation`` | ``prose``, Eq. 11's far branch (docs/readings.md).
+        return_cap: ``terminate`` | ``truncate``: how the step reaching ``max_return``
+            ends the episode (terminated=True, or truncated=True so a learner bootstraps).
+        action_scale: ``urdf`` | ``table1``: a = ±1 is the URDF velocity limit, or ±2π rad/s.
         render_mode: None or ``rgb_array``.
+
+    Every argument is checked (``ValueError`` naming it); :func:`check_options` runs the
+    same checks without building a PyBullet world.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -83,20 +100,15 @@ class UR5DynamicObstacleEnv(gym.Env):
         obstacle_enabled: bool = True,
         obstacle_region: tuple[tuple[float, float, float], tuple[float, float, float]]
         | None = None,
+        r_time_far: str = "equation",
+        return_cap: str = "terminate",
+        action_scale: str = "urdf",
         render_mode: str | None = None,
     ) -> None:
-        n_sub = _check_kwargs(
-            reward_subset, render_mode, max_steps, dt, physics_hz,
-            positive=dict(
-                max_return=max_return, dt=dt, physics_hz=physics_hz,
-                obstacle_radius=obstacle_radius, target_radius=target_radius, guide_gain=guide_gain,
-            ),
-            non_negative=dict(
-                obstacle_speed=obstacle_speed, obstacle_noise=obstacle_noise,
-                guide_damping=guide_damping,
-            ),
-        )  # fmt: skip
-        low, high = _check_region(obstacle_region)
+        # First statement: locals() holds exactly the arguments here.
+        n_sub, self.reward_params, (low, high) = _validate(
+            {k: v for k, v in locals().items() if k != "self"}
+        )
 
         self.reward_subset = reward_subset
         self.max_steps = int(max_steps)
@@ -106,12 +118,15 @@ class UR5DynamicObstacleEnv(gym.Env):
         self.guide_damping = float(guide_damping)
         self.target_radius = float(target_radius)
         self.render_mode = render_mode
-        self.reward_params = rewards.RewardParams(delta, d_ref1, p, d_ref2, d_target_floor)
+        self.return_cap = return_cap
+        self.action_scale = action_scale
+        self._terminate_at_cap = return_cap == "terminate"
         self._subset_terms = rewards.SUBSETS[reward_subset]
 
         self.sim = Sim(physics_hz, n_sub)
         try:
-            self.robot = UR5(self.sim, ROBOT_BASE)
+            scale = None if action_scale == "urdf" else [TABLE1_VELOCITY] * 6
+            self.robot = UR5(self.sim, ROBOT_BASE, velocity_scale=scale)
             self.scene = Scene(
                 self.sim,
                 SceneConfig(
@@ -133,7 +148,9 @@ class UR5DynamicObstacleEnv(gym.Env):
             self.robot.body, self.scene.base_box, self.robot.base_link, -1, 0
         )
         self._links = self.robot.moving_links
-        self._vlim = self.robot.velocity_limits.tolist()
+        # The guide normalises by the same scale the robot applies, so executing the
+        # guide's action turns the joints by its Δq whatever action_scale is.
+        self._vscale = self.robot.velocity_scale.tolist()
 
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
         big = MAX_DISTANCE
@@ -192,7 +209,11 @@ class UR5DynamicObstacleEnv(gym.Env):
         return obs, self._info(zero)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Apply one normalised joint-velocity action for ``dt`` seconds."""
+        """Apply one normalised joint-velocity action for ``dt`` seconds.
+
+        The episode ends truncated at ``max_steps``, and at the return cap terminated
+        (``return_cap="terminate"``) or truncated (``"truncate"``).
+        """
         arr = np.asarray(action, dtype=np.float64)
         if arr.shape != (6,):
             raise ValueError(f"action must have shape (6,), got {arr.shape}")
@@ -218,10 +239,11 @@ class UR5DynamicObstacleEnv(gym.Env):
             self.reward_params,
         )
         reward = sum(terms[n] for n in self._subset_terms)
-        reward, terminated = rewards.cap_reward(reward, self._return, self.max_return)
+        reward, capped = rewards.cap_reward(reward, self._return, self.max_return)
         # At the cap the return is set, not summed, so it reads exactly max_return.
-        self._return = self.max_return if terminated else self._return + reward
-        truncated = not terminated and self._steps >= self.max_steps
+        self._return = self.max_return if capped else self._return + reward
+        terminated = capped and self._terminate_at_cap
+        truncated = not terminated and (capped or self._steps >= self.max_steps)
         self._done = terminated or truncated
         return obs, float(reward), terminated, truncated, self._info(terms)
 
@@ -243,7 +265,7 @@ class UR5DynamicObstacleEnv(gym.Env):
         self._reached |= self._d_target < self.target_radius
         self._d1, self._d2 = max(raw1, 0.0), max(raw2, 0.0)
         self._guide = guide_action(
-            self.robot.jacobian(q), ee, target, self.dt, self._vlim,
+            self.robot.jacobian(q), ee, target, self.dt, self._vscale,
             self.guide_gain, self.guide_damping,
         )  # fmt: skip
         return np.array([*q, *ee, self._d_target, self._d1, self._d2], dtype=np.float32)
@@ -277,6 +299,68 @@ class UR5DynamicObstacleEnv(gym.Env):
     def close(self) -> None:
         """Release the PyBullet client."""
         self.sim.close()
+
+
+@functools.cache
+def _defaults() -> dict[str, Any]:
+    params = inspect.signature(UR5DynamicObstacleEnv.__init__).parameters
+    return {name: prm.default for name, prm in params.items() if name != "self"}
+
+
+def option_defaults() -> dict[str, Any]:
+    """Every constructor kwarg of the env and its default (from the signature)."""
+    return dict(_defaults())
+
+
+def check_options(**options: Any) -> None:
+    """Check constructor kwargs as the constructor does, without building a PyBullet world.
+
+    Raises ``ValueError`` naming the offending kwarg: an unknown name, a wrong type or a
+    bad value (the same messages as ``UR5DynamicObstacleEnv(**options)``).
+    """
+    defaults = _defaults()
+    for name in options:
+        if name not in defaults:
+            raise ValueError(f"unknown env option {name!r}; the env takes {', '.join(defaults)}")
+    _validate({**defaults, **options})
+
+
+def _validate(
+    options: Mapping[str, Any],
+) -> tuple[int, rewards.RewardParams, tuple[tuple[float, ...], tuple[float, ...]]]:
+    """All the constructor's checks: the sub-step count, the reward constants, the region."""
+    _check_types(options)
+    o = options
+    n_sub = _check_kwargs(
+        o["reward_subset"], o["render_mode"], o["max_steps"], o["dt"], o["physics_hz"],
+        positive={k: o[k] for k in ("max_return", "dt", "physics_hz", "obstacle_radius",
+                                    "target_radius", "guide_gain")},
+        non_negative={k: o[k] for k in ("obstacle_speed", "obstacle_noise", "guide_damping")},
+    )  # fmt: skip
+    for name, choices in (("return_cap", rewards.RETURN_CAP), ("action_scale", ACTION_SCALES)):
+        if o[name] not in choices:
+            raise ValueError(f"{name} must be one of {', '.join(choices)}, got {o[name]!r}")
+    params = rewards.RewardParams(
+        o["delta"], o["d_ref1"], o["p"], o["d_ref2"], o["d_target_floor"], o["r_time_far"]
+    )
+    return n_sub, params, _check_region(o["obstacle_region"])
+
+
+def _check_types(options: Mapping[str, Any]) -> None:
+    """Each kwarg with a non-None default must have that default's kind (bool, number, str)."""
+    for name, default in _defaults().items():
+        value = options[name]
+        if isinstance(default, bool):
+            ok, kind = isinstance(value, bool | np.bool_), "a bool"
+        elif isinstance(default, numbers.Real):
+            ok = isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+            kind = "a number"
+        elif isinstance(default, str):
+            ok, kind = isinstance(value, str), "a string"
+        else:
+            continue
+        if not ok:
+            raise ValueError(f"{name} must be {kind}, got {value!r}")
 
 
 def _check_kwargs(
@@ -315,7 +399,10 @@ def _check_region(region: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """The obstacle's centre box as (low, high) 3-tuples; the default when None."""
     if region is None:
         return OBSTACLE_LOW, OBSTACLE_HIGH
-    arr = np.asarray(region, dtype=float)
+    try:
+        arr = np.asarray(region, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.empty(0)
     if arr.shape != (2, 3) or not np.isfinite(arr).all():
         raise ValueError(f"obstacle_region must be ((x, y, z) low, (x, y, z) high), got {region}")
     if np.any(arr[1] < arr[0]):

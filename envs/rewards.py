@@ -16,6 +16,13 @@ SUBSETS: dict[str, tuple[str, ...]] = {
     "target_obstacle": ("target", "obstacle"),
     "energy_time": ("energy", "time"),
 }
+# Readings of Eq. 11's far branch (docs/readings.md): ``equation`` is the formula as
+# printed, 1 / (1 + e^‖A‖); ``prose`` is §4.4's "positively correlated with the
+# amplitude", 1 / (1 + e^−‖A‖).
+R_TIME_FAR: tuple[str, ...] = ("equation", "prose")
+# How the step that reaches the return cap ends the episode: ``terminate`` (a terminal
+# state, no bootstrap) or ``truncate`` (a time-limit-like end, the learner bootstraps).
+RETURN_CAP: tuple[str, ...] = ("terminate", "truncate")
 
 
 @dataclass(frozen=True)
@@ -24,6 +31,7 @@ class RewardParams:
 
     ``d_target_floor`` (cm): R_target is evaluated at max(d_target, floor), so it never
     exceeds 2 / floor² (2 per step with the default 1 cm) as d_target → 0.
+    ``r_time_far``: which reading of Eq. 11's far branch R_time uses (:data:`R_TIME_FAR`).
     """
 
     delta: float = 8.0
@@ -31,8 +39,10 @@ class RewardParams:
     p: float = 0.5
     d_ref2: float = 5.0
     d_target_floor: float = 1.0
+    r_time_far: str = "equation"
 
     def __post_init__(self) -> None:
+        _check_r_time_far(self.r_time_far)
         for name in ("delta", "d_ref1", "p"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -68,11 +78,24 @@ def r_energy(a_norm: float) -> float:
     return -math.tanh(a_norm)
 
 
-def r_time(a_norm: float, d_target: float, d_ref2: float = 5.0) -> float:
-    """Eq. 11: e^(−‖A‖₂) − 1 if d_target < d_ref2, else 1 / (1 + e^(‖A‖₂))."""
+def _check_r_time_far(far: str) -> None:
+    if far not in R_TIME_FAR:
+        raise ValueError(f"r_time_far must be one of {', '.join(R_TIME_FAR)}, got {far!r}")
+
+
+def r_time(a_norm: float, d_target: float, d_ref2: float = 5.0, far: str = "equation") -> float:
+    """Eq. 11: e^(−‖A‖₂) − 1 if d_target < d_ref2, else the far branch.
+
+    The far branch is 1 / (1 + e^(‖A‖₂)) with ``far="equation"`` (Eq. 11 as printed:
+    falls with ‖A‖, 0.5 at rest) and 1 / (1 + e^(−‖A‖₂)) with ``far="prose"`` (§4.4's
+    "positively correlated with the amplitude": rises with ‖A‖, also 0.5 at rest).
+    """
     if d_target < d_ref2:
         return math.exp(-a_norm) - 1.0
-    return 1.0 / (1.0 + math.exp(a_norm))
+    if far == "equation":
+        return 1.0 / (1.0 + math.exp(a_norm))
+    _check_r_time_far(far)
+    return 1.0 / (1.0 + math.exp(-a_norm))
 
 
 def compute_terms(
@@ -87,7 +110,7 @@ def compute_terms(
         "target": r_target(d_target, params.delta, params.d_target_floor),
         "obstacle": r_obstacle(d_obstacle1, d_obstacle2, params.d_ref1, params.p),
         "energy": r_energy(a_norm),
-        "time": r_time(a_norm, d_target, params.d_ref2),
+        "time": r_time(a_norm, d_target, params.d_ref2, params.r_time_far),
     }
 
 
@@ -106,7 +129,8 @@ def cap_reward(reward: float, episode_return: float, max_return: float) -> tuple
     """Clip this step's reward so the return lands exactly on ``max_return``.
 
     Returns ``(reward, capped)``; ``capped`` means the return has reached the cap and the
-    episode ends (terminated).
+    episode ends: as terminated or as truncated, by the env's ``return_cap``
+    (:data:`RETURN_CAP`).
     """
     if episode_return + reward >= max_return:
         return max_return - episode_return, True

@@ -85,7 +85,13 @@ class UR5:
         sim: Sim,
         base_position: Sequence[float],
         start_pose: Sequence[float] = START_POSE,
+        velocity_scale: Sequence[float] | None = None,
     ) -> None:
+        """Load the arm at ``base_position``.
+
+        ``velocity_scale`` (rad/s, 6 values) is the joint velocity that an action of 1
+        commands; None uses the URDF's velocity limits.
+        """
         client = sim.p
         self._p = client
         self.body = client.loadURDF(
@@ -120,7 +126,11 @@ class UR5:
         if self.start_pose.shape != (6,):
             raise ValueError(f"start_pose must have 6 values, got {self.start_pose.shape}")
         self._zeros = [0.0] * 6
-        self._vlim = self.velocity_limits.tolist()
+        scale = self.velocity_limits if velocity_scale is None else velocity_scale
+        self.velocity_scale = np.asarray(scale, dtype=float)
+        if self.velocity_scale.shape != (6,) or not np.all(self.velocity_scale > 0):
+            raise ValueError(f"velocity_scale must be 6 values > 0, got {velocity_scale}")
+        self._vscale = self.velocity_scale.tolist()
         self._motors = sim.fast("setJointMotorControlArray")
         self._joint_states = sim.fast("getJointStates")
         self._link_state = sim.fast("getLinkState")
@@ -133,12 +143,16 @@ class UR5:
         self.apply_action(np.zeros(6))
 
     def apply_action(self, action: Sequence[float]) -> None:
-        """Command joint i to turn at ``action[i]`` times its URDF velocity limit."""
+        """Command joint i to turn at ``action[i]`` times ``velocity_scale[i]`` (rad/s).
+
+        PyBullet does not clamp a velocity command to the URDF's limit: the scale alone
+        sets the commanded speed, the effort limit how fast the motor gets there.
+        """
         self._motors(
             self.body,
             self.joint_indices,
             pb.VELOCITY_CONTROL,
-            targetVelocities=[a * v for a, v in zip(action, self._vlim, strict=True)],
+            targetVelocities=[a * v for a, v in zip(action, self._vscale, strict=True)],
             forces=self.effort_limits,
         )
 

@@ -10,12 +10,26 @@ import hashlib
 import json
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveFloat,
+    PositiveInt,
+    field_validator,
+    model_validator,
+)
 
 Algo = Literal["ddpg", "td3", "sac"]
 Strategy = Literal["random", "dynamic"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
 ProfileName = Literal["smoke", "quick", "paper"]
+# The paper's ambiguous readings (docs/readings.md).
+RTimeFar = Literal["equation", "prose"]
+ReturnCap = Literal["terminate", "truncate"]
+ActionScale = Literal["urdf", "table1"]
+SacAlpha = Literal["fixed", "tuned"]
+UpdateOrder = Literal["simultaneous", "critic_first"]
 
 ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac")
 STRATEGIES: tuple[str, ...] = ("random", "dynamic")
@@ -24,10 +38,40 @@ REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
 # Fields that change how a run is executed or recorded, not what it computes: they are
 # left out of the config hash, so a run resumed on a GPU or with other logging is the
 # same run.
-_NOT_HASHED = frozenset({"device", "checkpoint_every", "gif", "threads"})
+NOT_HASHED: frozenset[str] = frozenset({"device", "checkpoint_every", "gif", "threads"})
 # Fields that only mean something to one algorithm are hashed only for it, so adding one
 # leaves the other algorithms' recorded runs recognisable.
-_ALGO_ONLY = {"sac_target_q": "sac"}
+_ALGO_ONLY = {"sac_target_q": "sac", "sac_alpha": "sac"}
+# The readings (docs/readings.md), each with the value that reproduces the code from
+# before the field existed. A reading is left out of the hash while it has that value, so
+# every run recorded before the field existed keeps its hash (and is resumed, not
+# redone); any other value enters the hash. For sac_alpha the default ("fixed") is not
+# that value: a default SAC run is hashed with it, so a recorded "tuned" run is never
+# taken for it.
+_LEGACY_READINGS: dict[str, str] = {
+    "r_time_far": "equation",
+    "return_cap": "terminate",
+    "action_scale": "urdf",
+    "sac_alpha": "tuned",
+    "update_order": "simultaneous",
+}
+READINGS: tuple[str, ...] = tuple(_LEGACY_READINGS)
+# RunConfig fields that make_gym_env passes to the env as keyword arguments (field ->
+# kwarg).
+ENV_FIELDS: dict[str, str] = {
+    "reward": "reward_subset",
+    "max_steps": "max_steps",
+    "r_time_far": "r_time_far",
+    "return_cap": "return_cap",
+    "action_scale": "action_scale",
+}
+ENV_PREFIX = "env."
+"""How grids and MLflow params name an env option: ``env.<kwarg>``."""
+# Env kwargs that env_options may not set -> the RunConfig field that sets them (None:
+# the adapter sets it, render_mode).
+ENV_RESERVED: dict[str, str | None] = {
+    kwarg: field for field, kwarg in ENV_FIELDS.items()
+} | {"render_mode": None}
 
 
 class RunConfig(BaseModel):
@@ -59,6 +103,25 @@ class RunConfig(BaseModel):
         "Table 2 has none, V's target comes from the live Q-critics")
     hidden: PositiveInt = Field(256, description="hidden width of every network")
 
+    # The paper's ambiguous readings: docs/readings.md gives the paper's words and why
+    # each default was chosen.
+    r_time_far: RTimeFar = Field(
+        "equation", description="R_time far from the target (Eq. 11): 'equation' = "
+        "1/(1+e^{‖A‖}) as printed; 'prose' = 1/(1+e^{−‖A‖}), §4.4's 'positively correlated "
+        "with the amplitude'")
+    return_cap: ReturnCap = Field(
+        "terminate", description="the step that brings the return to the cap of 200 is "
+        "clipped and ends the episode 'terminate'd (no bootstrap) or 'truncate'd (bootstrap)")
+    action_scale: ActionScale = Field(
+        "urdf", description="what a = ±1 commands: 'urdf' = each joint's URDF velocity "
+        "limit (3.15/3.2 rad/s); 'table1' = ±2π rad/s (Table 1's joints action bound)")
+    sac_alpha: SacAlpha = Field(
+        "fixed", description="SAC entropy coefficient: 'fixed' = held at alpha_init (SAC "
+        "with a value network, Table 3's α = 0.9); 'tuned' = tuned towards a target entropy")
+    update_order: UpdateOrder = Field(
+        "simultaneous", description="'simultaneous' = every loss from the pre-update "
+        "networks; 'critic_first' = critic step, then the actor loss on the updated critic")
+
     eval_every: PositiveInt = Field(100, description="greedy evaluation every K episodes")
     eval_episodes: PositiveInt = Field(5, description="episodes per greedy evaluation")
     checkpoint_every: PositiveInt = Field(50, description="checkpoint every N episodes")
@@ -69,6 +132,12 @@ class RunConfig(BaseModel):
         default_factory=dict, description="extra keyword arguments for the environment"
     )
 
+    @field_validator("env_options")
+    @classmethod
+    def _env_options(cls, value: dict[str, Any]) -> dict[str, Any]:
+        check_env_options(value)
+        return value
+
     @model_validator(mode="after")
     def _batch_splits_between_q_critics(self) -> RunConfig:
         # TorchRL's SAC (with a value network) trains each Q-critic on half the batch.
@@ -76,27 +145,75 @@ class RunConfig(BaseModel):
             raise ValueError(f"batch_size: SAC needs an even batch, got {self.batch_size}")
         return self
 
+    def applies(self, field: str) -> bool:
+        """Whether ``field`` means something to this run's algorithm (``_ALGO_ONLY``)."""
+        return _ALGO_ONLY.get(field, self.algo) == self.algo
+
     def config_hash(self) -> str:
-        """Stable 12-hex-digit hash of everything that determines the run's result."""
+        """Stable 12-hex-digit hash of everything that determines the run's result.
+
+        Left out: the fields of ``NOT_HASHED``, another algorithm's fields, and each
+        reading at the value the code had before the reading became a field.
+        """
         data = {k: v for k, v in self.model_dump().items()
-                if k not in _NOT_HASHED and _ALGO_ONLY.get(k, self.algo) == self.algo}
+                if k not in NOT_HASHED and self.applies(k)
+                and not (k in _LEGACY_READINGS and v == _LEGACY_READINGS[k])}
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
+    def value(self, key: str) -> Any:
+        """A field's value, or an env option's for ``env.<name>`` (None when not set)."""
+        if key.startswith(ENV_PREFIX):
+            return self.env_options.get(key[len(ENV_PREFIX):])
+        return getattr(self, key)
+
+    def name_with(self, keys: tuple[str, ...] | list[str] = ()) -> str:
+        """:attr:`run_name` followed by ``-<key>=<value>`` for each of ``keys`` not in it."""
+        named = [r for r in READINGS
+                 if self.applies(r) and getattr(self, r) != RunConfig.model_fields[r].default]
+        named += [k for k in keys if k not in named]
+        base = f"{self.algo}-{self.strategy}-{self.reward}-s{self.seed}"
+        return base + "".join(f"-{k}={self.value(k)}" for k in named)
+
     @property
     def run_name(self) -> str:
-        """Greppable name: ``<algo>-<strategy>-<reward>-s<seed>``."""
-        return f"{self.algo}-{self.strategy}-{self.reward}-s{self.seed}"
+        """Greppable name: ``<algo>-<strategy>-<reward>-s<seed>``, then ``-<reading>=<value>``.
+
+        A reading (``READINGS``) is named only where it is off its default and applies to
+        the algorithm, so a run with every reading at its default keeps the plain name.
+        """
+        return self.name_with()
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The env's keyword arguments: those from fields (``ENV_FIELDS``) and env_options."""
+        return {kwarg: getattr(self, f) for f, kwarg in ENV_FIELDS.items()} | self.env_options
 
     def flat_params(self) -> dict[str, str]:
         """The config as flat MLflow params (env options as ``env.<key>``)."""
         out: dict[str, str] = {}
         for key, value in self.model_dump().items():
             if key == "env_options":
-                out.update({f"env.{k}": str(v) for k, v in sorted(value.items())})
+                out.update({f"{ENV_PREFIX}{k}": str(v) for k, v in sorted(value.items())})
             else:
                 out[key] = str(value)
         return out
+
+
+def check_env_options(options: dict[str, Any]) -> None:
+    """Check env_options against the env's constructor (no PyBullet world is built).
+
+    Raises ``ValueError`` naming the option: a kwarg that a RunConfig field sets, an
+    unknown kwarg, or a value the env would refuse.
+    """
+    for name in options:
+        if name in ENV_RESERVED:
+            field = ENV_RESERVED[name]
+            owner = f"the RunConfig field {field!r}" if field else "the harness"
+            raise ValueError(f"{name}: set by {owner}, not by env_options")
+    if options:
+        from envs.env import check_options  # PyBullet is imported, not started
+
+        check_options(**options)
 
 
 # Budgets per profile; everything not named keeps the paper's default above.

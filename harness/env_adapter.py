@@ -38,14 +38,17 @@ class _Float32InfoReader(default_info_dict_reader):
 
 
 def make_gym_env(config: RunConfig, render: bool = False) -> gym.Env:
-    """The raw gymnasium env for ``config`` (reward subset, episode length, options)."""
+    """The raw gymnasium env for ``config``.
+
+    Its kwargs are :meth:`RunConfig.env_kwargs`: the reward subset, the episode length,
+    the env readings (``r_time_far``, ``return_cap``, ``action_scale``) and env_options.
+    """
     import envs  # noqa: F401  (registers the env id)
 
-    kwargs = dict(config.env_options)
+    kwargs = config.env_kwargs()
     if render:
         kwargs["render_mode"] = "rgb_array"
-    return gym.make(ENV_ID, reward_subset=config.reward, max_steps=config.max_steps,
-                    disable_env_checker=True, **kwargs)
+    return gym.make(ENV_ID, disable_env_checker=True, **kwargs)
 
 
 def make_env(config: RunConfig, seed: int, first_episode: int = 0,

@@ -168,10 +168,13 @@ class RunConfig(BaseModel):
         return getattr(self, key)
 
     def name_with(self, keys: tuple[str, ...] | list[str] = ()) -> str:
-        """:attr:`run_name` followed by ``-<key>=<value>`` for each of ``keys`` not in it."""
+        """:attr:`run_name` followed by ``-<key>=<value>`` for each of ``keys`` not in it.
+
+        A key that does not apply to the algorithm (``sac_alpha`` for DDPG) is left out.
+        """
         named = [r for r in READINGS
                  if self.applies(r) and getattr(self, r) != RunConfig.model_fields[r].default]
-        named += [k for k in keys if k not in named]
+        named += [k for k in keys if k not in named and self.applies(k)]
         base = f"{self.algo}-{self.strategy}-{self.reward}-s{self.seed}"
         return base + "".join(f"-{k}={self.value(k)}" for k in named)
 

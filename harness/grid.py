@@ -10,12 +10,16 @@ studies (slices of the axes) that the report needs::
       strategy: [random, dynamic]
       reward: [all, target_obstacle, energy_time]
       seed: [0, 1, 2]
+      r_time_far: [equation, prose]   # any other RunConfig field, or env.<option>
     studies:
       table4: {reward: [all]}
       table5: {strategy: [dynamic]}
     overrides: {}
 
-Every study's cartesian product becomes :class:`~harness.config.RunConfig` objects,
+Beyond the four axes every grid has, ``axes`` may name any other RunConfig field that
+enters the config hash, and any env option as ``env.<name>`` (checked against the env
+constructor's signature, without building a PyBullet world). Every study's cartesian
+product becomes :class:`~harness.config.RunConfig` objects,
 de-duplicated by :meth:`~harness.config.RunConfig.config_hash`; each resulting
 :class:`RunSpec` remembers which studies it belongs to. Loading is all-or-nothing:
 :func:`load_grid` raises :class:`GridError` (one line, naming the field or the YAML
@@ -26,7 +30,7 @@ from __future__ import annotations
 
 import itertools
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -46,6 +50,9 @@ from pydantic_core import PydanticCustomError
 
 from harness.config import (
     ALGOS,
+    ENV_PREFIX,
+    ENV_RESERVED,
+    NOT_HASHED,
     PROFILES,
     REWARD_SUBSETS,
     STRATEGIES,
@@ -54,7 +61,8 @@ from harness.config import (
 )
 
 AXES: tuple[str, ...] = ("algo", "strategy", "reward", "seed")
-"""The axes of every grid, in expansion order."""
+"""The axes of every grid, in expansion order; a grid's extra axes (any other hashed
+RunConfig field, or ``env.<option>``) follow them in file order."""
 
 _ALLOWED: dict[str, tuple[str, ...]] = {
     "algo": ALGOS,
@@ -63,6 +71,12 @@ _ALLOWED: dict[str, tuple[str, ...]] = {
 }
 # Fields that the axes (and the grid's profile) set; an override may not touch them.
 _AXIS_FIELDS = frozenset({*AXES, "profile"})
+_NOT_EXTRA_AXES: dict[str, str] = {
+    "profile": "is set by the grid's profile key, not an axis",
+    "env_options": "give each env option as its own axis, env.<name>",
+    **{f: "does not change what a run computes (not in the config hash); set it in overrides"
+       for f in NOT_HASHED},
+}
 _NAME_RE = re.compile(r"^[a-z0-9_-]+$")
 _STUDY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -94,13 +108,55 @@ def _check_values(axis: str, values: list[Any], prefix: str) -> None:
         seen[value] = i
 
 
+def _extra_key_problem(key: Any) -> str | None:
+    """Why ``key`` cannot be an extra axis (beyond :data:`AXES`), or None if it can."""
+    if not isinstance(key, str):
+        return "unknown key"
+    if key.startswith(ENV_PREFIX):
+        return _env_key_problem(key[len(ENV_PREFIX):])
+    if key not in RunConfig.model_fields:
+        return "unknown key"
+    return _NOT_EXTRA_AXES.get(key)
+
+
+def _env_key_problem(name: str) -> str | None:
+    """Why ``env.<name>`` cannot be an axis, or None: its name must be a constructor kwarg."""
+    if name in ENV_RESERVED:
+        field = ENV_RESERVED[name]
+        return (f"is set by the RunConfig field {field!r}; use axes.{field}" if field
+                else "is set by the harness, not an axis")
+    from envs.env import option_defaults  # imports PyBullet; starts nothing
+
+    if name not in option_defaults():
+        return f"unknown env option {name!r} (see docs/environment.md)"
+    return None
+
+
+def _check_list(values: Any, where: str) -> list[Any]:
+    """An extra axis's (or study's) values must be a non-empty list."""
+    if not isinstance(values, list):
+        raise _error(where, f"Input should be a valid list (got {values!r})")
+    if not values:
+        raise _error(where, "must not be empty")
+    return values
+
+
+def _extra(model: BaseModel) -> dict[str, list[Any]]:
+    """A model's keys beyond its declared fields, in file order."""
+    return dict(model.model_extra or {})
+
+
 Seed = Annotated[StrictInt, Field(ge=0)]
 
 
 class Axes(BaseModel):
-    """The values each axis of the ablation takes (each list non-empty, no duplicates)."""
+    """The values each axis of the ablation takes (each list non-empty, no duplicates).
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Keys beyond the four declared ones are the grid's extra axes (see :data:`AXES`); their
+    values are checked against RunConfig by :class:`Grid`, which knows the profile.
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True)
 
     algo: list[StrictStr] = Field(min_length=1, description="algorithms: ddpg, td3, sac")
     strategy: list[StrictStr] = Field(min_length=1, description="action selection strategies")
@@ -111,18 +167,39 @@ class Axes(BaseModel):
     def _values(self) -> Axes:
         for axis in AXES:
             _check_values(axis, getattr(self, axis), f"axes.{axis}")
+        for key, values in _extra(self).items():
+            problem = _extra_key_problem(key)
+            if problem:
+                raise _error(f"axes.{key}", problem)
+            _check_list(values, f"axes.{key}")
         return self
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Every axis of the grid, in expansion order."""
+        return (*AXES, *_extra(self))
+
+    def values_of(self, axis: str) -> list[Any]:
+        """The values of one axis, as written in the grid."""
+        return getattr(self, axis) if axis in AXES else _extra(self)[axis]
 
 
 class Study(BaseModel):
-    """A slice of the axes; an axis left out takes all of the grid's values."""
+    """A slice of the axes; an axis left out takes all of the grid's values.
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Keys beyond the four declared ones slice the grid's extra axes (checked by :class:`Grid`).
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True)
 
     algo: list[StrictStr] | None = Field(None, min_length=1)
     strategy: list[StrictStr] | None = Field(None, min_length=1)
     reward: list[StrictStr] | None = Field(None, min_length=1)
     seed: list[Seed] | None = Field(None, min_length=1)
+
+    def values_of(self, axis: str) -> list[Any] | None:
+        """This study's values of one axis, or None where it takes all of them."""
+        return getattr(self, axis) if axis in AXES else _extra(self).get(axis)
 
 
 class Grid(BaseModel):
@@ -159,44 +236,164 @@ class Grid(BaseModel):
     def _semantics(self) -> Grid:
         if not self.studies:
             raise _error("studies", "at least one study is needed")
+        self._check_overrides()
+        on_axes = {key: self._checked_values(key, values, f"axes.{key}")
+                   for key, values in _extra(self.axes).items()}
         for study_name, study in self.studies.items():
-            if not _STUDY_RE.match(study_name):
-                raise _error(f"studies.{study_name}", "a study name must match [A-Za-z0-9_-]+")
-            for axis in AXES:
-                values = getattr(study, axis)
-                if values is None:
-                    continue
-                where = f"studies.{study_name}.{axis}"
-                _check_values(axis, values, where)
-                on_axis = getattr(self.axes, axis)
-                for i, value in enumerate(values):
-                    if value not in on_axis:
-                        raise _error(
-                            f"{where}[{i}]",
-                            f"{value!r} is not on axes.{axis} ({', '.join(map(str, on_axis))})",
-                        )
+            self._check_study(study_name, study, on_axes)
+        self._check_combinations()
+        return self
+
+    def _check_overrides(self) -> None:
+        """No override of an axis or the profile; the overrides make a RunConfig per algo."""
+        extra = _extra(self.axes)
         for key in self.overrides:
             if key in _AXIS_FIELDS:
                 raise _error(f"overrides.{key}", "is set by the grid's axes/profile, not here")
-        try:
-            make_config(self.axes.algo[0], self.profile, **self.overrides)
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            field = ".".join(str(p) for p in err["loc"]) or "?"
-            if err["type"] == "extra_forbidden":
-                raise _error(f"overrides.{field}", "unknown RunConfig field") from None
+            if key in extra:
+                raise _error(f"overrides.{key}", f"is on axes.{key}; give it in one place")
+        env = self.overrides.get("env_options")
+        for name in env if isinstance(env, dict) else ():
+            if f"{ENV_PREFIX}{name}" in extra:
+                raise _error(f"overrides.env_options.{name}",
+                             f"is on axes.{ENV_PREFIX}{name}; give it in one place")
+        for algo in self.axes.algo:
+            try:
+                make_config(algo, self.profile, **self.overrides)
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                field = ".".join(str(p) for p in err["loc"])
+                where = f"overrides.{field}" if field else "overrides"
+                if err["type"] == "extra_forbidden":
+                    raise _error(where, "unknown RunConfig field") from None
+                raise _error(where, _config_message(err)) from None
+
+    def _checked_values(self, key: str, values: list[Any], where: str) -> list[Any]:
+        """An extra axis's (or a study's slice of it) values as RunConfig holds them.
+
+        Each value is checked by building a RunConfig with it for every algo of the grid;
+        duplicates are found among the converted values (``1e-3`` and ``0.001`` collide).
+        """
+        converted = [self._value_of(key, value, f"{where}[{i}]")
+                     for i, value in enumerate(_check_list(values, where))]
+        _check_values(key, converted, where)
+        return converted
+
+    def _value_of(self, key: str, value: Any, where: str) -> Any:
+        """``value`` of axis ``key`` as RunConfig holds it, or an error at ``where``.
+
+        The value is refused when, for some algo of the grid, no run with it builds: alone
+        or with any values of the other extra axes (``env.dt: [0.03]`` needs
+        ``env.physics_hz: [100]``). The error is the one the value gives alone.
+        """
+        others = {k: v for k, v in _extra(self.axes).items() if k != key}
+        config = None
+        for algo in self.axes.algo:
+            first: Mapping[str, Any] | None = None
+            for context in _contexts(others):
+                try:
+                    config = make_config(algo, self.profile, **_run_fields(
+                        self.overrides, {**context, key: value}))
+                    break
+                except ValidationError as exc:
+                    first = first or exc.errors()[0]
+            else:
+                assert first is not None
+                raise _error(where, _config_message(first))
+        assert config is not None  # axes.algo is never empty
+        return config.value(key)
+
+    def _check_study(self, name: str, study: Study, on_axes: dict[str, list[Any]]) -> None:
+        """A study's name, and each of its values on its axis."""
+        if not _STUDY_RE.match(name):
+            raise _error(f"studies.{name}", "a study name must match [A-Za-z0-9_-]+")
+        for axis in AXES:
+            values = getattr(study, axis)
+            if values is not None:
+                where = f"studies.{name}.{axis}"
+                _check_values(axis, values, where)
+                _check_on_axis(values, getattr(self.axes, axis), axis, where)
+        for key, values in _extra(study).items():
+            where = f"studies.{name}.{key}"
+            if key not in on_axes:
+                problem = _extra_key_problem(key)
+                raise _error(where, problem or f"is not an axis of this grid "
+                             f"({', '.join(self.axes.names)})")
+            converted = self._checked_values(key, values, where)
+            _check_on_axis(converted, on_axes[key], key, where)
+
+    def _check_combinations(self) -> None:
+        """Every run of the grid must build (e.g. two env axes that only fail together)."""
+        for _, assignment in _assignments(self):
+            try:
+                _build(self, assignment)
+            except ValidationError as exc:
+                combo = ", ".join(f"{k}={v}" for k, v in assignment.items())
+                raise _error("axes", f"the combination {combo} is invalid: "
+                             f"{_config_message(exc.errors()[0])}") from None
+
+
+def _check_on_axis(values: list[Any], on_axis: list[Any], axis: str, where: str) -> None:
+    for i, value in enumerate(values):
+        if value not in on_axis:
             raise _error(
-                f"overrides.{field}", f"{err['msg']} (got {err.get('input')!r})"
-            ) from None
-        return self
+                f"{where}[{i}]", f"{value!r} is not on axes.{axis} ({', '.join(map(str, on_axis))})"
+            )
+
+
+def _config_message(err: Mapping[str, Any]) -> str:
+    """One RunConfig validation error as a message (a ValueError's own text as it is)."""
+    if err["type"] == "value_error":
+        return str(err["ctx"]["error"])
+    return f"{err['msg']} (got {err.get('input')!r})"
+
+
+def _contexts(axes: Mapping[str, list[Any]]) -> Iterator[dict[str, Any]]:
+    """No value of ``axes`` first, then every point of their product."""
+    yield {}
+    if axes:
+        for point in itertools.product(*axes.values()):
+            yield dict(zip(axes, point, strict=True))
+
+
+def _run_fields(overrides: Mapping[str, Any], assignment: Mapping[str, Any]) -> dict[str, Any]:
+    """RunConfig keyword arguments: the overrides, then each axis value (``env.<name>``
+    into ``env_options``)."""
+    fields = dict(overrides)
+    env = dict(fields.get("env_options") or {})
+    for key, value in assignment.items():
+        if key.startswith(ENV_PREFIX):
+            env[key[len(ENV_PREFIX):]] = value
+        else:
+            fields[key] = value
+    if env:
+        fields["env_options"] = env
+    return fields
+
+
+def _assignments(grid: Grid) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(study, {axis: value}) for every point of every study's product, in order."""
+    names = grid.axes.names
+    for study_name, study in grid.studies.items():
+        slices = [study.values_of(a) or grid.axes.values_of(a) for a in names]
+        for point in itertools.product(*slices):
+            yield study_name, dict(zip(names, point, strict=True))
+
+
+def _build(grid: Grid, assignment: Mapping[str, Any]) -> RunConfig:
+    fields = dict(assignment)
+    algo = fields.pop("algo")
+    return make_config(algo, grid.profile, **_run_fields(grid.overrides, fields))
 
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of a grid: its config and the studies it belongs to."""
+    """One run of a grid: its config, the studies it belongs to, the grid's extra axes."""
 
     config: RunConfig
     studies: tuple[str, ...]
+    axes: tuple[str, ...] = ()
+    """The grid's extra axes (:func:`grid_axis_fields`), in order."""
 
     @property
     def config_hash(self) -> str:
@@ -204,30 +401,40 @@ class RunSpec:
         return self.config.config_hash()
 
     @property
+    def axis_values(self) -> dict[str, str]:
+        """This run's value on each extra axis of its grid, as text, in axis order.
+
+        An axis that does not apply to the run's algorithm (``sac_alpha`` for DDPG) is left
+        out. For the MLflow tags ``axis.<name>`` (docs/grids.md).
+        """
+        return {k: str(self.config.value(k)) for k in self.axes if self.config.applies(k)}
+
+    @property
     def run_name(self) -> str:
-        """``<algo>-<strategy>-<reward>-s<seed>``."""
-        return self.config.run_name
+        """:attr:`RunConfig.run_name` plus ``-<axis>=<value>`` for each extra axis not in it."""
+        return self.config.name_with(self.axes)
+
+
+def grid_axis_fields(grid: Grid) -> list[str]:
+    """The grid's extra axes (beyond algo, strategy, reward, seed), in file order."""
+    return list(_extra(grid.axes))
 
 
 def expand(grid: Grid) -> list[RunSpec]:
     """Every study's cartesian product, de-duplicated by config hash.
 
-    Order is deterministic: studies in file order, then algo, strategy, reward, seed in
-    axis order; a run shared by several studies appears once, where it first appears.
+    Order is deterministic: studies in file order, then algo, strategy, reward, seed and
+    the extra axes in axis order (the last varies fastest); a run shared by several
+    studies appears once, where it first appears.
     """
     by_hash: dict[str, tuple[RunConfig, list[str]]] = {}
-    for study_name, study in grid.studies.items():
-        slices = [getattr(study, a) or getattr(grid.axes, a) for a in AXES]
-        for algo, strategy, reward, seed in itertools.product(*slices):
-            config = make_config(
-                algo, grid.profile, strategy=strategy, reward=reward, seed=seed,
-                **grid.overrides,
-            )
-            key = config.config_hash()
-            entry = by_hash.setdefault(key, (config, []))
-            if study_name not in entry[1]:
-                entry[1].append(study_name)
-    return [RunSpec(config, tuple(studies)) for config, studies in by_hash.values()]
+    for study_name, assignment in _assignments(grid):
+        config = _build(grid, assignment)
+        entry = by_hash.setdefault(config.config_hash(), (config, []))
+        if study_name not in entry[1]:
+            entry[1].append(study_name)
+    axes = tuple(grid_axis_fields(grid))
+    return [RunSpec(config, tuple(studies), axes) for config, studies in by_hash.values()]
 
 
 def _where(err: Mapping[str, Any]) -> str:

@@ -126,7 +126,8 @@ class UR5DynamicObstacleEnv(gym.Env):
         self.sim = Sim(physics_hz, n_sub)
         try:
             scale = None if action_scale == "urdf" else [TABLE1_VELOCITY] * 6
-            self.robot = UR5(self.sim, ROBOT_BASE, velocity_scale=scale)
+            self.robot = UR5(self.sim, ROBOT_BASE, velocity_scale=scale,
+                             visual=render_mode is not None)
             self.scene = Scene(
                 self.sim,
                 SceneConfig(

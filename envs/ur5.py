@@ -7,6 +7,7 @@ import hashlib
 import importlib.metadata
 import math
 import os
+import re
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -51,9 +52,12 @@ def example_robot_data_share() -> Path:
 
 
 @functools.cache
-def ur5_urdf_path() -> Path:
+def ur5_urdf_path(visual: bool = True) -> Path:
     """Path of a copy of ``ur5_robot.urdf`` whose ``package://`` mesh paths are absolute.
 
+    ``visual=False`` drops the ``<visual>`` elements: parsing the visual meshes is 97 % of
+    loading the arm (0.27 s vs 0.007 s), and only an env that renders needs them; the
+    collision shapes and inertias, hence the physics, are the same.
     Written once per process (atomically, so parallel workers can share the cache file)
     into the temp folder, keyed by the install location.
     """
@@ -61,6 +65,8 @@ def ur5_urdf_path() -> Path:
     pkg_root = share / "example-robot-data"
     text = (pkg_root / URDF_IN_PACKAGE).read_text()
     text = text.replace(PACKAGE_PREFIX, pkg_root.as_posix() + "/")
+    if not visual:
+        text = re.sub(r"<visual>.*?</visual>", "", text, flags=re.S)
     key = hashlib.sha1(text.encode()).hexdigest()[:12]
     out_dir = Path(tempfile.gettempdir()) / "ur5_drl_harness"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -86,16 +92,18 @@ class UR5:
         base_position: Sequence[float],
         start_pose: Sequence[float] = START_POSE,
         velocity_scale: Sequence[float] | None = None,
+        visual: bool = True,
     ) -> None:
         """Load the arm at ``base_position``.
 
         ``velocity_scale`` (rad/s, 6 values) is the joint velocity that an action of 1
-        commands; None uses the URDF's velocity limits.
+        commands; None uses the URDF's velocity limits. ``visual=False`` loads no visual
+        meshes (nothing to render, same physics, 36× faster to build).
         """
         client = sim.p
         self._p = client
         self.body = client.loadURDF(
-            str(ur5_urdf_path()),
+            str(ur5_urdf_path(visual)),
             basePosition=list(base_position),
             useFixedBase=True,
             flags=pb.URDF_USE_INERTIA_FROM_FILE,

@@ -1,63 +1,61 @@
-"""Checkpoints: everything a run needs to continue exactly where it stopped.
+"""Checkpoints: everything a population needs to continue exactly where it stopped.
 
-Networks and optimisers, the replay buffer, the RNG states, the episode index and the
-per-episode table so far. Written atomically, read with ``torch.load(weights_only=True)``
-(plain dicts, lists and tensors only).
+One file per population (a single run is a population of one):
+``$HARNESS_HOME/checkpoints/<experiment>/<population key>/checkpoint.pt`` with the
+members' config hashes beside it in ``members.txt`` (so the launcher can find which
+population a stopped configuration belongs to without loading tensors). Written
+atomically, read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
-import random
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from harness.config import RunConfig
 from harness.tracking import harness_home
 
-FORMAT = 1
+FORMAT = 2
+MANIFEST = "members.txt"
 
 
-def checkpoint_path(experiment: str, config: RunConfig) -> Path:
-    """``$HARNESS_HOME/checkpoints/<experiment>/<config_hash>/checkpoint.pt``."""
-    return harness_home() / "checkpoints" / experiment / config.config_hash() / "checkpoint.pt"
+def population_key(configs: RunConfig | Sequence[RunConfig]) -> str:
+    """A single run's config hash, or ``pop-<hash of its members' sorted hashes>``."""
+    if isinstance(configs, RunConfig):
+        configs = [configs]
+    hashes = [c.config_hash() for c in configs]
+    if len(hashes) == 1:
+        return hashes[0]
+    return "pop-" + hashlib.sha256(",".join(sorted(hashes)).encode()).hexdigest()[:12]
 
 
-def rng_state() -> dict[str, Any]:
-    """The global RNG states that training draws from (torch, CUDA, numpy, random)."""
-    np_state = np.random.get_state()
-    state: dict[str, Any] = {
-        "torch": torch.get_rng_state(),
-        "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), *np_state[2:]],
-        "python": list(random.getstate()),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
+def checkpoint_path(experiment: str, configs: RunConfig | Sequence[RunConfig]) -> Path:
+    """Where the population of ``configs`` (in any order) keeps its checkpoint."""
+    return harness_home() / "checkpoints" / experiment / population_key(configs) / "checkpoint.pt"
 
 
-def set_rng_state(state: dict[str, Any]) -> None:
-    """Restore what :func:`rng_state` captured."""
-    torch.set_rng_state(state["torch"])
-    name, keys, *rest = state["numpy"]
-    np.random.set_state((name, keys.numpy().astype(np.uint32), *rest))
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+def populations(experiment: str) -> dict[str, list[str]]:
+    """Existing checkpoints of ``experiment``: population key → member config hashes."""
+    root = harness_home() / "checkpoints" / experiment
+    out = {}
+    for manifest in sorted(root.glob(f"*/{MANIFEST}")):
+        if (manifest.parent / "checkpoint.pt").exists():
+            out[manifest.parent.name] = manifest.read_text().split()
+    return out
 
 
-def save(path: Path, payload: dict[str, Any]) -> None:
-    """Write ``payload`` to ``path`` atomically (a crash never leaves half a checkpoint)."""
+def _atomic_write(path: Path, write: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            torch.save({"format": FORMAT, **payload}, fh)
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -66,16 +64,25 @@ def save(path: Path, payload: dict[str, Any]) -> None:
         raise
 
 
+def save(path: Path, payload: dict[str, Any], members: Sequence[str] = ()) -> None:
+    """Write ``payload`` (and the members' manifest) atomically: never half a checkpoint."""
+    if members:
+        _atomic_write(path.parent / MANIFEST, lambda fh: fh.write("\n".join(members).encode()))
+    _atomic_write(path, lambda fh: torch.save({"format": FORMAT, **payload}, fh))
+
+
 def load(path: Path) -> dict[str, Any] | None:
     """The checkpoint at ``path``, or None when there is none."""
     if not path.exists():
         return None
     payload = torch.load(path, weights_only=True, map_location="cpu")
-    if payload.get("format") != FORMAT:
-        raise ValueError(f"{path}: checkpoint format {payload.get('format')} is not {FORMAT}")
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{path}: checkpoint format {found} is not {FORMAT}")
     return payload
 
 
 def remove(path: Path) -> None:
-    """Delete a run's checkpoint (after it finished or failed)."""
+    """Delete a population's checkpoint and manifest (once no member is left to resume)."""
     path.unlink(missing_ok=True)
+    (path.parent / MANIFEST).unlink(missing_ok=True)

@@ -72,6 +72,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if result.status == "FINISHED" else 1
 
 
+def _population(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a positive integer or auto, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or auto, got {text!r}")
+    return value
+
+
+def _cmd_grid(args: argparse.Namespace) -> int:
+    from harness.launch import run_grid
+
+    command = args.command or shlex.join(["harness", *sys.argv[1:]])
+    return run_grid(args.file, workers=args.workers, backend=args.backend,
+                    dry_run=args.dry_run, ray_address=args.ray_address,
+                    stale_after_s=args.stale_after, command=command,
+                    progress=not args.no_progress, population=args.population)
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.grid import GridError, load_grid
     from harness.tracking import git_commit, resolve_tracking_uri, store_exists
@@ -103,9 +126,16 @@ def _cmd_ui(args: argparse.Namespace) -> int:
     return subprocess.call(cmd)
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line: ``error: <prog>: <message>`` (exit 2)."""
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"error: {self.prog}: {message}\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="harness", description=__doc__)
-    sub = parser.add_subparsers(dest="cmd", required=True)
+    parser = _Parser(prog="harness", description=__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
 
     run = sub.add_parser("run", help="train one configuration")
     run.add_argument("--algo", required=True, choices=ALGOS)
@@ -123,9 +153,23 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--command", help=argparse.SUPPRESS)
     run.set_defaults(func=_cmd_run)
 
-    grid = sub.add_parser("grid", help="run an ablation grid (see harness grid --help)",
-                          add_help=False)
-    grid.add_argument("rest", nargs=argparse.REMAINDER)
+    grid = sub.add_parser("grid", help="run an ablation grid (resumable)")
+    grid.add_argument("file", metavar="FILE", help="grid YAML, e.g. ablations/quick.yaml")
+    grid.add_argument("--workers", type=int, default=None,
+                      help="processes in parallel (default: CPU count; on Ray: the cluster's)")
+    grid.add_argument("--population", type=_population, default="auto", metavar="K|auto",
+                      help="runs trained together per process (default auto: chosen for "
+                      "the workers by the cost model in docs/populations.md)")
+    grid.add_argument("--backend", choices=("local", "ray"), default="local")
+    grid.add_argument("--ray-address", default=None,
+                      help="Ray cluster address (e.g. auto, ray://host:10001); default local Ray")
+    grid.add_argument("--dry-run", action="store_true",
+                      help="list what would run (and in which population); change nothing")
+    grid.add_argument("--stale-after", type=float, default=120.0, metavar="SECONDS",
+                      help="a RUNNING run of another host is an orphan after this heartbeat age")
+    grid.add_argument("--no-progress", action="store_true", help="no progress bar")
+    grid.add_argument("--command", help=argparse.SUPPRESS)
+    grid.set_defaults(func=_cmd_grid)
 
     report = sub.add_parser("report", help="rebuild the paper's tables and figures")
     report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
@@ -141,11 +185,10 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``harness`` console script."""
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] == "grid":
-        from harness.launch import main_grid
-
-        return main_grid(argv[1:])
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # argparse printed its one-line error (or the help)
+        return int(exc.code or 0)
     return args.func(args)
 
 

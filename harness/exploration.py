@@ -1,17 +1,14 @@
-"""The dynamic action selection strategy (paper §4.3, Eq. 4–5) as a policy module.
+"""The dynamic action selection strategy (paper §4.3, Eq. 4–5).
 
-It sits after the algorithm's own exploratory actor and turns its action into the
-executed one: ``rate · action + (1 − rate) · Δq``, with Δq the environment's IK guide
-(``guide`` in the tensordict) and rate = episode / MAX_EPISODE. Under the ``random``
-strategy the rate is 1 and the guide is never read.
+The executed action is ``rate · action + (1 − rate) · Δq``, clipped to [-1, 1], with
+``action`` the algorithm's own exploratory action, Δq the environment's IK guide and
+rate = episode / MAX_EPISODE (1-based episodes, so the last episode is the algorithm's
+alone). Under the ``random`` strategy the rate is 1: the guide has no weight.
 """
 
 from __future__ import annotations
 
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
-
-GUIDE_KEY = "guide"
+import torch
 
 
 def blend_rate(strategy: str, episode: int, max_episodes: int) -> float:
@@ -21,26 +18,11 @@ def blend_rate(strategy: str, episode: int, max_episodes: int) -> float:
     return min(1.0, episode / max_episodes)
 
 
-class ActionSelection(TensorDictModuleBase):
-    """Blend the exploratory action with the IK guide and keep it inside [-1, 1]."""
+def blend(action: torch.Tensor, guide: torch.Tensor, rate: torch.Tensor) -> torch.Tensor:
+    """Eq. 5 per member: ``rate [K, 1]`` weighs the action, ``1 − rate`` the guide.
 
-    def __init__(self, strategy: str, max_episodes: int, action_key: str = "action") -> None:
-        super().__init__()
-        self.strategy = strategy
-        self.max_episodes = max_episodes
-        self.action_key = action_key
-        self.in_keys = [action_key] + ([GUIDE_KEY] if strategy == "dynamic" else [])
-        self.out_keys = [action_key]
-        self.rate = blend_rate(strategy, 1, max_episodes)
-
-    def set_episode(self, episode: int) -> None:
-        """Set the rate for the 1-based ``episode`` about to run."""
-        self.rate = blend_rate(self.strategy, episode, self.max_episodes)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(self.action_key)
-        if self.strategy == "dynamic" and self.rate < 1.0:
-            guide = tensordict.get(GUIDE_KEY).to(action.dtype)
-            action = self.rate * action + (1.0 - self.rate) * guide
-        tensordict.set(self.action_key, action.clamp(-1.0, 1.0))
-        return tensordict
+    Where the rate is 1 the guide is not read at all (``torch.where``), so a ``random``
+    member's guide, whatever it holds, cannot leak into its action.
+    """
+    mixed = rate * action + (1.0 - rate) * guide
+    return torch.where(rate >= 1.0, action, mixed).clamp(-1.0, 1.0)

@@ -109,6 +109,15 @@ def existing_runs(experiment: str, tracking_uri: str | None = None) -> dict[str,
             return out
 
 
+def episodes_done(experiment: str, hashes: set[str], tracking_uri: str | None = None) -> int:
+    """Episodes recorded so far by the newest run of each of ``hashes`` (progress bars)."""
+    newest: dict[str, RunInfoLite] = {}
+    for key, runs in existing_runs(experiment, tracking_uri).items():
+        if key in hashes and runs:
+            newest[key] = max(runs, key=lambda r: r.start_time)
+    return sum(int(r.tags.get("progress", "0") or 0) for r in newest.values())
+
+
 def run_exists(run_id: str, tracking_uri: str | None = None) -> bool:
     """Whether the store holds an active (not deleted) run ``run_id``."""
     try:
@@ -116,6 +125,17 @@ def run_exists(run_id: str, tracking_uri: str | None = None) -> bool:
     except MlflowException:
         return False
     return run.info.lifecycle_stage == "active"
+
+
+def run_status(run_id: str | None, tracking_uri: str | None = None) -> str | None:
+    """Status of an active run ``run_id`` (RUNNING, FINISHED, ...), None when there is none."""
+    if not run_id:
+        return None
+    try:
+        run = MlflowClient(tracking_uri or resolve_tracking_uri()).get_run(run_id)
+    except MlflowException:
+        return None
+    return run.info.status if run.info.lifecycle_stage == "active" else None
 
 
 def _process_alive(host: str, pid: str) -> bool | None:
@@ -195,16 +215,24 @@ class RunTracker:
         self._heartbeat_every_s = heartbeat_every_s
         self._last_flush = self._last_beat = time.time()
         self.log_seconds = 0.0  # wall time spent in MLflow calls (benchmarks report it)
+        self.status = "RUNNING"
 
     @classmethod
     def start(cls, config: RunConfig, experiment: str, *, tracking_uri: str | None = None,
               grid: str | None = None, studies: list[str] | None = None,
-              command: str | None = None, resume_run_id: str | None = None) -> RunTracker:
-        """Create the run (or reopen ``resume_run_id``) and record who is running it."""
+              command: str | None = None, resume_run_id: str | None = None,
+              extra_tags: dict[str, str] | None = None,
+              run_name: str | None = None) -> RunTracker:
+        """Create the run (or reopen ``resume_run_id``) and record who is running it.
+
+        ``extra_tags`` (e.g. the population a member trains in) are set either way;
+        ``run_name`` (default: the config's) names a new run.
+        """
         client = MlflowClient(tracking_uri or resolve_tracking_uri())
         t0 = time.time()
         live = [RunTag("host", socket.gethostname()), RunTag("pid", str(os.getpid())),
                 RunTag("heartbeat", f"{time.time():.1f}")]
+        live += [RunTag(k, v) for k, v in (extra_tags or {}).items()]
         if resume_run_id is not None:
             client.update_run(resume_run_id, status="RUNNING")
             history = client.get_metric_history(resume_run_id, "episode/return")
@@ -219,13 +247,13 @@ class RunTracker:
                 "algo": config.algo, "strategy": config.strategy, "reward": config.reward,
                 "seed": str(config.seed), "profile": config.profile,
                 "config_hash": config.config_hash(), "git_commit": git_commit(),
-                "mlflow.runName": config.run_name,
+                "mlflow.runName": run_name or config.run_name,
             }
             if grid:
                 tags["grid"] = grid
             if studies:
                 tags["studies"] = ",".join(studies)
-            run = client.create_run(exp_id, run_name=config.run_name, tags=tags)
+            run = client.create_run(exp_id, run_name=run_name or config.run_name, tags=tags)
             params = [Param(k, v) for k, v in config.flat_params().items()]
             for i in range(0, len(params), 90):
                 client.log_batch(run.info.run_id, params=params[i : i + 90])
@@ -260,10 +288,13 @@ class RunTracker:
     def flush(self) -> None:
         """Send the buffered metric points."""
         with self._timed():
+            sent = max((m.step for m in self._pending), default=0)
             while self._pending:  # dropped from the queue only once the store has them
                 chunk = self._pending[:_BATCH_LIMIT]
                 self.client.log_batch(self.run_id, metrics=chunk)
                 self._pending = self._pending[len(chunk):]
+            if sent:  # the launcher's progress bar reads this
+                self.client.set_tag(self.run_id, "progress", str(sent))
         self._last_flush = time.time()
 
     def heartbeat(self) -> None:
@@ -304,6 +335,7 @@ class RunTracker:
                 key = "failure_reason" if status == "FAILED" else "killed_reason"
                 self.client.set_tag(self.run_id, key, reason[:4900])
             self.client.set_terminated(self.run_id, status=status)
+        self.status = status
 
 
 def read_artifact_text(client: MlflowClient, run_id: str, name: str) -> str:

@@ -8,10 +8,15 @@ from pathlib import Path
 import pytest
 import yaml
 
+from harness.cli import main as _cli_main
 from harness.cli import main as cli_main
 from harness.config import PROFILES, RunConfig
 from harness.grid import Grid, GridError, expand, load_grid, parse_grid
-from harness.launch import main_grid
+
+
+def main_grid(argv: list[str]) -> int:
+    """``harness grid ARGV`` through the console entry point."""
+    return _cli_main(["grid", *argv])
 
 REPO = Path(__file__).resolve().parent.parent
 GRIDS = REPO / "ablations"

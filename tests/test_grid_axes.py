@@ -7,10 +7,15 @@ from pathlib import Path
 import pytest
 import yaml
 
+from harness.cli import main as _cli_main
 from harness.cli import main as cli_main
 from harness.config import make_config
 from harness.grid import GridError, RunSpec, expand, grid_axis_fields, parse_grid
-from harness.launch import main_grid
+
+
+def main_grid(argv: list[str]) -> int:
+    """``harness grid ARGV`` through the console entry point."""
+    return _cli_main(["grid", *argv])
 
 GRIDS = Path(__file__).resolve().parent.parent / "ablations"
 

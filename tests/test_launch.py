@@ -14,8 +14,15 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from harness import tracking
+from harness.cli import main as _cli_main
 from harness.grid import expand, parse_grid
-from harness.launch import main_grid, plan, run_grid
+from harness.launch import run_grid
+from harness.planning import plan
+
+
+def main_grid(argv: list[str]) -> int:
+    """``harness grid ARGV`` through the console entry point."""
+    return _cli_main(["grid", *argv])
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -69,7 +76,8 @@ def test_dry_run_on_a_fresh_store_creates_nothing(store: str, tmp_path: Path,
     assert main_grid([str(REPO / "ablations" / "smoke.yaml"), "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert out.count("would start") == 12
-    assert "grid smoke: 12 runs: 0 done, 12 to run, 0 orphan(s)" in out
+    assert "grid smoke: 12 runs: 0 done, 12 to run in 3 population(s)" in out
+    assert "0 orphan(s)" in out
     assert "ddpg-dynamic-all-s0" in out and "table4,table5" in out
     assert not (tmp_path / "home").exists()
 
@@ -139,8 +147,9 @@ def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
 
     assert run_grid(path, workers=2, command="harness grid g.yaml") == 1
     out, err = capsys.readouterr()
-    # The progress bar (stderr): done/total, running, failed; the failure as one line.
-    assert "grid tiny: 100%" in err and "2/2" in err and "failed=1" in err
+    # The progress bar (stderr): episodes, runs done/total, failed; the failure as one line.
+    assert "grid tiny: " in err and "ep/s" in err
+    assert "runs_done=2/2" in err and "failed=1" in err
     assert f"{bad.run_name}: FAILED: " in err
     assert f"{good.run_name}  {good.config_hash}  FINISHED" in out
     assert f"{bad.run_name}   {bad.config_hash}  FAILED" in out

@@ -8,13 +8,12 @@ import signal
 import pytest
 import torch
 from mlflow.tracking import MlflowClient
-from tensordict import TensorDict
 
 from harness import checkpoint
-from harness.algos import BUILDERS
+from harness.algos import LEARNERS
 from harness.cli import main as cli_main
 from harness.config import make_config
-from harness.exploration import ActionSelection, blend_rate
+from harness.exploration import blend, blend_rate
 from harness.tracking import existing_runs
 from harness.train import train
 
@@ -65,15 +64,15 @@ def test_blend_rate_follows_episode_over_max_and_random_never_reads_the_guide(
         store: str) -> None:
     assert [blend_rate("dynamic", e, 4) for e in (1, 2, 4)] == [0.25, 0.5, 1.0]
     assert blend_rate("random", 1, 4) == 1.0
-    selection = ActionSelection("dynamic", 4)
-    selection.set_episode(1)
-    td = TensorDict({"action": torch.full((6,), 0.8), "guide": torch.full((6,), -0.4)}, [])
-    assert torch.allclose(selection(td)["action"], torch.full((6,), 0.25 * 0.8 - 0.75 * 0.4))
-    random = ActionSelection("random", 4)
-    td = TensorDict({"action": torch.full((6,), 0.3), "guide": torch.full((6,), float("nan"))},
-                    [])
-    assert torch.equal(random(td)["action"], torch.full((6,), 0.3))
-    assert "guide" not in random.in_keys
+    # Two members, one dynamic at episode 1 of 4 (rate 0.25), one random (rate 1) whose
+    # guide holds NaN: it must not leak into the action.
+    action = torch.tensor([[0.8] * 6, [0.3] * 6])
+    guide = torch.tensor([[-0.4] * 6, [float("nan")] * 6])
+    out = blend(action, guide, torch.tensor([[blend_rate("dynamic", 1, 4)], [1.0]]))
+    assert torch.allclose(out[0], torch.full((6,), 0.25 * 0.8 - 0.75 * 0.4))
+    assert torch.equal(out[1], torch.full((6,), 0.3))
+    assert torch.equal(blend(torch.full((1, 6), 3.0), torch.zeros(1, 6), torch.ones(1, 1)),
+                       torch.ones(1, 6))  # clipped to the action bounds
     for strategy, expected in (("dynamic", [1 / 3, 2 / 3, 1.0]), ("random", [1.0] * 3)):
         config = make_config("ddpg", "smoke", strategy=strategy)
         result = train(config, experiment=strategy)
@@ -96,7 +95,9 @@ def test_stopped_run_resumes_at_next_episode_without_duplicate_steps(store: str)
     first = train(config, experiment="stopped", on_episode=stop_at_5)
     assert first.status == "KILLED"
     ckpt = checkpoint.load(checkpoint.checkpoint_path("stopped", config))
-    assert ckpt is not None and ckpt["episode"] == 4 and ckpt["run_id"] == first.run_id
+    # The checkpoint of episode 4: the member's next episode is 5.
+    assert ckpt is not None and ckpt["members"][0]["episode"] == 5
+    assert ckpt["run_ids"] == [first.run_id]
     resumed_at: list[int] = []
     second = train(config, experiment="stopped", on_episode=lambda e, _r: resumed_at.append(e))
     assert second.status == "FINISHED" and second.run_id == first.run_id
@@ -110,16 +111,10 @@ def test_stopped_run_resumes_at_next_episode_without_duplicate_steps(store: str)
 
 def test_non_finite_loss_fails_the_run_with_its_reason(store: str,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
-    real = BUILDERS["ddpg"]
-
-    def poisoned(*args, **kwargs):
-        algo = real(*args, **kwargs)
-        losses = algo.losses
-        algo.losses = lambda batch, update: {k: v * float("nan")
-                                             for k, v in losses(batch, update).items()}
-        return algo
-
-    monkeypatch.setitem(BUILDERS, "ddpg", poisoned)
+    cls = LEARNERS["ddpg"]
+    real = cls.losses
+    monkeypatch.setattr(cls, "losses", lambda self, *a: {
+        k: v * float("nan") for k, v in real(self, *a).items()})
     result = train(make_config("ddpg", "smoke"), experiment="nan")
     assert result.status == "FAILED"
     run = MlflowClient(store).get_run(result.run_id)

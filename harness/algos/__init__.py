@@ -1,16 +1,12 @@
-"""Algorithm builders: each returns an :class:`~harness.algos.base.Algorithm`."""
+"""Learners: each stacks K members of one algorithm (see :class:`~harness.algos.base.Learner`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from harness.algos.base import SHARED_FIELDS, Learner
+from harness.algos.ddpg import DDPG
+from harness.algos.sac import SAC
+from harness.algos.td3 import TD3
 
-from harness.algos import ddpg, sac, td3
-from harness.algos.base import Algorithm
+LEARNERS: dict[str, type[Learner]] = {"ddpg": DDPG, "td3": TD3, "sac": SAC}
 
-BUILDERS: dict[str, Callable[..., Algorithm]] = {
-    "ddpg": ddpg.build,
-    "td3": td3.build,
-    "sac": sac.build,
-}
-
-__all__ = ["Algorithm", "BUILDERS"]
+__all__ = ["LEARNERS", "SHARED_FIELDS", "Learner"]

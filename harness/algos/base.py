@@ -1,60 +1,32 @@
-"""What every algorithm builder returns, and the pieces they share (paper Table 2)."""
+"""What every learner gives the one training loop, and the pieces DDPG/TD3/SAC share.
+
+A learner holds the stacked networks of K members (``harness.ensemble``) and writes its
+losses as plain tensor functions of a member-first batch ``[K, B, ...]``: each loss is a
+``[K]`` vector, one entry per member, so the loop can mask members, check each one's
+loss for non-finite values and step only the members that are due. The losses are the
+ones TorchRL's ``DDPGLoss``, ``TD3Loss`` and ``SACLoss(value_network=...)`` compute
+(``tests/test_learners.py`` checks them against those modules on the same parameters and
+batch); written out here so that one call covers K members at the plain-torch floor.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.data import TensorSpec
-from torchrl.modules import MLP, AdditiveGaussianModule, ValueOperator
-from torchrl.objectives import LossModule, SoftUpdate
 
 from harness.config import RunConfig
+from harness.ensemble import EnsembleMLP
 
-OBS_KEY = "observation"
-ACTION_KEY = "action"
+Batch = dict[str, torch.Tensor]  # obs, action [K,B,A], reward, terminated [K,B], next_obs
 
-
-@dataclass
-class Algorithm:
-    """The parts of one DRL algorithm that the shared training loop drives.
-
-    ``losses(batch, update_index)`` returns the named losses to minimise at this update;
-    each name is an optimiser group in ``optimizers``. ``target_due(update_index)`` says
-    whether the target networks are soft-updated after this update.
-    """
-
-    name: str
-    policy: TensorDictModule  # greedy actor: the policy alone
-    explore: TensorDictModule  # the algorithm's own exploratory actor
-    loss: LossModule
-    optimizers: dict[str, torch.optim.Optimizer]
-    target: SoftUpdate
-    losses: Callable[[TensorDictBase, int], dict[str, torch.Tensor]]
-    target_due: Callable[[int], bool]
-    set_episode: Callable[[int], None]  # per-episode exploration schedule
-    explore_value: Callable[[], float]  # noise σ (DDPG/TD3) or α (SAC), for logging
-
-
-def mlp(in_features: int, out_features: int, hidden: int) -> MLP:
-    """Three linear layers with two ReLUs (the paper's actor and critic bodies)."""
-    return MLP(in_features=in_features, out_features=out_features, num_cells=[hidden, hidden],
-               activation_class=nn.ReLU)
-
-
-def deterministic_actor(obs_dim: int, act_dim: int, hidden: int) -> TensorDictModule:
-    """DDPG/TD3 actor: MLP with a tanh output, action in [-1, 1]."""
-    net = nn.Sequential(mlp(obs_dim, act_dim, hidden), nn.Tanh())
-    return TensorDictModule(net, in_keys=[OBS_KEY], out_keys=[ACTION_KEY])
-
-
-def q_critic(obs_dim: int, act_dim: int, hidden: int) -> TensorDictModule:
-    """Q(s, a) critic on the concatenated state and action."""
-    return ValueOperator(mlp(obs_dim + act_dim, 1, hidden), in_keys=[OBS_KEY, ACTION_KEY])
+# Fields that must be equal across the members of a population: they fix the networks'
+# and the update's shapes, or the schedule the lock-step loop follows.
+SHARED_FIELDS = ("algo", "hidden", "batch_size", "buffer_size", "updates_per_step", "lr",
+                 "tau", "gamma", "policy_delay", "sac_target_q", "sac_alpha", "update_order",
+                 "episodes", "max_steps", "eval_every", "eval_episodes", "checkpoint_every",
+                 "gif", "device", "threads")
 
 
 def gaussian_noise_schedule(config: RunConfig, episode: int) -> float:
@@ -62,27 +34,95 @@ def gaussian_noise_schedule(config: RunConfig, episode: int) -> float:
     return max(config.noise_floor, config.noise_mu * (1.0 - config.noise_kappa) ** (episode - 1))
 
 
-def adam(*param_groups: TensorDictBase, lr: float) -> torch.optim.Optimizer:
-    """Adam (learning rate η of Table 3) over the parameters held in loss-module params."""
-    params = [p for group in param_groups for p in group.flatten_keys().values()]
-    return torch.optim.Adam(params, lr=lr)
+class Learner(nn.Module):
+    """K members of one algorithm: networks, targets, per-member exploration state.
 
-
-def noisy_explorer(actor: TensorDictModule, action_spec: TensorSpec, config: RunConfig,
-                   device: str) -> tuple[TensorDictModule, Callable[[int], None],
-                                         Callable[[], float]]:
-    """DDPG/TD3 exploration: the actor plus Gaussian noise on the SPEC §5 schedule.
-
-    Returns the exploratory policy, the per-episode schedule setter and a σ reader. The
-    noisy action is projected back into the action bounds.
+    Subclasses define ``groups`` (optimiser group → parameters), ``targets`` (pairs of
+    online / target flat parameters, soft-updated), ``noise_dim`` (standard normals each
+    member draws per sample in an update), :meth:`greedy`, :meth:`explore` and
+    :meth:`losses`.
     """
-    noise = AdditiveGaussianModule(
-        spec=action_spec, sigma_init=float(config.noise_mu),
-        sigma_end=float(min(config.noise_floor, config.noise_mu)), annealing_num_steps=1,
-        device=device,
-    )
 
-    def set_episode(episode: int) -> None:
-        noise.sigma.fill_(gaussian_noise_schedule(config, episode))
+    name = "base"
 
-    return TensorDictSequential(actor, noise), set_episode, lambda: float(noise.sigma)
+    def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
+                 device: torch.device | str) -> None:
+        super().__init__()
+        self.configs = list(configs)
+        self.k, self.obs_dim, self.act_dim = len(configs), obs_dim, act_dim
+        self.noise_dim = 0  # standard normals per sampled transition, per member, per update
+        self.explore_noise_dim = act_dim  # standard normals per member per env step
+        self.device = torch.device(device)
+        self.gamma = configs[0].gamma
+        self.hidden = configs[0].hidden
+        self.register_buffer("sigma", torch.zeros(self.k))  # DDPG/TD3 exploration noise σ
+
+    # -- the interface the loop drives ------------------------------------------------
+    def groups(self) -> dict[str, list[torch.Tensor]]:
+        """Optimiser group → its member-first parameters."""
+        raise NotImplementedError
+
+    def targets(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(online, target) flat parameter pairs moved by the soft update."""
+        raise NotImplementedError
+
+    def due(self, updates: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Which members each group (and ``target``) steps at this update ([K] bool each).
+
+        ``updates`` counts each member's updates, this one included.
+        """
+        return {**{g: mask for g in self.groups()}, "target": mask}
+
+    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
+        """The policy alone (no noise): ``[K, B, obs] → [K, B, act]`` in [-1, 1]."""
+        raise NotImplementedError
+
+    def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """The algorithm's own exploratory action ``[K, act]`` for ``obs [K, obs]``."""
+        raise NotImplementedError
+
+    def losses(self, batch: Batch, noise: torch.Tensor,
+               groups: Sequence[str]) -> dict[str, torch.Tensor]:
+        """The ``[K]`` loss of each optimiser group in ``groups`` on ``batch``."""
+        raise NotImplementedError
+
+    def set_episode(self, member: int, episode: int) -> None:
+        """Per-episode exploration schedule of one member (DDPG/TD3 noise σ)."""
+        self.sigma[member] = gaussian_noise_schedule(self.configs[member], episode)
+
+    def explore_value(self) -> torch.Tensor:
+        """Per member: noise σ (DDPG/TD3) or α (SAC), for logging."""
+        return self.sigma
+
+    @torch.no_grad()
+    def soft_update(self, mask: torch.Tensor, tau: float) -> None:
+        """θ' ← θ' + τ (θ − θ') for the members in ``mask``."""
+        weight = (mask.to(torch.float32) * tau).view(-1, 1)
+        for online, target in self.targets():
+            target.lerp_(online, weight)
+
+    def flat_state(self) -> dict[str, torch.Tensor]:
+        """Every tensor of the learner (networks, targets, α, σ) for a checkpoint."""
+        return {k: v.detach().clone() for k, v in self.state_dict().items()}
+
+
+def mlp(learner: Learner, in_features: int, out_features: int, gens: Sequence[torch.Generator],
+        copies: int = 1, out_act: str | None = None) -> EnsembleMLP:
+    """Three linear layers with two ReLUs (the paper's actor and critic bodies), stacked."""
+    return EnsembleMLP(learner.k, in_features, out_features, learner.hidden, gens,
+                       copies=copies, out_act=out_act, device=learner.device)
+
+
+def target_copy(net: EnsembleMLP) -> nn.Parameter:
+    """A frozen copy of ``net``'s flat parameters (a target network's)."""
+    return nn.Parameter(net.flat.detach().clone(), requires_grad=False)
+
+
+def td_target(batch: Batch, next_value: torch.Tensor, gamma: float) -> torch.Tensor:
+    """r + γ (1 − terminated) V(s'): TD(0), bootstrapping through truncation."""
+    return batch["reward"] + gamma * (1.0 - batch["terminated"]) * next_value
+
+
+def sa(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """The critic's input: state and action concatenated."""
+    return torch.cat([obs, action], dim=-1)

@@ -2,31 +2,62 @@
 
 from __future__ import annotations
 
-from tensordict import TensorDictBase
-from torchrl.data import TensorSpec
-from torchrl.objectives import DDPGLoss, SoftUpdate
+from collections.abc import Sequence
 
-from harness.algos.base import Algorithm, adam, deterministic_actor, noisy_explorer, q_critic
+import torch
+
+from harness.algos.base import Batch, Learner, mlp, sa, target_copy, td_target
 from harness.config import RunConfig
 
 
-def build(config: RunConfig, obs_dim: int, action_spec: TensorSpec, device: str) -> Algorithm:
-    """DDPG with target actor and target critic, l2 critic loss."""
-    act_dim = action_spec.shape[-1]
-    actor = deterministic_actor(obs_dim, act_dim, config.hidden).to(device)
-    critic = q_critic(obs_dim, act_dim, config.hidden).to(device)
-    loss = DDPGLoss(actor, critic, loss_function="l2", delay_actor=True, delay_value=True)
-    loss.make_value_estimator(gamma=config.gamma)
-    explore, set_episode, sigma = noisy_explorer(actor, action_spec, config, device)
+class DDPG(Learner):
+    """Deterministic actor (tanh) and one Q-critic, each with a soft-updated target.
 
-    def losses(batch: TensorDictBase, update: int) -> dict[str, object]:
-        out = loss(batch)
-        return {"actor": out["loss_actor"], "critic": out["loss_value"]}
+    As TorchRL's ``DDPGLoss(delay_actor=True, delay_value=True, loss_function="l2")``:
+    critic loss mean (Q(s,a) − y)², y = r + γ(1−d) Q'(s', μ'(s')); actor loss −Q(s, μ(s))
+    with the critic held fixed.
+    """
 
-    return Algorithm(
-        name="ddpg", policy=actor, explore=explore, loss=loss,
-        optimizers={"actor": adam(loss.actor_network_params, lr=config.lr),
-                    "critic": adam(loss.value_network_params, lr=config.lr)},
-        target=SoftUpdate(loss, tau=config.tau), losses=losses, target_due=lambda u: True,
-        set_episode=set_episode, explore_value=sigma,
-    )
+    name = "ddpg"
+
+    def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
+                 device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
+        super().__init__(configs, obs_dim, act_dim, device)
+        self.actor = mlp(self, obs_dim, act_dim, gens, out_act="tanh")
+        self.critic = mlp(self, obs_dim + act_dim, 1, gens)
+        self.actor_target = target_copy(self.actor)
+        self.critic_target = target_copy(self.critic)
+
+    def groups(self) -> dict[str, list[torch.Tensor]]:
+        return {"critic": [self.critic.flat], "actor": [self.actor.flat]}
+
+    def targets(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        return [(self.actor.flat, self.actor_target), (self.critic.flat, self.critic_target)]
+
+    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+    def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        action = self.actor(obs.unsqueeze(1)).squeeze(1)
+        return (action + self.sigma.view(-1, 1) * noise).clamp(-1.0, 1.0)
+
+    def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
+                      action: torch.Tensor) -> torch.Tensor:
+        """Q(s, a) ``[K, B]`` with critic parameters ``flat``."""
+        return self.critic.apply_flat(flat, sa(obs, action)).squeeze(-1)
+
+    def losses(self, batch: Batch, noise: torch.Tensor,
+               groups: Sequence[str]) -> dict[str, torch.Tensor]:
+        out = {}
+        if "critic" in groups:
+            with torch.no_grad():
+                next_action = self.actor.apply_flat(self.actor_target, batch["next_obs"])
+                y = td_target(batch, self.critic_values(self.critic_target, batch["next_obs"],
+                                                        next_action), self.gamma)
+            q = self.critic_values(self.critic.flat, batch["obs"], batch["action"])
+            out["critic"] = (q - y).pow(2).mean(-1)
+        if "actor" in groups:
+            q_pi = self.critic_values(self.critic.flat.detach(), batch["obs"],
+                                      self.actor(batch["obs"]))
+            out["actor"] = -q_pi.mean(-1)
+        return out

@@ -2,54 +2,119 @@
 
 from __future__ import annotations
 
-import torch
-from tensordict import TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule
-from torch import nn
-from torchrl.data import TensorSpec
-from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import SACLoss, SoftUpdate
+import math
+from collections.abc import Sequence
 
-from harness.algos.base import OBS_KEY, Algorithm, adam, mlp, q_critic
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from harness.algos.base import Batch, Learner, mlp, sa, target_copy, td_target
 from harness.config import RunConfig
 
+# TorchRL's NormalParamExtractor: scale = softplus(x + b) + 0.01 with softplus(b) = 0.99,
+# so a zero output means scale 1; never below 1e-4.
+_SCALE_MIN, _SCALE_LB = 0.01, 1e-4
+_SCALE_BIAS = math.log(math.expm1(1.0 - _SCALE_MIN))
+_LOG2 = math.log(2.0)
 
-def build(config: RunConfig, obs_dim: int, action_spec: TensorSpec, device: str) -> Algorithm:
-    """SAC v1: the value network of Table 2 is passed to TorchRL's ``SACLoss``.
 
-    Networks as in Table 2: actor, V-critic and its target, two Q-critics. TorchRL would
-    also keep target Q-critics (``delay_qvalue``); ``sac_target_q`` turns that on.
+class SAC(Learner):
+    """SAC v1 as TorchRL's ``SACLoss(value_network=..., num_qvalue_nets=2, loss_function="l2")``.
 
-    α starts at ``alpha_init`` (0.9, Table 3) and is tuned towards the default target
-    entropy (−|A|).
+    - Q-loss: each Q-critic on its half of the batch, towards y = r + γ(1−d) V'(s');
+      the mean over the whole batch.
+    - V-loss: mean (V(s) − [min_i Q_i(s, ã) − α log π(ã|s)])², ã a fresh sample, the
+      Q-critics (or their targets with ``sac_target_q``) held fixed.
+    - actor loss: mean α log π(a|s) − min_i Q_i(s, a), a reparameterised, Q held fixed.
+    - α loss (``sac_alpha: tuned``): mean −log α (log π + H̄), H̄ = −|A|; one α per member.
     """
-    act_dim = action_spec.shape[-1]
-    body = nn.Sequential(mlp(obs_dim, 2 * act_dim, config.hidden), NormalParamExtractor())
-    actor = ProbabilisticActor(
-        TensorDictModule(body, in_keys=[OBS_KEY], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
-        return_log_prob=False,
-    ).to(device)
-    qvalue = q_critic(obs_dim, act_dim, config.hidden).to(device)
-    value = ValueOperator(mlp(obs_dim, 1, config.hidden), in_keys=[OBS_KEY]).to(device)
-    loss = SACLoss(actor, qvalue, value_network=value, num_qvalue_nets=2, loss_function="l2",
-                   alpha_init=config.alpha_init, action_spec=action_spec, delay_value=True,
-                   delay_qvalue=config.sac_target_q)
-    loss.make_value_estimator(gamma=config.gamma)
 
-    def losses(batch: TensorDictBase, update: int) -> dict[str, torch.Tensor]:
-        out = loss(batch)
-        return {"actor": out["loss_actor"], "critic": out["loss_qvalue"] + out["loss_value"],
-                "alpha": out["loss_alpha"]}
+    name = "sac"
 
-    alpha_opt = torch.optim.Adam([loss.log_alpha], lr=config.lr)
-    return Algorithm(
-        name="sac", policy=actor, explore=actor, loss=loss,
-        optimizers={"actor": adam(loss.actor_network_params, lr=config.lr),
-                    "critic": adam(loss.qvalue_network_params, loss.value_network_params,
-                                   lr=config.lr),
-                    "alpha": alpha_opt},
-        target=SoftUpdate(loss, tau=config.tau), losses=losses, target_due=lambda u: True,
-        set_episode=lambda episode: None,
-        explore_value=lambda: float(loss.log_alpha.detach().exp()),
-    )
+    def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
+                 device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
+        super().__init__(configs, obs_dim, act_dim, device)
+        self.noise_dim = 2 * act_dim  # one sample for the V-target, one for the actor loss
+        self.tuned = getattr(configs[0], "sac_alpha", "tuned") == "tuned"
+        self.target_entropy = -float(act_dim)
+        self.actor = mlp(self, obs_dim, 2 * act_dim, gens)
+        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=2)
+        self.value = mlp(self, obs_dim, 1, gens)
+        self.value_target = target_copy(self.value)
+        self.target_q = configs[0].sac_target_q
+        if self.target_q:
+            self.critic_target = target_copy(self.critic)
+        alpha = torch.tensor([math.log(c.alpha_init) for c in configs], device=self.device)
+        self.log_alpha = nn.Parameter(alpha, requires_grad=self.tuned)
+
+    def groups(self) -> dict[str, list[torch.Tensor]]:
+        out = {"critic": [self.critic.flat, self.value.flat], "actor": [self.actor.flat]}
+        if self.tuned:
+            out["alpha"] = [self.log_alpha]
+        return out
+
+    def targets(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        pairs = [(self.value.flat, self.value_target)]
+        if self.target_q:
+            pairs.append((self.critic.flat, self.critic_target))
+        return pairs
+
+    def _dist(self, flat: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, raw = self.actor.apply_flat(flat, obs).chunk(2, dim=-1)
+        scale = (F.softplus(raw + _SCALE_BIAS) + _SCALE_MIN).clamp_min(_SCALE_LB)
+        return loc, scale
+
+    def sample(self, flat: torch.Tensor, obs: torch.Tensor,
+               eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised TanhNormal action and its log-probability ``[K, B]``."""
+        loc, scale = self._dist(flat, obs)
+        u = loc + scale * eps
+        log_normal = -0.5 * eps.pow(2) - scale.log() - 0.5 * math.log(2 * math.pi)
+        # log(1 − tanh(u)²) written stably: 2 (log 2 − u − softplus(−2u)).
+        log_jac = 2.0 * (_LOG2 - u - F.softplus(-2.0 * u))
+        return torch.tanh(u), (log_normal - log_jac).sum(-1)
+
+    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self._dist(self.actor.flat, obs)[0])
+
+    def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        action, _ = self.sample(self.actor.flat, obs.unsqueeze(1), noise.unsqueeze(1))
+        return action.squeeze(1)
+
+    def explore_value(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    def _min_q(self, flat: torch.Tensor, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.critic.apply_flat(flat, sa(obs, action)).squeeze(-1).min(dim=1).values
+
+    def losses(self, batch: Batch, noise: torch.Tensor,
+               groups: Sequence[str]) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = {}
+        alpha = self.log_alpha.detach().exp().view(-1, 1)
+        eps_v, eps_pi = noise.chunk(2, dim=-1)
+        obs = batch["obs"]
+        k, b = obs.shape[:2]
+        if "critic" in groups:
+            with torch.no_grad():
+                y = td_target(batch, self.value.apply_flat(self.value_target,
+                                                           batch["next_obs"]).squeeze(-1),
+                              self.gamma)
+            halves = sa(obs, batch["action"]).view(k, 2, b // 2, -1)
+            q = self.critic.apply_flat(self.critic.flat, halves).squeeze(-1)  # [K, 2, B/2]
+            q_loss = (q - y.view(k, 2, b // 2)).pow(2).mean(dim=(1, 2))
+            with torch.no_grad():
+                a_v, logp_v = self.sample(self.actor.flat.detach(), obs, eps_v)
+                q_flat = self.critic_target if self.target_q else self.critic.flat.detach()
+                v_target = self._min_q(q_flat, obs, a_v) - alpha * logp_v
+            v = self.value(obs).squeeze(-1)
+            out["critic"] = q_loss + (v - v_target).pow(2).mean(-1)
+        if "actor" in groups or "alpha" in groups:
+            a_pi, logp = self.sample(self.actor.flat, obs, eps_pi)
+            if "actor" in groups:
+                q_pi = self._min_q(self.critic.flat.detach(), obs, a_pi)
+                out["actor"] = (alpha * logp - q_pi).mean(-1)
+            if "alpha" in groups and self.tuned:
+                out["alpha"] = -(self.log_alpha.view(-1, 1)
+                                 * (logp.detach() + self.target_entropy)).mean(-1)
+        return out

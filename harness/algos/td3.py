@@ -1,37 +1,73 @@
-"""TD3 (Fujimoto et al.): twin critics, target policy noise, delayed policy updates."""
+"""TD3 (Fujimoto et al.): twin critics, target policy smoothing, delayed policy updates."""
 
 from __future__ import annotations
 
-import torch
-from tensordict import TensorDictBase
-from torchrl.data import TensorSpec
-from torchrl.objectives import SoftUpdate, TD3Loss
+from collections.abc import Sequence
 
-from harness.algos.base import Algorithm, adam, deterministic_actor, noisy_explorer, q_critic
+import torch
+
+from harness.algos.base import Batch, Learner, mlp, sa, target_copy, td_target
 from harness.config import RunConfig
 
+POLICY_NOISE, NOISE_CLIP = 0.2, 0.5  # TorchRL's TD3Loss defaults (the TD3 paper's)
 
-def build(config: RunConfig, obs_dim: int, action_spec: TensorSpec, device: str) -> Algorithm:
-    """TD3 with two Q-critics; the actor and the targets move every ``policy_delay`` updates."""
-    act_dim = action_spec.shape[-1]
-    actor = deterministic_actor(obs_dim, act_dim, config.hidden).to(device)
-    critic = q_critic(obs_dim, act_dim, config.hidden).to(device)
-    loss = TD3Loss(actor, critic, action_spec=action_spec, num_qvalue_nets=2,
-                   loss_function="l2", delay_actor=True, delay_qvalue=True)
-    loss.make_value_estimator(gamma=config.gamma)
-    explore, set_episode, sigma = noisy_explorer(actor, action_spec, config, device)
-    delay = config.policy_delay
 
-    def losses(batch: TensorDictBase, update: int) -> dict[str, torch.Tensor]:
-        out = {"critic": loss.value_loss(batch)[0]}
-        if update % delay == 0:
-            out["actor"] = loss.actor_loss(batch)[0]
+class TD3(Learner):
+    """As TorchRL's ``TD3Loss(num_qvalue_nets=2, loss_function="l2")``.
+
+    Critic loss Σ_i mean (Q_i(s,a) − y)², y = r + γ(1−d) min_i Q'_i(s', clip(μ'(s') + ε));
+    actor loss −Q_1(s, μ(s)) with the critics held fixed; the actor and every target move
+    on each member's every ``policy_delay``-th update.
+    """
+
+    name = "td3"
+
+    def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
+                 device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
+        super().__init__(configs, obs_dim, act_dim, device)
+        self.delay = configs[0].policy_delay
+        self.noise_dim = act_dim  # target policy smoothing
+        self.actor = mlp(self, obs_dim, act_dim, gens, out_act="tanh")
+        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=2)
+        self.actor_target = target_copy(self.actor)
+        self.critic_target = target_copy(self.critic)
+
+    def groups(self) -> dict[str, list[torch.Tensor]]:
+        return {"critic": [self.critic.flat], "actor": [self.actor.flat]}
+
+    def targets(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        return [(self.actor.flat, self.actor_target), (self.critic.flat, self.critic_target)]
+
+    def due(self, updates: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        delayed = mask & (updates % self.delay == 0)
+        return {"critic": mask, "actor": delayed, "target": delayed}
+
+    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+    def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        action = self.actor(obs.unsqueeze(1)).squeeze(1)
+        return (action + self.sigma.view(-1, 1) * noise).clamp(-1.0, 1.0)
+
+    def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
+                      action: torch.Tensor) -> torch.Tensor:
+        """Q_1(s, a), Q_2(s, a) as ``[K, 2, B]`` with critic parameters ``flat``."""
+        return self.critic.apply_flat(flat, sa(obs, action)).squeeze(-1)
+
+    def losses(self, batch: Batch, noise: torch.Tensor,
+               groups: Sequence[str]) -> dict[str, torch.Tensor]:
+        out = {}
+        if "critic" in groups:
+            with torch.no_grad():
+                smoothing = (noise * POLICY_NOISE).clamp(-NOISE_CLIP, NOISE_CLIP)
+                next_action = (self.actor.apply_flat(self.actor_target, batch["next_obs"])
+                               + smoothing).clamp(-1.0, 1.0)
+                next_q = self.critic_values(self.critic_target, batch["next_obs"], next_action)
+                y = td_target(batch, next_q.min(dim=1).values, self.gamma)
+            q = self.critic_values(self.critic.flat, batch["obs"], batch["action"])
+            out["critic"] = (q - y.unsqueeze(1)).pow(2).mean(-1).sum(1)
+        if "actor" in groups:
+            q_pi = self.critic_values(self.critic.flat.detach(), batch["obs"],
+                                      self.actor(batch["obs"]))
+            out["actor"] = -q_pi[:, 0].mean(-1)
         return out
-
-    return Algorithm(
-        name="td3", policy=actor, explore=explore, loss=loss,
-        optimizers={"actor": adam(loss.actor_network_params, lr=config.lr),
-                    "critic": adam(loss.qvalue_network_params, lr=config.lr)},
-        target=SoftUpdate(loss, tau=config.tau), losses=losses,
-        target_due=lambda u: u % delay == 0, set_episode=set_episode, explore_value=sigma,
-    )

@@ -1,0 +1,186 @@
+"""Stacked networks for a population: K members' MLPs evaluated in one batched matmul.
+
+Every network keeps its parameters in one flat tensor of shape ``[K, P]`` (member first);
+each layer's weight and bias are views into it, so one member's parameters are one row,
+an optimiser step is a handful of element-wise ops on a few ``[K, P]`` tensors, and a
+soft target update is one ``lerp_``. Inputs are laid out member first, ``[K, B, in]``,
+and every op keeps members apart: member k's output, loss and gradient depend only on
+member k's row (which is what makes a member's curve independent of who else is in its
+population, and keeps a diverging member's NaNs out of the others).
+
+Each member's initial weights are drawn from that member's own generator, in a fixed
+order, so member k starts from the same weights whatever K is.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from itertools import pairwise
+
+import torch
+from torch import nn
+
+
+def member_generators(seeds: Sequence[int], device: str | torch.device,
+                      salt: int = 0) -> list[torch.Generator]:
+    """One seeded ``torch.Generator`` per member (``salt`` separates independent streams)."""
+    gens = []
+    for seed in seeds:
+        g = torch.Generator(device=device)
+        g.manual_seed(int(seed) * 1_000_003 + salt)
+        gens.append(g)
+    return gens
+
+
+def per_member(gens: Sequence[torch.Generator], active: Sequence[bool], shape: tuple[int, ...],
+               device: torch.device | str, kind: str = "normal", high: Sequence[int] = ()
+               ) -> torch.Tensor:
+    """``[K, *shape]`` draws, member k's from its own generator; inactive members draw nothing.
+
+    ``kind`` is ``normal`` (standard normal floats) or ``index`` (integers in
+    ``[0, high[k])``). Inactive members get zeros and leave their generator untouched, so a
+    paused member's random stream is the one it would have alone.
+    """
+    rows = []
+    for k, (g, on) in enumerate(zip(gens, active, strict=True)):
+        if not on:
+            dtype = torch.long if kind == "index" else torch.float32
+            rows.append(torch.zeros(shape, dtype=dtype, device=device))
+        elif kind == "index":
+            rows.append(torch.randint(0, max(int(high[k]), 1), shape, generator=g, device=device))
+        else:
+            rows.append(torch.randn(shape, generator=g, device=device))
+    return torch.stack(rows)
+
+
+class EnsembleMLP(nn.Module):
+    """K members × C copies of an MLP ``in → hidden → hidden → out`` with ReLUs.
+
+    ``forward(x)`` takes ``[K, B, in]`` (the same input for every copy) or
+    ``[K, C, B, in]`` (one input per copy) and returns ``[K, C, B, out]`` (C > 1) or
+    ``[K, B, out]`` (C == 1). ``out_act`` is applied to the output (``tanh`` for a
+    deterministic actor). ``detach=True`` evaluates with the parameters held fixed (the
+    critic inside an actor loss).
+    """
+
+    def __init__(self, members: int, in_features: int, out_features: int, hidden: int,
+                 gens: Sequence[torch.Generator], copies: int = 1, out_act: str | None = None,
+                 device: str | torch.device = "cpu") -> None:
+        super().__init__()
+        if len(gens) != members:
+            raise ValueError(f"{members} members need {members} generators, got {len(gens)}")
+        self.members, self.copies, self.out_act = members, copies, out_act
+        self.dims = [in_features, hidden, hidden, out_features]
+        self.per_copy = sum(i * o + o for i, o in pairwise(self.dims))
+        flat = torch.empty(members, copies * self.per_copy)
+        for k, g in enumerate(gens):  # member by member: k's weights come from k's stream
+            flat[k] = self._init_member(g, flat.device)
+        self.flat = nn.Parameter(flat.to(device))
+
+    def _init_member(self, g: torch.Generator, device: torch.device) -> torch.Tensor:
+        """``nn.Linear``'s default init (uniform ±1/√fan_in) for every copy and layer."""
+        cpu = torch.Generator()
+        cpu.manual_seed(int(torch.randint(0, 2**62, (1,), generator=g, device=g.device)))
+        parts = []
+        for _ in range(self.copies):
+            for i, o in pairwise(self.dims):
+                bound = 1.0 / math.sqrt(i)
+                parts.append((torch.rand(i * o + o, generator=cpu) * 2 - 1) * bound)
+        return torch.cat(parts).to(device)
+
+    def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``(weight [K·C, in, out], bias [K·C, 1, out])`` views of ``flat`` per layer."""
+        k, c = flat.shape[0], self.copies
+        per = flat.view(k, c, self.per_copy)
+        out, offset = [], 0
+        for i, o in pairwise(self.dims):
+            w = per[:, :, offset:offset + i * o].reshape(k * c, i, o)
+            b = per[:, :, offset + i * o:offset + i * o + o].reshape(k * c, 1, o)
+            out.append((w, b))
+            offset += i * o + o
+        return out
+
+    def apply_flat(self, flat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """The network with parameters ``flat`` (the live ones, a target copy, detached)."""
+        k, c = flat.shape[0], self.copies
+        if c > 1 and x.dim() == 3:
+            x = x.unsqueeze(1).expand(k, c, *x.shape[1:])
+        batch = x.shape[-2]
+        h = x.reshape(k * c, batch, x.shape[-1])
+        layers = self.layers(flat)
+        for n, (w, b) in enumerate(layers):
+            h = torch.baddbmm(b, h, w)
+            if n < len(layers) - 1:
+                h = torch.relu(h)
+        if self.out_act == "tanh":
+            h = torch.tanh(h)
+        return h.view(k, c, batch, -1) if c > 1 else h.view(k, batch, -1)
+
+    def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        return self.apply_flat(self.flat.detach() if detach else self.flat, x)
+
+
+class MaskedAdam:
+    """Adam over member-first tensors ``[K, ...]`` that steps only the members in a mask.
+
+    Element-wise the same update as ``torch.optim.Adam`` (no weight decay, no amsgrad);
+    the step count is per member, so a member left out of a step (paused, finished,
+    failed, or not due, like TD3's delayed actor) keeps its parameters, moments and
+    bias correction exactly as they were.
+    """
+
+    def __init__(self, params: Sequence[torch.Tensor], lr: float,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+        self.params = list(params)
+        self.lr, self.betas, self.eps = lr, betas, eps
+        k = self.params[0].shape[0]
+        device = self.params[0].device
+        self.step_count = torch.zeros(k, device=device)
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+
+    def zero_grad(self) -> None:
+        """Drop the gradients (``set_to_none``)."""
+        for p in self.params:
+            p.grad = None
+
+    @torch.no_grad()
+    def step(self, mask: torch.Tensor) -> None:
+        """One Adam step for the members where ``mask`` ([K] bool) is set."""
+        b1, b2 = self.betas
+        on = mask.to(self.step_count.dtype)
+        self.step_count += on
+        steps = self.step_count.clamp_min(1.0)
+        # Per member: the step size (0 for a member left out) and √(bias correction 2).
+        step_size = on * self.lr / (1 - b1 ** steps)
+        corr2_sqrt = (1 - b2 ** steps).sqrt()
+        partial = not bool(mask.all())
+        for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
+            if p.grad is None:
+                continue
+            shape = (p.shape[0],) + (1,) * (p.dim() - 1)
+            g = p.grad
+            if partial:  # a member left out may hold a non-finite gradient: never read it
+                g = torch.where(mask.view(shape), g, 0.0)
+                w = on.view(shape)
+                m.lerp_(g, w * (1 - b1))
+                v.lerp_(g * g, w * (1 - b2))
+            else:
+                m.lerp_(g, 1 - b1)
+                v.mul_(b2).addcmul_(g, g, value=1 - b2)
+            denom = v.sqrt().div_(corr2_sqrt.view(shape)).add_(self.eps)
+            p.sub_(m.div(denom).mul_(step_size.view(shape)))
+
+    def state_dict(self) -> dict[str, object]:
+        """Moments and per-member step counts."""
+        return {"step": self.step_count.clone(), "exp_avg": [t.clone() for t in self.exp_avg],
+                "exp_avg_sq": [t.clone() for t in self.exp_avg_sq]}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict` (tensors copied in place, onto this optimiser's device)."""
+        self.step_count.copy_(state["step"])  # type: ignore[arg-type]
+        for mine, theirs in ((self.exp_avg, state["exp_avg"]),
+                             (self.exp_avg_sq, state["exp_avg_sq"])):
+            for a, b in zip(mine, theirs, strict=True):  # type: ignore[call-overload]
+                a.copy_(b)

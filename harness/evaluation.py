@@ -1,0 +1,92 @@
+"""Greedy evaluation and the GIF: the learned policy alone (no guide, no noise).
+
+Evaluation scenarios are fixed per member: episode e of an evaluation is drawn from
+``default_rng([seed + EVAL_SEED_OFFSET, e])``, apart from every training episode, and is
+the same at every evaluation, so evaluations of one run are comparable over training.
+What counts as a success is defined here once (:func:`succeeded`) for training rows and
+evaluations alike.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from harness.config import RunConfig
+from harness.env_adapter import EVAL_SEED_OFFSET, make_gym_env
+
+Policy = Callable[[np.ndarray, Sequence[int]], np.ndarray]  # (obs [n, obs], members) → [n, act]
+EVAL_COLUMNS = ["episode", "reached_rate", "success_rate", "return"]
+
+
+def succeeded(episode_return: float) -> bool:
+    """The paper's success (§5.2): the episode's return exceeds 0."""
+    return episode_return > 0
+
+
+class Evaluator:
+    """One evaluation env per member, built on first use and kept for the run."""
+
+    def __init__(self, configs: Sequence[RunConfig]) -> None:
+        self.configs = list(configs)
+        self._envs: dict[int, gym.Env] = {}
+
+    def _env(self, member: int) -> gym.Env:
+        if member not in self._envs:
+            self._envs[member] = make_gym_env(self.configs[member])
+        return self._envs[member]
+
+    def evaluate(self, policy: Policy, members: Sequence[int]) -> dict[int, dict[str, float]]:
+        """Greedy episodes for ``members`` in lock-step; per member reached/success/return."""
+        members = list(members)
+        episodes = self.configs[members[0]].eval_episodes
+        returns = np.zeros((len(members), episodes))
+        reached = np.zeros((len(members), episodes))
+        for e in range(episodes):
+            envs = [self._env(m) for m in members]
+            obs = np.stack([env.reset(seed=self.configs[m].seed + EVAL_SEED_OFFSET,
+                                      options={"episode": e})[0]
+                            for env, m in zip(envs, members, strict=True)])
+            live = np.ones(len(members), dtype=bool)
+            while live.any():
+                idx = np.flatnonzero(live)
+                actions = policy(obs[idx], [members[i] for i in idx])
+                for j, i in enumerate(idx):
+                    obs[i], r, term, trunc, info = envs[i].step(actions[j])
+                    returns[i, e] += r
+                    if term or trunc:
+                        live[i] = False
+                        reached[i, e] = info["reached"]
+        return {m: {"reached_rate": float(reached[i].mean()),
+                    "success_rate": float(np.mean([succeeded(r) for r in returns[i]])),
+                    "return": float(returns[i].mean())} for i, m in enumerate(members)}
+
+    def close(self) -> None:
+        """Release the evaluation envs' PyBullet clients."""
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+def greedy_gif(policy: Policy, config: RunConfig, member: int, every: int = 2) -> bytes:
+    """The first evaluation scenario played greedily, rendered headless every ``every`` steps."""
+    import imageio.v3 as iio
+
+    env = make_gym_env(config, render=True)
+    try:
+        obs, _ = env.reset(seed=config.seed + EVAL_SEED_OFFSET, options={"episode": 0})
+        frames = [env.render()]
+        for step in range(1, config.max_steps + 1):
+            obs, _r, term, trunc, _info = env.step(policy(obs[None], [member])[0])
+            if step % every == 0:
+                frames.append(env.render())
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    buf = io.BytesIO()
+    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=50 * every, loop=0)
+    return buf.getvalue()

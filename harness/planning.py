@@ -1,0 +1,154 @@
+"""What a grid needs done (against the store), and how it is packed into populations.
+
+:func:`plan` reads the store once: each run of the grid is done (a FINISHED run exists),
+busy (a live process runs it), resume (its run was left by a dead process) or start.
+:func:`pack` turns the runs to do into populations: first the populations that have a
+checkpoint (a stopped population resumes whole, as it was), then the rest grouped by
+what must be shared (``harness.algos.SHARED_FIELDS``: the algorithm, the network and
+batch shapes, the schedule) and cut into populations of K members. ``K = auto`` picks
+the K whose populations, spread longest-first over the workers, finish soonest by the
+cost model below.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from harness import checkpoint, tracking
+from harness.algos import SHARED_FIELDS
+from harness.config import RunConfig
+from harness.grid import Grid, RunSpec, expand
+
+MAX_AUTO_K = 32  # memory: each member holds two PyBullet worlds and its replay buffer
+
+
+@dataclass
+class Planned:
+    """One run of the grid and what the launcher will do with it."""
+
+    spec: RunSpec
+    action: Literal["start", "resume", "done", "busy"]
+    run_id: str = ""  # the FINISHED run (done), the orphan (resume) or the live run (busy)
+
+
+@dataclass
+class Population:
+    """Runs trained together in one process (a single run: a population of one)."""
+
+    specs: list[RunSpec]
+    resumed: bool = False  # rebuilt from a population checkpoint
+    cost: float = field(default=0.0, compare=False)
+
+    @property
+    def label(self) -> str:
+        """e.g. ``sac ×6`` for messages and progress."""
+        return f"{self.specs[0].config.algo} ×{len(self.specs)}"
+
+
+def plan(grid: Grid, tracking_uri: str, stale_after_s: float,
+         dry_run: bool) -> tuple[list[Planned], list[str]]:
+    """What to do with each run of the grid, and the orphans (marked unless ``dry_run``).
+
+    Read-only when ``dry_run``: a store that does not exist is not created.
+    """
+    orphans = tracking.mark_orphans(grid.name, tracking_uri, stale_after_s=stale_after_s,
+                                    dry_run=dry_run)
+    runs = tracking.existing_runs(grid.name, tracking_uri)
+    planned = []
+    for spec in expand(grid):
+        found = runs.get(spec.config_hash, [])
+        finished = [r for r in found if r.status == "FINISHED"]
+        live = [r for r in found if r.status == "RUNNING" and r.run_id not in orphans]
+        dead = [r for r in found if r.run_id in orphans]
+        if finished:
+            planned.append(Planned(spec, "done", finished[0].run_id))
+        elif live:
+            planned.append(Planned(spec, "busy", live[0].run_id))
+        elif dead:
+            planned.append(Planned(spec, "resume", dead[0].run_id))
+        else:
+            planned.append(Planned(spec, "start"))
+    return planned, orphans
+
+
+# -- cost model (docs/populations.md): seconds per lock-step frame of a population ------
+ENV_STEP_S = 0.00066  # one member's env step (measured: benchmarks/population.py)
+UPDATE_OVERHEAD_S = {"ddpg": 0.0009, "td3": 0.0009, "sac": 0.0015}  # per stacked update
+UPDATE_MEMBER_S = {"ddpg": 0.00025, "td3": 0.00025, "sac": 0.00045}  # per member, 64/64
+
+
+def population_cost(configs: list[RunConfig]) -> float:
+    """Estimated wall seconds of a population (used only to choose K and the order)."""
+    cfg = configs[0]
+    work = (cfg.hidden ** 2 * cfg.batch_size) / (64 ** 2 * 64)
+    per_member = UPDATE_MEMBER_S.get(cfg.algo, 0.0005) * work ** 0.8
+    frame = (ENV_STEP_S * len(configs) + cfg.updates_per_step
+             * (UPDATE_OVERHEAD_S.get(cfg.algo, 0.0015) + per_member * len(configs)))
+    return cfg.episodes * cfg.max_steps * frame
+
+
+def makespan(costs: list[float], workers: int) -> float:
+    """Longest-first greedy schedule of ``costs`` on ``workers``: when the last one ends."""
+    loads = [0.0] * max(workers, 1)
+    for cost in sorted(costs, reverse=True):
+        loads[loads.index(min(loads))] += cost
+    return max(loads)
+
+
+def _shared_key(config: RunConfig) -> tuple[str, ...]:
+    return tuple(repr(getattr(config, name, None)) for name in SHARED_FIELDS)
+
+
+def _split(specs: list[RunSpec], k: int) -> list[list[RunSpec]]:
+    """``specs`` in ceil(n / k) populations of near-equal size (in grid order)."""
+    n_pop = math.ceil(len(specs) / k)
+    size, extra = divmod(len(specs), n_pop)
+    out, start = [], 0
+    for i in range(n_pop):
+        end = start + size + (1 if i < extra else 0)
+        out.append(specs[start:end])
+        start = end
+    return out
+
+
+def pack(grid_name: str, todo: list[RunSpec], population: int | None, workers: int,
+         every: list[RunSpec] | None = None) -> list[Population]:
+    """Populations for ``todo`` (``population``: K, or None for auto), longest first.
+
+    ``every`` is every run of the grid: a checkpointed population is rebuilt with all of
+    its members, also those already done (they are skipped inside it).
+    """
+    by_hash = {s.config_hash: s for s in todo}
+    out: list[Population] = []
+    taken: set[str] = set()
+    expanded = {s.config_hash: s for s in (every or todo)}
+    for _key, members in checkpoint.populations(grid_name).items():
+        if not set(members) & set(by_hash) - taken:
+            continue
+        if not all(h in expanded for h in members):
+            continue  # the grid no longer holds every member: its todo ones start afresh
+        out.append(Population([expanded[h] for h in members], resumed=True))
+        taken.update(members)
+    groups: dict[tuple[str, ...], list[RunSpec]] = {}
+    for spec in todo:
+        if spec.config_hash not in taken:
+            groups.setdefault(_shared_key(spec.config), []).append(spec)
+    fixed_cost = [population_cost([s.config for s in p.specs]) for p in out]
+    if population is not None:
+        chunks = [c for g in groups.values() for c in _split(g, population)]
+    else:
+        best: tuple[float, int, list[list[RunSpec]]] | None = None
+        largest = min(MAX_AUTO_K, max((len(g) for g in groups.values()), default=1))
+        for k in range(1, largest + 1):
+            cand = [c for g in groups.values() for c in _split(g, k)]
+            span = makespan(fixed_cost + [population_cost([s.config for s in c])
+                                          for c in cand], workers)
+            if best is None or span < best[0] * 0.999:
+                best = (span, k, cand)
+        chunks = best[2] if best else []
+    out += [Population(c) for c in chunks]
+    for p in out:
+        p.cost = population_cost([s.config for s in p.specs])
+    return sorted(out, key=lambda p: p.cost, reverse=True)

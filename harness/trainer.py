@@ -1,0 +1,428 @@
+"""The one training loop (paper Algorithm 1), for a population of K members in lock-step.
+
+Every frame, TorchRL's ``Collector`` asks the population policy for one action per
+member (the algorithm's exploratory action blended with the IK guide, Eq. 4–5) and
+steps every member's env once; each active member stores its executed transition and,
+once its buffer holds more than one batch, gets one gradient update — all members' in
+one stacked call. A single run is a population of one.
+
+Members are independent: each has its own env seed stream, replay buffer, random
+generator (initial weights, exploration noise, replay sampling, SAC/TD3 update noise),
+episode counter, blend rate, noise σ and α, and its own Adam step count. A member is
+*active* in a frame unless it is paused at a checkpoint barrier, finished or failed; an
+inactive member neither steps, nor stores, nor draws random numbers, nor moves its
+parameters, so its curve is the one it would have alone.
+
+Checkpoints need every member at an episode boundary (an env mid-episode cannot be
+saved): when one is due, members pause as their episode ends until all have, and the
+population is saved then.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+
+from harness.algos import LEARNERS, Learner
+from harness.config import RunConfig
+from harness.ensemble import MaskedAdam, member_generators, per_member
+from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
+from harness.exploration import blend, blend_rate
+from harness.population_env import GUIDE, OUTCOMES, STATS, STATS_KEY, TERMS, MemberEnvs
+from harness.replay import MemberReplay
+
+logging.getLogger("torchrl").setLevel(logging.WARNING)
+
+LOSS_GROUPS = ("actor", "critic")  # the losses logged per episode
+
+
+class MemberSink(Protocol):
+    """Where one member's record goes (``harness.tracking.RunTracker`` is one)."""
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None: ...
+    def log_table(self, frame: pd.DataFrame, name: str) -> None: ...
+    def log_bytes(self, data: bytes, name: str) -> None: ...
+    def flush(self) -> None: ...
+    def heartbeat(self) -> None: ...
+
+
+@dataclass
+class Member:
+    """One member's bookkeeping (all of it goes into the checkpoint)."""
+
+    episode: int = 1  # the 1-based episode running now (or next, when paused)
+    status: str = "running"  # running | finished | failed | skipped
+    reason: str = ""
+    rows: list[dict[str, float]] = field(default_factory=list)
+    evals: list[dict[str, float]] = field(default_factory=list)
+
+
+def resolve_device(name: str) -> str:
+    """``auto`` → cuda when available, else cpu; anything else is checked and returned."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"device: {name!r} requested but CUDA is not available")
+        index = torch.device(name).index
+        if index is not None and index >= torch.cuda.device_count():
+            raise ValueError(f"device: {name!r} but only {torch.cuda.device_count()} GPU(s)")
+    elif name != "cpu":
+        raise ValueError(f"device: {name!r} is not cpu, cuda, cuda:N or auto")
+    return name
+
+
+def _episode_metrics(row: dict[str, float]) -> dict[str, float]:
+    out = {f"episode/{k}": row[k] for k in ("return", "success", "reached", "collided",
+                                            "d_target", "length", "rate", "explore")}
+    out["loss/actor"], out["loss/critic"] = row["loss_actor"], row["loss_critic"]
+    return out
+
+
+class _PopulationPolicy(TensorDictModuleBase):
+    """Exploratory action of each active member blended with its guide (Eq. 5), in [-1, 1].
+
+    Inactive members get a zero action (their env is not stepped). A member whose action
+    is not finite is reported to the trainer, which fails it.
+    """
+
+    def __init__(self, trainer: Trainer) -> None:
+        super().__init__()
+        self.trainer = trainer
+        self.in_keys = ["observation", GUIDE]
+        self.out_keys = ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        t = self.trainer
+        with torch.no_grad():
+            obs = tensordict.get("observation").to(t.device)
+            noise = per_member(t.gens, t.active.tolist(), (t.learner.explore_noise_dim,),
+                               t.device)
+            action = t.learner.explore(obs, noise)
+            guide = tensordict.get(GUIDE).to(t.device)
+            action = blend(action, guide, t.rates.to(t.device).view(-1, 1))
+            active = t.active.to(t.device).view(-1, 1)
+            finite = torch.isfinite(action).all(-1, keepdim=True)
+            if not bool((finite | ~active).all()):
+                t.pending_failures += [
+                    (k, "non-finite action") for k in
+                    torch.nonzero((~finite & active).flatten().cpu()).flatten().tolist()]
+            action = torch.where(active & finite, action, torch.zeros((), device=t.device))
+        tensordict.set("action", action)
+        return tensordict
+
+
+class Trainer:
+    """K members of one algorithm trained in lock-step; see the module docstring.
+
+    Build with :meth:`fresh` or :meth:`from_checkpoint`; :meth:`state_dict` covers
+    everything the run needs to continue exactly (networks, targets, optimisers, replay,
+    generators, per-member bookkeeping).
+    """
+
+    def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink], *,
+                 save: Callable[[dict[str, Any]], None] | None = None,
+                 on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
+                 on_member_end: Callable[[int, Member], None] | None = None) -> None:
+        self.configs, self.sinks = list(configs), list(sinks)
+        self.cfg = self.configs[0]
+        self.k = len(self.configs)
+        self.save, self.on_episode, self.on_member_end = save, on_episode, on_member_end
+        torch.set_num_threads(self.cfg.threads)
+        self.device = torch.device(resolve_device(self.cfg.device))
+        self.members = [Member() for _ in self.configs]
+        self.gens = member_generators([c.seed for c in self.configs], self.device)
+        # The specs of one env fix the networks' shapes.
+        probe = MemberEnvs(self.configs[:1], [0])
+        obs_dim, act_dim = probe.obs_dim, probe.act_dim
+        probe.close()
+        self.learner: Learner = LEARNERS[self.cfg.algo](self.configs, obs_dim, act_dim,
+                                                        self.device, self.gens)
+        self.optimizers = {g: MaskedAdam(p, lr=self.cfg.lr)
+                           for g, p in self.learner.groups().items()}
+        capacity = min(self.cfg.buffer_size, self.cfg.episodes * self.cfg.max_steps)
+        self.replay = MemberReplay(self.k, capacity, obs_dim, act_dim, self.device)
+        self.updates = torch.zeros(self.k, dtype=torch.long)
+        self.barrier = False
+        self._paused: set[int] = set()
+        self.pending_failures: list[tuple[int, str]] = []
+        self._reset_loss_sums()
+        self._refresh()
+
+    # -- constructors and state -------------------------------------------------------
+    @classmethod
+    def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink],
+              **kwargs: Any) -> Trainer:
+        """A population at its first episode."""
+        return cls(configs, sinks, **kwargs)
+
+    @classmethod
+    def from_checkpoint(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink],
+                        state: dict[str, Any], **kwargs: Any) -> Trainer:
+        """A population restored from :meth:`state_dict` (same configs, same order)."""
+        trainer = cls(configs, sinks, **kwargs)
+        trainer.load_state_dict(state)
+        return trainer
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that determines the rest of the run."""
+        return {
+            "members": [asdict(m) for m in self.members],
+            "config_hashes": [c.config_hash() for c in self.configs],
+            "learner": self.learner.flat_state(),
+            "optimizers": {g: o.state_dict() for g, o in self.optimizers.items()},
+            "replay": self.replay.state_dict(), "updates": self.updates.clone(),
+            "generators": [g.get_state() for g in self.gens],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`; the members must be the same configurations."""
+        hashes = [c.config_hash() for c in self.configs]
+        if state.get("config_hashes") != hashes:
+            raise ValueError("checkpoint is not of this population (its members differ)")
+        self.members = [Member(**m) for m in state["members"]]
+        self.learner.load_state_dict(state["learner"])
+        for g, opt in self.optimizers.items():
+            opt.load_state_dict(state["optimizers"][g])
+        self.replay.load_state_dict(state["replay"])
+        self.updates.copy_(state["updates"])
+        for g, s in zip(self.gens, state["generators"], strict=True):
+            g.set_state(s)
+        self._refresh()
+
+    def skip(self, member: int, reason: str) -> None:
+        """Leave a member out of this population (e.g. finished meanwhile elsewhere)."""
+        self.members[member].status, self.members[member].reason = "skipped", reason
+        self._refresh()
+
+    # -- per-member schedule ------------------------------------------------------------
+    def _refresh(self) -> None:
+        """Active mask, blend rates and noise σ from the members' state."""
+        self.active = torch.tensor([m.status == "running" for m in self.members])
+        if self.barrier:
+            self.active &= torch.tensor([k in self._paused for k in range(self.k)]).logical_not()
+        self.rates = torch.tensor([blend_rate(c.strategy, m.episode, c.episodes)
+                                   for c, m in zip(self.configs, self.members, strict=True)])
+        for k, m in enumerate(self.members):
+            self.learner.set_episode(k, m.episode)
+
+    def _reset_loss_sums(self) -> None:
+        zeros = torch.zeros(self.k, device=self.device)
+        self.loss_sum = {g: zeros.clone() for g in LOSS_GROUPS}
+        self.loss_n = {g: zeros.clone() for g in LOSS_GROUPS}
+
+    # -- one update -----------------------------------------------------------------
+    def _update(self) -> None:
+        can = self.active & (self.replay.size > self.cfg.batch_size)
+        if not bool(can.any()):
+            return
+        self.updates += can.long()
+        due_cpu = self.learner.due(self.updates, can)
+        due = {g: m.to(self.device) for g, m in due_cpu.items()}
+        batch = self.replay.sample(self.cfg.batch_size, can.tolist(), self.gens)
+        noise = None
+        if self.learner.noise_dim:
+            noise = per_member(self.gens, can.tolist(),
+                               (self.cfg.batch_size, self.learner.noise_dim), self.device)
+        groups = [g for g in self.optimizers if bool(due_cpu[g].any())]
+        phases = [groups]
+        if getattr(self.cfg, "update_order", "simultaneous") == "critic_first":
+            phases = [[g for g in groups if g == "critic"], [g for g in groups if g != "critic"]]
+        for phase in phases:
+            if phase:
+                self._step_groups(batch, noise, phase, due)
+        self.learner.soft_update(due["target"], self.cfg.tau)
+
+    def _step_groups(self, batch: dict[str, torch.Tensor], noise: torch.Tensor | None,
+                     groups: list[str], due: dict[str, torch.Tensor]) -> None:
+        losses = self.learner.losses(batch, noise if noise is not None else torch.empty(0),
+                                     groups)
+        bad = torch.zeros(self.k, dtype=torch.bool, device=self.device)
+        for g, value in losses.items():
+            bad |= due[g] & ~torch.isfinite(value)
+        if bool(bad.any()):
+            for k in torch.nonzero(bad.cpu()).flatten().tolist():
+                names = [g for g, v in losses.items() if not math.isfinite(float(v[k].detach()))]
+                self.pending_failures.append(
+                    (k, f"non-finite {names[0]} loss ({float(losses[names[0]][k].detach())}) at "
+                        f"update {int(self.updates[k])}, episode {self.members[k].episode}"))
+            due = {g: m & ~bad for g, m in due.items()}
+        total = sum(torch.where(due[g], v, 0.0).sum() for g, v in losses.items())
+        for g in groups:
+            self.optimizers[g].zero_grad()
+        total.backward()  # type: ignore[union-attr]
+        for g in groups:
+            self.optimizers[g].step(due[g])
+        with torch.no_grad():
+            for g in LOSS_GROUPS:
+                if g in losses:
+                    self.loss_sum[g] += torch.where(due[g], losses[g].detach(), 0.0)
+                    self.loss_n[g] += due[g].float()
+
+    # -- the loop ---------------------------------------------------------------------
+    def run(self) -> list[Member]:
+        """Train every running member to its last episode; return the members."""
+        env = MemberEnvs(self.configs, [m.episode - 1 for m in self.members])
+        self.evaluator = Evaluator(self.configs)
+        policy = _PopulationPolicy(self)
+        env.active = self.active.numpy().copy()
+        # The collector runs the policy once while it is built (to learn its outputs): that
+        # call must not consume the members' random streams.
+        streams = [g.get_state() for g in self.gens]
+        collector = Collector(env, policy, frames_per_batch=self.k, total_frames=-1,
+                              policy_device=self.device, env_device="cpu",
+                              storing_device=self.device, auto_register_policy_transforms=False,
+                              trust_policy=True)
+        for g, state in zip(self.gens, streams, strict=True):
+            g.set_state(state)
+        acc = _Accumulators(self.k)
+        try:
+            for td in collector:
+                stepped = torch.from_numpy(env.active.copy())
+                td = td.reshape(self.k)
+                self.replay.add(_frame(td), stepped.to(self.device))
+                self._update()
+                acc.add(td, stepped)
+                done = (td["next", "done"].reshape(-1).cpu() & stepped).nonzero().flatten()
+                for k in done.tolist():
+                    self._end_episode(k, acc.finish(k, float(self.rates[k]),
+                                                    self._explore_value(k), self._losses(k)))
+                self._fail_pending()
+                self._maybe_checkpoint()
+                if not any(m.status == "running" for m in self.members):
+                    break
+                self._refresh()
+                env.active = self.active.numpy().copy()
+        finally:
+            collector.shutdown()
+            self.evaluator.close()
+        return self.members
+
+    def _explore_value(self, k: int) -> float:
+        return float(self.learner.explore_value()[k])
+
+    def _losses(self, k: int) -> dict[str, float]:
+        out = {}
+        for g in LOSS_GROUPS:
+            n = float(self.loss_n[g][k])
+            out[f"loss_{g}"] = float(self.loss_sum[g][k]) / n if n else math.nan
+            self.loss_sum[g][k] = 0.0
+            self.loss_n[g][k] = 0.0
+        return out
+
+    def _greedy(self, obs: np.ndarray, members: Sequence[int]) -> np.ndarray:
+        """Greedy actions of ``members`` for their observations (one stacked forward)."""
+        full = torch.zeros(self.k, 1, self.learner.obs_dim, device=self.device)
+        rows = torch.tensor(list(members), device=self.device)
+        full[rows, 0] = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        with torch.no_grad():
+            actions = self.learner.greedy(full)[rows, 0]
+        return actions.clamp(-1.0, 1.0).cpu().numpy()
+
+    def _end_episode(self, k: int, row: dict[str, float]) -> None:
+        m, cfg = self.members[k], self.configs[k]
+        row = {"episode": m.episode, **row}
+        m.rows.append(row)
+        self.sinks[k].log_metrics(_episode_metrics(row), step=m.episode)
+        if m.episode % cfg.eval_every == 0 or m.episode == cfg.episodes:
+            result = self.evaluator.evaluate(self._greedy, [k])[k]
+            m.evals.append({"episode": m.episode, **result})
+            self.sinks[k].log_metrics({f"eval/{n}": v for n, v in result.items()},
+                                      step=m.episode)
+        if self.on_episode is not None:
+            self.on_episode(k, m.episode, row)
+        if m.episode >= cfg.episodes:
+            self._finish(k)
+            return
+        if m.episode % cfg.checkpoint_every == 0 and self.save is not None:
+            self.barrier = True
+        m.episode += 1
+        if self.barrier:
+            self._paused.add(k)
+
+    def _finish(self, k: int) -> None:
+        """Write a member's tables (and GIF) and end it FINISHED."""
+        m, cfg, sink = self.members[k], self.configs[k], self.sinks[k]
+        sink.log_table(pd.DataFrame(m.rows), "episodes.parquet")
+        sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), "eval.parquet")
+        if cfg.gif:
+            sink.log_bytes(greedy_gif(self._greedy, cfg, k), "greedy_episode.gif")
+        m.status = "finished"
+        if self.on_member_end is not None:
+            self.on_member_end(k, m)
+
+    def _fail_pending(self) -> None:
+        for k, reason in self.pending_failures:
+            m = self.members[k]
+            if m.status == "running":
+                m.status, m.reason = "failed", reason
+                if self.on_member_end is not None:
+                    self.on_member_end(k, m)
+        self.pending_failures = []
+
+    def _maybe_checkpoint(self) -> None:
+        if not self.barrier:
+            return
+        running = {k for k, m in enumerate(self.members) if m.status == "running"}
+        if running <= self._paused:
+            for sink, m in zip(self.sinks, self.members, strict=True):
+                if m.status == "running":
+                    sink.flush()  # the store holds every episode the checkpoint covers
+            if running and self.save is not None:
+                self.save(self.state_dict())
+                for k in running:
+                    self.sinks[k].heartbeat()
+            self.barrier = False
+            self._paused = set()
+
+
+def _frame(td: TensorDictBase) -> dict[str, torch.Tensor]:
+    """The stored transition (Algorithm 1, line 8: the executed action) of every member."""
+    nxt = td["next"]
+    return {"obs": td["observation"], "action": td["action"],
+            "reward": nxt["reward"].reshape(-1), "terminated": nxt["terminated"].reshape(-1),
+            "next_obs": nxt["observation"]}
+
+
+class _Accumulators:
+    """Per-member sums over the running episode: return, length, reward terms."""
+
+    def __init__(self, k: int) -> None:
+        self.ret = np.zeros(k)
+        self.length = np.zeros(k, dtype=np.int64)
+        self.terms = np.zeros((k, len(TERMS)))
+        self.last = np.zeros((k, len(OUTCOMES)))
+
+    def add(self, td: TensorDictBase, stepped: torch.Tensor) -> None:
+        on = stepped.numpy()
+        nxt = td["next"]
+        stats = nxt[STATS_KEY].cpu().numpy().astype(np.float64)
+        self.ret[on] += nxt["reward"].reshape(-1).cpu().numpy().astype(np.float64)[on]
+        self.length[on] += 1
+        self.terms[on] += stats[on, :len(TERMS)]
+        self.last[on] = stats[on, len(TERMS):]
+
+    def finish(self, k: int, rate: float, explore: float,
+               losses: dict[str, float]) -> dict[str, float]:
+        ret = float(self.ret[k])
+        row = {"return": ret, "length": float(self.length[k]), "rate": rate,
+               "explore": explore, **dict(zip(OUTCOMES, map(float, self.last[k]), strict=True))}
+        row["success"] = float(succeeded(ret))
+        row.update(losses)
+        row.update(dict(zip(TERMS, map(float, self.terms[k]), strict=True)))
+        self.ret[k], self.length[k] = 0.0, 0
+        self.terms[k] = 0.0
+        return row
+
+
+assert STATS == TERMS + OUTCOMES  # the env's stats layout is what the accumulator reads

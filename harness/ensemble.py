@@ -72,7 +72,13 @@ class EnsembleMLP(nn.Module):
             raise ValueError(f"{members} members need {members} generators, got {len(gens)}")
         self.members, self.copies, self.out_act = members, copies, out_act
         self.dims = [in_features, hidden, hidden, out_features]
-        self.per_copy = sum(i * o + o for i, o in pairwise(self.dims))
+        used = sum(i * o + o for i, o in pairwise(self.dims))
+        # Each copy's block is padded to a multiple of 64 floats, so every member's row
+        # starts and ends on a vector boundary: element-wise kernels (Adam, lerp) then treat
+        # a member's elements the same way whatever K is (a vectorised body and a scalar
+        # tail can round differently), which keeps a member's curve bitwise the same.
+        self.per_copy = -(-used // 64) * 64
+        self._used = used
         flat = torch.empty(members, copies * self.per_copy)
         for k, g in enumerate(gens):  # member by member: k's weights come from k's stream
             flat[k] = self._init_member(g, flat.device)
@@ -87,6 +93,7 @@ class EnsembleMLP(nn.Module):
             for i, o in pairwise(self.dims):
                 bound = 1.0 / math.sqrt(i)
                 parts.append((torch.rand(i * o + o, generator=cpu) * 2 - 1) * bound)
+            parts.append(torch.zeros(self.per_copy - self._used))
         return torch.cat(parts).to(device)
 
     def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -163,9 +170,12 @@ class MaskedAdam:
             g = p.grad
             if partial:  # a member left out may hold a non-finite gradient: never read it
                 g = torch.where(mask.view(shape), g, 0.0)
-                w = on.view(shape)
-                m.lerp_(g, w * (1 - b1))
-                v.lerp_(g * g, w * (1 - b2))
+            # The same ops whoever is in the mask (a member's numbers must not depend on
+            # the others'); members left out then keep their old moments.
+            if partial:
+                on_view = mask.view(shape)
+                m.copy_(torch.where(on_view, m.lerp(g, 1 - b1), m))
+                v.copy_(torch.where(on_view, v.mul(b2).addcmul_(g, g, value=1 - b2), v))
             else:
                 m.lerp_(g, 1 - b1)
                 v.mul_(b2).addcmul_(g, g, value=1 - b2)

@@ -43,7 +43,17 @@ from harness.replay import MemberReplay
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
+# Per-frame forwards run on this many copies of each member's row (row 0 is used): the
+# vectorised and the scalar tails of element-wise kernels (tanh, exp, log) round
+# differently, and a member's handful of values would land in the scalar tail for one K
+# and in the vectorised body for another. 16 rows × 6 actions keep every member's values
+# in whole vectors (16 floats), so a member acts bitwise the same whatever K is.
+ROWS = 16
 LOSS_GROUPS = ("actor", "critic")  # the losses logged per episode
+# Learner diagnostics logged per episode (means over the member's updates in it); see
+# docs/mlflow_schema.md. ``grad_*`` are computed here, the rest by the learners.
+DIAGNOSTICS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic", "saturation",
+               "entropy")
 
 
 class MemberSink(Protocol):
@@ -86,6 +96,7 @@ def _episode_metrics(row: dict[str, float]) -> dict[str, float]:
     out = {f"episode/{k}": row[k] for k in ("return", "success", "reached", "collided",
                                             "d_target", "length", "rate", "explore")}
     out["loss/actor"], out["loss/critic"] = row["loss_actor"], row["loss_critic"]
+    out.update({f"learner/{k}": row[k] for k in (*DIAGNOSTICS, "buffer_fill")})
     return out
 
 
@@ -108,7 +119,9 @@ class _PopulationPolicy(TensorDictModuleBase):
             obs = tensordict.get("observation").to(t.device)
             noise = per_member(t.gens, t.active.tolist(), (t.learner.explore_noise_dim,),
                                t.device)
-            action = t.learner.explore(obs, noise)
+            rows = (t.k, ROWS, -1)
+            action = t.learner.explore(obs.unsqueeze(1).expand(rows),
+                                       noise.unsqueeze(1).expand(rows))[:, 0]
             guide = tensordict.get(GUIDE).to(t.device)
             action = blend(action, guide, t.rates.to(t.device).view(-1, 1))
             active = t.active.to(t.device).view(-1, 1)
@@ -217,9 +230,7 @@ class Trainer:
             self.learner.set_episode(k, m.episode)
 
     def _reset_loss_sums(self) -> None:
-        zeros = torch.zeros(self.k, device=self.device)
-        self.loss_sum = {g: zeros.clone() for g in LOSS_GROUPS}
-        self.loss_n = {g: zeros.clone() for g in LOSS_GROUPS}
+        self.means = _EpisodeMeans(self.k, self.device)
 
     # -- one update -----------------------------------------------------------------
     def _update(self) -> None:
@@ -261,13 +272,17 @@ class Trainer:
         for g in groups:
             self.optimizers[g].zero_grad()
         total.backward()  # type: ignore[union-attr]
-        for g in groups:
-            self.optimizers[g].step(due[g])
         with torch.no_grad():
             for g in LOSS_GROUPS:
                 if g in losses:
-                    self.loss_sum[g] += torch.where(due[g], losses[g].detach(), 0.0)
-                    self.loss_n[g] += due[g].float()
+                    self.means.add(f"loss_{g}", losses[g].detach(), due[g])
+                    self.means.add(f"grad_{g}", _grad_norm(self.optimizers[g].params), due[g])
+            for name, (g, value) in self.learner.stats.items():
+                if g in losses:
+                    self.means.add(name, value, due[g])
+            self.learner.stats = {}
+        for g in groups:
+            self.optimizers[g].step(due[g])
 
     # -- the loop ---------------------------------------------------------------------
     def run(self) -> list[Member]:
@@ -312,19 +327,16 @@ class Trainer:
         return float(self.learner.explore_value()[k])
 
     def _losses(self, k: int) -> dict[str, float]:
-        out = {}
-        for g in LOSS_GROUPS:
-            n = float(self.loss_n[g][k])
-            out[f"loss_{g}"] = float(self.loss_sum[g][k]) / n if n else math.nan
-            self.loss_sum[g][k] = 0.0
-            self.loss_n[g][k] = 0.0
+        """The member's loss and diagnostic means over its episode (NaN: no update)."""
+        out = self.means.take(k, [f"loss_{g}" for g in LOSS_GROUPS] + list(DIAGNOSTICS))
+        out["buffer_fill"] = float(self.replay.size[k]) / self.replay.capacity
         return out
 
     def _greedy(self, obs: np.ndarray, members: Sequence[int]) -> np.ndarray:
         """Greedy actions of ``members`` for their observations (one stacked forward)."""
-        full = torch.zeros(self.k, 1, self.learner.obs_dim, device=self.device)
+        full = torch.zeros(self.k, ROWS, self.learner.obs_dim, device=self.device)
         rows = torch.tensor(list(members), device=self.device)
-        full[rows, 0] = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        full[rows] = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(1)
         with torch.no_grad():
             actions = self.learner.greedy(full)[rows, 0]
         return actions.clamp(-1.0, 1.0).cpu().numpy()
@@ -384,6 +396,43 @@ class Trainer:
                     self.sinks[k].heartbeat()
             self.barrier = False
             self._paused = set()
+
+
+def _grad_norm(params: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Per member: the 2-norm of the gradient over a group's member-first parameters."""
+    total = None
+    for p in params:
+        if p.grad is not None:
+            sq = p.grad.pow(2).flatten(1).sum(-1)
+            total = sq if total is None else total + sq
+    return total.sqrt() if total is not None else torch.zeros(params[0].shape[0])
+
+
+class _EpisodeMeans:
+    """Per-member running sums over the episode, kept on the device (no sync per update)."""
+
+    def __init__(self, k: int, device: torch.device) -> None:
+        self.k, self.device = k, device
+        self.sums: dict[str, torch.Tensor] = {}
+        self.counts: dict[str, torch.Tensor] = {}
+
+    def add(self, name: str, values: torch.Tensor, mask: torch.Tensor) -> None:
+        if name not in self.sums:
+            self.sums[name] = torch.zeros(self.k, device=self.device)
+            self.counts[name] = torch.zeros(self.k, device=self.device)
+        self.sums[name] += torch.where(mask, values.to(torch.float32), 0.0)
+        self.counts[name] += mask.to(torch.float32)
+
+    def take(self, k: int, names: Sequence[str]) -> dict[str, float]:
+        """Means of member ``k`` (NaN where nothing was added), then its sums reset."""
+        out = {}
+        for name in names:
+            n = float(self.counts[name][k]) if name in self.counts else 0.0
+            out[name] = float(self.sums[name][k]) / n if n else math.nan
+            if name in self.sums:
+                self.sums[name][k] = 0.0
+                self.counts[name][k] = 0.0
+        return out
 
 
 def _frame(td: TensorDictBase) -> dict[str, torch.Tensor]:

@@ -56,6 +56,9 @@ class Learner(nn.Module):
         self.gamma = configs[0].gamma
         self.hidden = configs[0].hidden
         self.register_buffer("sigma", torch.zeros(self.k))  # DDPG/TD3 exploration noise σ
+        # Diagnostics of the last losses() call: name → (group, [K] values), read and
+        # cleared by the loop (q_batch, q_policy, td_error, saturation, entropy).
+        self.stats: dict[str, tuple[str, torch.Tensor]] = {}
 
     # -- the interface the loop drives ------------------------------------------------
     def groups(self) -> dict[str, list[torch.Tensor]]:
@@ -78,7 +81,8 @@ class Learner(nn.Module):
         raise NotImplementedError
 
     def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """The algorithm's own exploratory action ``[K, act]`` for ``obs [K, obs]``."""
+        """The algorithm's own exploratory action ``[K, R, act]`` for ``obs [K, R, obs]``
+        with standard normals ``noise [K, R, act]``."""
         raise NotImplementedError
 
     def losses(self, batch: Batch, noise: torch.Tensor,
@@ -116,6 +120,11 @@ def mlp(learner: Learner, in_features: int, out_features: int, gens: Sequence[to
 def target_copy(net: EnsembleMLP) -> nn.Parameter:
     """A frozen copy of ``net``'s flat parameters (a target network's)."""
     return nn.Parameter(net.flat.detach().clone(), requires_grad=False)
+
+
+def saturation(action: torch.Tensor) -> torch.Tensor:
+    """Per member: the share of action components within 1 % of the bounds ±1."""
+    return (action.abs() > 0.99).to(torch.float32).flatten(1).mean(-1)
 
 
 def td_target(batch: Batch, next_value: torch.Tensor, gamma: float) -> torch.Tensor:

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from harness.algos.base import Batch, Learner, mlp, sa, target_copy, td_target
+from harness.algos.base import Batch, Learner, mlp, sa, saturation, target_copy, td_target
 from harness.config import RunConfig
 
 
@@ -38,8 +38,7 @@ class DDPG(Learner):
         return self.actor(obs)
 
     def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        action = self.actor(obs.unsqueeze(1)).squeeze(1)
-        return (action + self.sigma.view(-1, 1) * noise).clamp(-1.0, 1.0)
+        return (self.actor(obs) + self.sigma.view(-1, 1, 1) * noise).clamp(-1.0, 1.0)
 
     def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
                       action: torch.Tensor) -> torch.Tensor:
@@ -56,8 +55,12 @@ class DDPG(Learner):
                                                         next_action), self.gamma)
             q = self.critic_values(self.critic.flat, batch["obs"], batch["action"])
             out["critic"] = (q - y).pow(2).mean(-1)
+            self.stats["q_batch"] = ("critic", q.detach().mean(-1))
+            self.stats["td_error"] = ("critic", (q.detach() - y).abs().mean(-1))
         if "actor" in groups:
-            q_pi = self.critic_values(self.critic.flat.detach(), batch["obs"],
-                                      self.actor(batch["obs"]))
+            a_pi = self.actor(batch["obs"])
+            q_pi = self.critic_values(self.critic.flat.detach(), batch["obs"], a_pi)
             out["actor"] = -q_pi.mean(-1)
+            self.stats["q_policy"] = ("actor", q_pi.detach().mean(-1))
+            self.stats["saturation"] = ("actor", saturation(a_pi.detach()))
         return out

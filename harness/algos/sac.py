@@ -9,7 +9,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from harness.algos.base import Batch, Learner, mlp, sa, target_copy, td_target
+from harness.algos.base import Batch, Learner, mlp, sa, saturation, target_copy, td_target
 from harness.config import RunConfig
 
 # TorchRL's NormalParamExtractor: scale = softplus(x + b) + 0.01 with softplus(b) = 0.99,
@@ -68,7 +68,11 @@ class SAC(Learner):
     def sample(self, flat: torch.Tensor, obs: torch.Tensor,
                eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised TanhNormal action and its log-probability ``[K, B]``."""
-        loc, scale = self._dist(flat, obs)
+        return self._squash(*self._dist(flat, obs), eps)
+
+    @staticmethod
+    def _squash(loc: torch.Tensor, scale: torch.Tensor,
+                eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         u = loc + scale * eps
         log_normal = -0.5 * eps.pow(2) - scale.log() - 0.5 * math.log(2 * math.pi)
         # log(1 − tanh(u)²) written stably: 2 (log 2 − u − softplus(−2u)).
@@ -79,8 +83,7 @@ class SAC(Learner):
         return torch.tanh(self._dist(self.actor.flat, obs)[0])
 
     def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        action, _ = self.sample(self.actor.flat, obs.unsqueeze(1), noise.unsqueeze(1))
-        return action.squeeze(1)
+        return self.sample(self.actor.flat, obs, noise)[0]
 
     def explore_value(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
@@ -102,7 +105,10 @@ class SAC(Learner):
                               self.gamma)
             halves = sa(obs, batch["action"]).view(k, 2, b // 2, -1)
             q = self.critic.apply_flat(self.critic.flat, halves).squeeze(-1)  # [K, 2, B/2]
-            q_loss = (q - y.view(k, 2, b // 2)).pow(2).mean(dim=(1, 2))
+            q_loss = (q - y.view(k, 2, b // 2)).pow(2).flatten(1).mean(-1)
+            self.stats["q_batch"] = ("critic", q.detach().mean(dim=(1, 2)))
+            self.stats["td_error"] = ("critic", (q.detach() - y.view(k, 2, b // 2)).abs()
+                                      .mean(dim=(1, 2)))
             with torch.no_grad():
                 a_v, logp_v = self.sample(self.actor.flat.detach(), obs, eps_v)
                 q_flat = self.critic_target if self.target_q else self.critic.flat.detach()
@@ -110,10 +116,14 @@ class SAC(Learner):
             v = self.value(obs).squeeze(-1)
             out["critic"] = q_loss + (v - v_target).pow(2).mean(-1)
         if "actor" in groups or "alpha" in groups:
-            a_pi, logp = self.sample(self.actor.flat, obs, eps_pi)
+            loc, scale = self._dist(self.actor.flat, obs)
+            a_pi, logp = self._squash(loc, scale, eps_pi)
             if "actor" in groups:
                 q_pi = self._min_q(self.critic.flat.detach(), obs, a_pi)
                 out["actor"] = (alpha * logp - q_pi).mean(-1)
+                self.stats["q_policy"] = ("actor", q_pi.detach().mean(-1))
+                self.stats["entropy"] = ("actor", -logp.detach().mean(-1))
+                self.stats["saturation"] = ("actor", saturation(torch.tanh(loc.detach())))
             if "alpha" in groups and self.tuned:
                 out["alpha"] = -(self.log_alpha.view(-1, 1)
                                  * (logp.detach() + self.target_entropy)).mean(-1)

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from harness.algos.base import Batch, Learner, mlp, sa, target_copy, td_target
+from harness.algos.base import Batch, Learner, mlp, sa, saturation, target_copy, td_target
 from harness.config import RunConfig
 
 POLICY_NOISE, NOISE_CLIP = 0.2, 0.5  # TorchRL's TD3Loss defaults (the TD3 paper's)
@@ -46,8 +46,7 @@ class TD3(Learner):
         return self.actor(obs)
 
     def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        action = self.actor(obs.unsqueeze(1)).squeeze(1)
-        return (action + self.sigma.view(-1, 1) * noise).clamp(-1.0, 1.0)
+        return (self.actor(obs) + self.sigma.view(-1, 1, 1) * noise).clamp(-1.0, 1.0)
 
     def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
                       action: torch.Tensor) -> torch.Tensor:
@@ -66,8 +65,12 @@ class TD3(Learner):
                 y = td_target(batch, next_q.min(dim=1).values, self.gamma)
             q = self.critic_values(self.critic.flat, batch["obs"], batch["action"])
             out["critic"] = (q - y.unsqueeze(1)).pow(2).mean(-1).sum(1)
+            self.stats["q_batch"] = ("critic", q.detach()[:, 0].mean(-1))
+            self.stats["td_error"] = ("critic", (q.detach() - y.unsqueeze(1)).abs().mean((1, 2)))
         if "actor" in groups:
-            q_pi = self.critic_values(self.critic.flat.detach(), batch["obs"],
-                                      self.actor(batch["obs"]))
+            a_pi = self.actor(batch["obs"])
+            q_pi = self.critic_values(self.critic.flat.detach(), batch["obs"], a_pi)
             out["actor"] = -q_pi[:, 0].mean(-1)
+            self.stats["q_policy"] = ("actor", q_pi.detach()[:, 0].mean(-1))
+            self.stats["saturation"] = ("actor", saturation(a_pi.detach()))
         return out

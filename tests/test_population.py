@@ -1,0 +1,143 @@
+"""Populations: members trained in lock-step are the runs they would be alone.
+
+Real env, real MLflow sqlite store, real signals. Tiny budgets (smoke profile).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from harness import checkpoint
+from harness.algos import LEARNERS
+from harness.config import make_config
+from harness.grid import expand, parse_grid
+from harness.planning import pack
+from harness.train import check_population, train, train_population
+
+ALGOS = ["ddpg", "td3", "sac"]
+
+
+def _curve(uri: str, run_id: str, key: str = "episode/return") -> list[tuple[int, float]]:
+    return [(m.step, m.value) for m in MlflowClient(uri).get_metric_history(run_id, key)]
+
+
+def _members(algo: str, episodes: int = 4, **overrides: object) -> list:
+    """Three members that differ in strategy, reward subset and seed."""
+    return [make_config(algo, "smoke", strategy=s, reward=r, seed=seed, episodes=episodes,
+                        **overrides)
+            for s, r, seed in (("dynamic", "all", 0), ("random", "all", 1),
+                               ("dynamic", "energy_time", 2))]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_member_learns_exactly_what_it_learns_alone(store: str, algo: str) -> None:
+    configs = _members(algo)
+    together = train_population(configs, experiment="together")
+    assert [r.status for r in together] == ["FINISHED"] * 3
+    for config, member in zip(configs, together, strict=True):
+        alone = train(config, experiment="alone")
+        for key in ("episode/return", "loss/critic", "eval/return"):
+            assert _curve(store, member.run_id, key) == _curve(store, alone.run_id, key), key
+    run = MlflowClient(store).get_run(together[0].run_id)
+    assert run.data.tags["population_size"] == "3"
+    assert run.data.tags["config_hash"] == configs[0].config_hash()
+    assert not checkpoint.checkpoint_path("together", configs).exists()
+
+
+def test_members_that_end_episodes_at_different_steps_still_match_alone(store: str) -> None:
+    # Member 2 holds almost still (no exploration noise) under energy_time with R_time's
+    # prose branch (+≈0.3 a step) and a return cap of 1: its episodes end after a few
+    # steps, the others' after 12. The members fall out of step, and a checkpoint after
+    # every episode makes each pause at the barrier until the others catch up.
+    configs = _members("td3", episodes=5, checkpoint_every=1,
+                       env_options={"max_return": 1.0})
+    configs[2] = make_config("td3", "smoke", strategy="random", reward="energy_time", seed=2,
+                             episodes=5, checkpoint_every=1, r_time_far="prose",
+                             noise_mu=0.0, noise_floor=0.0, env_options={"max_return": 1.0})
+    together = train_population(configs, experiment="together")
+    assert max(v for _, v in _curve(store, together[2].run_id, "episode/length")) < 12
+    assert min(v for _, v in _curve(store, together[0].run_id, "episode/length")) == 12
+    for config, member in zip(configs, together, strict=True):
+        alone = train(config, experiment="alone")
+        assert _curve(store, member.run_id) == _curve(store, alone.run_id)
+
+
+def test_a_diverging_member_fails_alone_and_the_others_finish_unchanged(
+        store: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    configs = _members("sac", episodes=4)
+    clean = train_population(configs, experiment="clean")
+    cls = LEARNERS["sac"]
+    real = cls.losses
+
+    def poison_member_1(self, batch, noise, groups):  # noqa: ANN001, ANN202
+        out = real(self, batch, noise, groups)
+        if "critic" in out:
+            bad = out["critic"].clone()
+            bad[1] = float("nan")
+            out["critic"] = bad
+        return out
+
+    monkeypatch.setattr(cls, "losses", poison_member_1)
+    results = train_population(configs, experiment="poisoned")
+    assert [r.status for r in results] == ["FINISHED", "FAILED", "FINISHED"]
+    assert "non-finite critic loss" in (results[1].reason or "")
+    run = MlflowClient(store).get_run(results[1].run_id)
+    assert run.info.status == "FAILED" and "non-finite" in run.data.tags["failure_reason"]
+    for k in (0, 2):
+        assert _curve(store, results[k].run_id) == _curve(store, clean[k].run_id)
+
+
+def test_sigterm_kills_every_member_and_the_population_resumes_exactly(store: str) -> None:
+    configs = _members("ddpg", episodes=5, checkpoint_every=2)
+    full = train_population(configs, experiment="uninterrupted")
+
+    def stop(member: int, episode: int, _row: dict) -> None:
+        if member == 2 and episode == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    first = train_population(configs, experiment="stopped", on_episode=stop)
+    assert [r.status for r in first] == ["KILLED"] * 3
+    path = checkpoint.checkpoint_path("stopped", configs)
+    state = checkpoint.load(path)
+    assert state is not None and [m["episode"] for m in state["members"]] == [3, 3, 3]
+    assert checkpoint.populations("stopped") == {
+        path.parent.name: [c.config_hash() for c in configs]}
+    second = train_population(configs, experiment="stopped")
+    assert [r.status for r in second] == ["FINISHED"] * 3
+    for a, b, c in zip(first, second, full, strict=True):
+        assert a.run_id == b.run_id
+        assert _curve(store, b.run_id) == _curve(store, c.run_id)
+        assert [s for s, _ in _curve(store, b.run_id)] == [1, 2, 3, 4, 5]
+    assert not path.exists()
+
+
+def test_only_configurations_with_the_same_shapes_share_a_population() -> None:
+    with pytest.raises(ValueError, match="^hidden: members of one population must share it"):
+        check_population([make_config("td3", "smoke"), make_config("td3", "smoke", hidden=32,
+                                                                   seed=1)])
+    with pytest.raises(ValueError, match="^algo: "):
+        check_population([make_config("td3", "smoke"), make_config("ddpg", "smoke")])
+    with pytest.raises(ValueError, match="same configuration twice"):
+        check_population([make_config("td3", "smoke")] * 2)
+
+
+def test_the_launcher_packs_by_algorithm_and_picks_k_for_the_workers(store: str) -> None:
+    grid = parse_grid({
+        "name": "packing", "profile": "quick",
+        "axes": {"algo": ["ddpg", "td3", "sac"], "strategy": ["random", "dynamic"],
+                 "reward": ["all", "target_obstacle", "energy_time"], "seed": [0, 1, 2]},
+        "studies": {"table4": {"reward": ["all"]}, "table5": {"strategy": ["dynamic"]}}})
+    specs = expand(grid)
+    fixed = pack("packing", specs, 12, workers=2)
+    assert sorted(len(p.specs) for p in fixed) == [12, 12, 12]
+    assert all(len({s.config.algo for s in p.specs}) == 1 for p in fixed)
+    auto = pack("packing", specs, None, workers=2)
+    # 36 quick runs on 2 workers: six populations of six balance the two workers.
+    assert sorted(len(p.specs) for p in auto) == [6] * 6
+    assert sorted(s.config_hash for p in auto for s in p.specs) == sorted(
+        s.config_hash for s in specs)
+    assert pack("packing", specs, 1, workers=2)[0].label.endswith("×1")

@@ -23,7 +23,7 @@ from pydantic import (
 Algo = Literal["ddpg", "td3", "sac"]
 Strategy = Literal["random", "dynamic"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
-ProfileName = Literal["smoke", "quick", "paper"]
+ProfileName = Literal["smoke", "quick", "standard", "paper"]
 # The paper's ambiguous readings (docs/readings.md).
 RTimeFar = Literal["equation", "prose"]
 ReturnCap = Literal["terminate", "truncate"]
@@ -230,6 +230,13 @@ PROFILES: dict[str, dict[str, Any]] = {
     "quick": dict(
         episodes=200, max_steps=30, batch_size=64, buffer_size=100_000, hidden=64,
         eval_every=20, eval_episodes=3, checkpoint_every=20,
+    ),
+    # The paper's episode length and a blend schedule long enough to train the policy
+    # before the guide fades, sized so that 12 configurations x 5 seeds fit 150 minutes on
+    # 2 cores with populations (docs/profiles.md for the arithmetic).
+    "standard": dict(
+        episodes=500, max_steps=300, batch_size=64, buffer_size=150_000, hidden=64,
+        eval_every=50, eval_episodes=3, checkpoint_every=25,
     ),
     # Table 3 exactly, for a cluster.
     "paper": dict(),

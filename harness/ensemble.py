@@ -97,8 +97,11 @@ class EnsembleMLP(nn.Module):
         return torch.cat(parts).to(device)
 
     def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """``(weight [K·C, in, out], bias [K·C, 1, out])`` views of ``flat`` per layer."""
-        k, c = flat.shape[0], self.copies
+        """``(weight [K·C, in, out], bias [K·C, 1, out])`` views of ``flat`` per layer.
+
+        ``flat`` may hold the first C' < C copies only (``flat[:, :C' * per_copy]``).
+        """
+        k, c = flat.shape[0], flat.shape[1] // self.per_copy
         per = flat.view(k, c, self.per_copy)
         out, offset = [], 0
         for i, o in pairwise(self.dims):
@@ -109,20 +112,32 @@ class EnsembleMLP(nn.Module):
         return out
 
     def apply_flat(self, flat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """The network with parameters ``flat`` (the live ones, a target copy, detached)."""
-        k, c = flat.shape[0], self.copies
+        """The network with parameters ``flat`` (the live ones, a target copy, detached).
+
+        ``flat`` holding only the first copies (:meth:`first_copy`) evaluates those.
+        """
+        k, c = flat.shape[0], flat.shape[1] // self.per_copy
         if c > 1 and x.dim() == 3:
             x = x.unsqueeze(1).expand(k, c, *x.shape[1:])
         batch = x.shape[-2]
         h = x.reshape(k * c, batch, x.shape[-1])
         layers = self.layers(flat)
         for n, (w, b) in enumerate(layers):
-            h = torch.baddbmm(b, h, w)
+            if w.shape[-1] == 1:
+                # A one-unit output (a critic's Q or V): a row-wise dot product is 2-4×
+                # faster than a batched matmul with N = 1, forward and backward.
+                h = (h * w.transpose(1, 2)).sum(-1, keepdim=True) + b
+            else:
+                h = torch.baddbmm(b, h, w)
             if n < len(layers) - 1:
                 h = torch.relu(h)
         if self.out_act == "tanh":
             h = torch.tanh(h)
         return h.view(k, c, batch, -1) if c > 1 else h.view(k, batch, -1)
+
+    def first_copy(self, flat: torch.Tensor) -> torch.Tensor:
+        """The first copy's parameters of ``flat`` (e.g. TD3's Q_1 alone)."""
+        return flat[:, :self.per_copy]
 
     def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
         return self.apply_flat(self.flat.detach() if detach else self.flat, x)

@@ -183,7 +183,12 @@ def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s
 
 
 def git_commit() -> str:
-    """Commit of the running code, or ``unknown`` outside a git checkout."""
+    """Commit of the running code (read when this module was imported: a long-lived worker
+    keeps the code it imported even if the checkout moves on), or ``unknown``."""
+    return _IMPORTED_COMMIT
+
+
+def _read_commit() -> str:
     head = Path(__file__).resolve().parent.parent / ".git"
     try:
         ref = (head / "HEAD").read_text().strip()
@@ -196,6 +201,9 @@ def git_commit() -> str:
         return ref
     except (OSError, StopIteration):
         return "unknown"
+
+
+_IMPORTED_COMMIT = _read_commit()
 
 
 class RunTracker:

@@ -69,8 +69,9 @@ class TD3(Learner):
             self.stats["td_error"] = ("critic", (q.detach() - y.unsqueeze(1)).abs().mean((1, 2)))
         if "actor" in groups:
             a_pi = self.actor(batch["obs"])
-            q_pi = self.critic_values(self.critic.flat.detach(), batch["obs"], a_pi)
-            out["actor"] = -q_pi[:, 0].mean(-1)
-            self.stats["q_policy"] = ("actor", q_pi.detach()[:, 0].mean(-1))
+            q1 = self.critic.first_copy(self.critic.flat.detach())  # Q_1 alone, as TorchRL
+            q_pi = self.critic.apply_flat(q1, sa(batch["obs"], a_pi)).squeeze(-1)
+            out["actor"] = -q_pi.mean(-1)
+            self.stats["q_policy"] = ("actor", q_pi.detach().mean(-1))
             self.stats["saturation"] = ("actor", saturation(a_pi.detach()))
         return out

@@ -18,10 +18,14 @@ within each repeat (the order reversed on odd repeats, so drift hits every side 
   0.2 clipped at 0.5, NormalActionNoise σ 0.95 ≈ ours' decayed σ), device cpu, timed
   by a callback over the same window of steps. SB3's SAC is SAC v2 (twin Q + target
   Q, no V network); ours is SAC v1 (V + V-target, two Q-critics), as in the paper.
-- **plain floor**: the leanest honest plain-torch SAC-v1 update (fixed α, the two
-  Q-critics stacked into batched matmuls, one policy sample shared by the V-target and
-  the actor loss, one backward, fused Adam, one foreach soft update) on random replay
-  rows; no env at all, so its updates/s bound ours' env steps/s from above.
+- **plain floor**: the leanest honest plain-torch version of ours' SAC-v1 update — the
+  same math (fixed α, each Q-critic on its half of the batch, a fresh sample and min Q
+  for the V-target under no_grad, a second reparameterised sample and min Q for the
+  actor loss, as TorchRL's ``SACLoss`` and ours compute it), written as lean as torch
+  allows (the two Q-critics stacked into batched matmuls, one backward, fused Adam, one
+  foreach soft update) on random replay rows; no env at all, so its updates/s bound
+  ours' env steps/s from above. ``--shared-sample`` times the leaner variant that uses
+  one sample for both (the original SAC code's choice; not what ours computes).
 - **env alone**: the gymnasium env under uniform random actions, no learner. With the
   floor it gives the ceiling of any learner on this env, 1 / (1/floor + 1/env), and so
   the highest ``ratio`` one could reach (the env's own cost is in ours, not in the floor).
@@ -208,6 +212,9 @@ _SCALE_BIAS = math.log(math.expm1(0.99))  # softplus(0 + b) + 0.01 = 1, as ours
 _LOG_NORM = 0.5 * math.log(2 * math.pi)
 
 
+SHARED_SAMPLE = [False]  # --shared-sample
+
+
 def plain_updates_per_s(updates: int, seed: int) -> float:
     """Updates/s of the leanest honest SAC-v1 update (module docstring) on random rows."""
     torch.manual_seed(seed)
@@ -231,21 +238,32 @@ def plain_updates_per_s(updates: int, seed: int) -> float:
             y = (rew + GAMMA * (1 - term) * v_target(nxt)).view(2, half, 1)
         # Each Q-critic on its half of the batch (both in one batched matmul per layer).
         q_loss = (q(torch.cat([obs, act], -1).view(2, half, OBS + ACT)) - y).pow(2).mean()
-        # One reparameterised sample for the V-target and the actor loss.
-        loc, raw = actor(obs).chunk(2, -1)
-        scale = F.softplus(raw + _SCALE_BIAS) + 0.01
-        eps = torch.randn_like(loc)
-        u = loc + scale * eps
-        a = torch.tanh(u)
-        logp = (-0.5 * eps.pow(2) - scale.log() - _LOG_NORM
-                - 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1, keepdim=True)
+        def sample() -> tuple[torch.Tensor, torch.Tensor]:
+            loc, raw = actor(obs).chunk(2, -1)
+            scale = F.softplus(raw + _SCALE_BIAS) + 0.01
+            eps = torch.randn_like(loc)
+            u = loc + scale * eps
+            logp = (-0.5 * eps.pow(2) - scale.log() - _LOG_NORM
+                    - 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1, keepdim=True)
+            return torch.tanh(u), logp
+
+        def min_q(action: torch.Tensor) -> torch.Tensor:
+            return q(torch.cat([obs, action], -1).expand(2, BATCH, OBS + ACT)).min(0).values
+
+        a, logp = sample()
         for p in q_params:  # the actor's loss moves the actor only
             p.requires_grad_(False)
-        q_pi = q(torch.cat([obs, a], -1).expand(2, BATCH, OBS + ACT)).min(0).values
+        q_pi = min_q(a)
         for p in q_params:
             p.requires_grad_(True)
-        v_loss = (v(obs) - (q_pi - ALPHA * logp).detach()).pow(2).mean()
         actor_loss = (ALPHA * logp - q_pi).mean()
+        if SHARED_SAMPLE[0]:  # one sample for the V-target too (leaner, not ours' math)
+            v_goal = (q_pi - ALPHA * logp).detach()
+        else:
+            with torch.no_grad():  # a fresh sample, as TorchRL's SACLoss and ours
+                a_v, logp_v = sample()
+                v_goal = min_q(a_v) - ALPHA * logp_v
+        v_loss = (v(obs) - v_goal).pow(2).mean()
         for opt in opts:
             opt.zero_grad(set_to_none=True)
         (q_loss + v_loss + actor_loss).backward()
@@ -339,7 +357,11 @@ def main() -> None:
                         help="only ours under cProfile: top 15 functions by tottime")
     parser.add_argument("--algo", choices=("sac", "td3"), default="sac",
                         help="the algorithm --profile runs")
+    parser.add_argument("--shared-sample", action="store_true",
+                        help="the floor shares one policy sample between the V-target and "
+                        "the actor loss (leaner than ours' math)")
     args = parser.parse_args()
+    SHARED_SAMPLE[0] = args.shared_sample
     torch.set_num_threads(1)
     if args.profile:
         profile(args.algo, args.steps, args.strategy)

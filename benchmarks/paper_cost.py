@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_throughput import harness_steps_per_s  # noqa: E402
+from train_throughput import ours  # noqa: E402
 
 from harness.config import ALGOS, make_config  # noqa: E402
 
@@ -41,7 +41,7 @@ def main() -> None:
     print(f"device {args.device}; {steps_per_run:,} steps per run; paper: "
           f"~{PAPER_HOURS_PER_RUN:.0f} h per run")
     for algo in ALGOS:
-        rate, _ = harness_steps_per_s(args.steps, seed=0, algo=algo, device=args.device)
+        rate, _, _ = ours(algo, args.steps, seed=0, strategy="dynamic", device=args.device)
         hours = steps_per_run / rate / 3600
         total_h += hours * runs_per_algo
         print(f"{algo}: {rate:.1f} steps/s -> {hours:.1f} h per run "

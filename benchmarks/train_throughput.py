@@ -88,12 +88,14 @@ def _config(algo: str, steps: int, seed: int, strategy: str) -> tuple[RunConfig,
 
 
 def ours(algo: str, steps: int, seed: int, strategy: str = "random",
-         window: Callable[[bool], None] | None = None) -> tuple[float, int, float]:
+         window: Callable[[bool], None] | None = None,
+         device: str = "cpu") -> tuple[float, int, float]:
     """(env steps/s over the timed window, steps timed, MLflow share of the wall time).
 
     ``window(True)`` / ``window(False)`` is called as the window opens / closes.
     """
     config, _ = _config(algo, steps, seed, strategy)
+    config = config.model_copy(update={"device": device})
     last = config.episodes - 1  # the last timed episode
     marks: dict[int, tuple[float, int]] = {}
     total = [0]

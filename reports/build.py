@@ -14,7 +14,7 @@ import pandas as pd
 import yaml
 from matplotlib.backends.backend_pdf import PdfPages
 
-from reports import metrics
+from reports import aggregates, metrics
 from reports.claims import claims_table
 from reports.fetch import GridData, fetch_grid
 from reports.figures import (
@@ -138,8 +138,12 @@ def build_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
               runs_table(data, per_run), excluded_table(data)]
     for t in tables:
         write_table(t, out_dir)
+    extra = aggregates.report_tables(data, per_run)  # few-seeds aggregates, axis tables
+    for t in extra:
+        write_table(t, out_dir)
     summary = _summary(data, grid_name, commit, profile, window)
-    (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables))
+    (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables)
+                                       + "".join("\n" + to_markdown(t) for t in extra))
     pdf_path = out_dir / "report.pdf"
     with matplotlib.rc_context(RC):
         figs = _figures(data, per_run, agg, window)
@@ -152,6 +156,8 @@ def build_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                          figs["fig10"], *table_pages(tables[2]),
                          *table_pages(tables[3]), *table_pages(tables[4]),
                          *table_pages(tables[5])]:
+                pdf.savefig(page)
+            for page in aggregates.pdf_pages(extra):
                 pdf.savefig(page)
     return pdf_path
 

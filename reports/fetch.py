@@ -1,10 +1,11 @@
 """MLflow → tidy data (the only reader of MLflow; contract: ``docs/mlflow_schema.md``).
 
 :func:`fetch_grid` lists every run of an experiment, keeps the latest FINISHED run per
-(algo, strategy, reward, seed), and loads its per-episode curve (``episodes.parquet``,
-else the ``episode/*`` metric history) and its greedy evaluations (``eval.parquet``,
-else the ``eval/*`` metric history). Curves of FINISHED runs are cached on disk as
-parquet, keyed by run id + end time + status, so a second report of a grid is fast.
+(algo, strategy, reward, seed, extra axes: the ``axis.<name>`` tags), and loads its
+per-episode curve (``episodes.parquet``, else the ``episode/*`` metric history) and its
+greedy evaluations (``eval.parquet``, else the ``eval/*`` metric history). Curves of
+FINISHED runs are cached on disk as parquet, keyed by run id + end time + status, so a
+second report of a grid is fast.
 """
 
 from __future__ import annotations
@@ -68,6 +69,17 @@ def _utc(unix: str) -> str:
     return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M:%S UTC") if t else ""
 
 
+AXIS_PREFIX = "axis."
+
+
+def tag_columns(tags: dict[str, str]) -> dict[str, str]:
+    """The run's ``studies`` tag and its ``axis.<name>`` tags (``docs/grids.md``): the
+    columns a run table has beside :data:`RUN_COLUMNS` (an axis absent from a run, e.g.
+    one that does not apply to its algorithm, is ``""`` there)."""
+    return {"studies": tags.get("studies", ""),
+            **{k: v for k, v in sorted(tags.items()) if k.startswith(AXIS_PREFIX)}}
+
+
 def _run_row(run) -> dict:
     tags = run.data.tags
     info = run.info
@@ -90,6 +102,7 @@ def _run_row(run) -> dict:
         "artifact_uri": info.artifact_uri or "",
         "source": "",
         "note": "",
+        **tag_columns(tags),
     }
 
 
@@ -109,7 +122,8 @@ def list_runs(client: MlflowClient, experiment: str) -> pd.DataFrame:
         token = page.token
         if not token:
             break
-    runs = pd.DataFrame(rows, columns=list(RUN_COLUMNS))
+    tagged = ["studies", *sorted({k for r in rows for k in r if k.startswith(AXIS_PREFIX)})]
+    runs = pd.DataFrame(rows, columns=[*RUN_COLUMNS, *tagged]).fillna(dict.fromkeys(tagged, ""))
     if runs.empty:
         return runs
     runs = runs.sort_values(["algo", "strategy", "reward", "seed", "start_time", "run_id"],
@@ -120,7 +134,7 @@ def list_runs(client: MlflowClient, experiment: str) -> pd.DataFrame:
     runs.loc[unfinished, "note"] = "status " + runs.loc[unfinished, "status"]
     alive = unfinished & (runs["status"] == "RUNNING") & (runs["heartbeat"] != "")
     runs.loc[alive, "note"] += ", last heartbeat " + runs.loc[alive, "heartbeat"]
-    key = [*CONFIG_KEYS, "seed"]
+    key = [*CONFIG_KEYS, "seed", *tagged[1:]]  # each value of an extra axis counts
     ok = runs[runs["note"] == ""].sort_values(["end_time", "start_time", "run_id"],
                                               kind="mergesort")
     dup = ok.duplicated(key, keep="last")

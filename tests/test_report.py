@@ -163,8 +163,9 @@ def test_two_reports_are_byte_identical(grid):
 def test_pdf_pages(grid):
     reader = PdfReader(grid["pdf1"])
     text = [p.extract_text() for p in reader.pages]
-    # title, Table 4, Table 5, Fig. 9, Fig. 10, claims, greedy eval, runs, left out
-    assert len(reader.pages) == 9
+    # title, Table 4, Table 5, Fig. 9, Fig. 10, claims, greedy eval, runs, left out,
+    # aggregates for few seeds
+    assert len(reader.pages) == 10
     assert "tiny" in text[0] and "c0ffee" in text[0] and "smoke" in text[0]
     assert "1 failed" in text[0] and "1 unfinished" in text[0]
     assert "Table 4" in text[1] and "93.22" in text[1]
@@ -173,6 +174,7 @@ def test_pdf_pages(grid):
     assert "Headline claims" in text[5] and "does not hold" in text[5]
     assert "Greedy evaluation" in text[6]
     assert "nan_loss" in text[8] and "RUNNING" in text[8]
+    assert "Aggregates for few seeds" in text[-1] and "IQM" in text[-1]
 
 
 def test_history_fallback_and_cache(store, tmp_path):

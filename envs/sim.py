@@ -3,28 +3,36 @@
 from __future__ import annotations
 
 import functools
-import os
 from collections.abc import Collection, Sequence
 
 import pybullet as pb
-from pybullet_utils import bullet_client
 
 # Distances are queried up to this far (m); anything farther reads as this value. The
 # whole scene fits well inside it, so in practice every query returns a real distance.
 MAX_DISTANCE = 5.0
 
 
-class _DirectClient(bullet_client.BulletClient):
-    """A ``BulletClient`` on a new DIRECT server.
+class DirectClient:
+    """One DIRECT PyBullet server; ``client.f(...)`` is ``pybullet.f(..., physicsClientId=id)``.
 
-    ``BulletClient.__init__`` always passes ``options=''`` to ``connect``, which makes
-    PyBullet print ``argv[0]=`` once per env (dozens of lines in a grid's output).
+    Our own small stand-in for ``pybullet_utils.BulletClient``: that one builds a new
+    partial (running ``inspect``) on every attribute access and always passes
+    ``options=''`` to ``connect`` (a printed ``argv[0]=`` line per env); this one binds
+    each function once and uses nothing private of PyBullet's.
     """
 
-    def __init__(self) -> None:  # the attributes BulletClient's own __init__ sets
-        self._shapes: dict = {}
-        self._pid = os.getpid()
-        self._client = pb.connect(pb.DIRECT)
+    def __init__(self) -> None:
+        self.client_id: int = pb.connect(pb.DIRECT)
+        self._bound: dict[str, functools.partial] = {}
+
+    def __getattr__(self, name: str) -> functools.partial:
+        if name.startswith("__"):
+            raise AttributeError(name)
+        fn = self.__dict__["_bound"].get(name)
+        if fn is None:
+            fn = functools.partial(getattr(pb, name), physicsClientId=self.client_id)
+            self.__dict__["_bound"][name] = fn
+        return fn
 
 
 class Sim:
@@ -37,8 +45,8 @@ class Sim:
     """
 
     def __init__(self, physics_hz: float, n_substeps: int, gravity: float = -9.81) -> None:
-        self.p = _DirectClient()
-        self.client_id: int = self.p._client  # BulletClient keeps its id private
+        self.p = DirectClient()
+        self.client_id: int = self.p.client_id
         self.p.setGravity(0.0, 0.0, gravity)
         self.p.setTimeStep(1.0 / physics_hz)
         self.n_substeps = int(n_substeps)

@@ -109,7 +109,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if not store_exists(uri):  # reading must not create an empty store
         return _fail(f"no MLflow store at {uri}: run the grid first (harness grid {args.file})")
     try:
-        pdf = build_report(grid.name, uri, out, commit=git_commit(), profile=grid.profile)
+        pdf = build_report(grid.name, uri, out, commit=git_commit(), profile=grid.profile,
+                           exclude_unhealthy=args.exclude_unhealthy)
     except ValueError as exc:
         return _fail(str(exc))
     print(f"report written: {pdf}")
@@ -174,6 +175,9 @@ def _parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="rebuild the paper's tables and figures")
     report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
     report.add_argument("--out", help="output folder (default reports/<grid name>)")
+    report.add_argument("--exclude-unhealthy", action="store_true",
+                        help="rebuild tables and claims without the unhealthy runs "
+                        "(docs/health.md)")
     report.set_defaults(func=_cmd_report)
 
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store (127.0.0.1)")

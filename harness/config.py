@@ -1,4 +1,4 @@
-"""The typed run configuration and its profiles (smoke, quick, paper).
+"""The typed run configuration and its profiles (smoke, quick, standard, paper).
 
 A run is fully described by one :class:`RunConfig`; its :meth:`RunConfig.config_hash`
 names it stably across processes and machines, so a grid can tell which runs are done.

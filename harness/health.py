@@ -45,9 +45,13 @@ class Violation:
 
 
 def _num(row: Mapping[str, float], key: str) -> float:
+    """``row[key]`` as a float; NaN when absent or not a number."""
+    v = row.get(key)
+    if v.__class__ is float:
+        return v  # type: ignore[return-value]
     try:
-        return float(row[key])
-    except (KeyError, TypeError, ValueError):
+        return float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
         return math.nan
 
 
@@ -70,9 +74,13 @@ class HealthMonitor:
         self._values: dict[str, dict[str, float]] = {}
         self._stop: str | None = None
         self._episodes = 0
-        # entropy exists only for SAC
-        self._nf_columns = tuple(c for r in self._rules if r.check == "non_finite"
-                                 for c in r.columns if c != "entropy" or config.algo == "sac")
+        self._done: set[str] = set()
+        self._first_columns = tuple({c for r in self._rules if r.bound == "first"
+                                     for c in r.columns})
+        # (column, the loss column that says whether it must be finite); entropy: SAC only
+        self._nf_columns = tuple((c, EXPECTED_WITH.get(c)) for r in self._rules
+                                 if r.check == "non_finite" for c in r.columns
+                                 if c != "entropy" or config.algo == "sac")
 
     def _threshold(self, rule: Rule) -> float:
         if rule.bound == "first":
@@ -85,12 +93,14 @@ class HealthMonitor:
 
         A column the row lacks is not checked (not recorded); NaN counts only where the
         column's :data:`EXPECTED_WITH` loss is finite (its group stepped) or always."""
-        for col in self._nf_columns:
+        for col, guard in self._nf_columns:
             if col not in row:
                 continue
-            v, guard = _num(row, col), EXPECTED_WITH.get(col)
-            if math.isinf(v) or (math.isnan(v) and (
-                    guard is None or (guard != col and math.isfinite(_num(row, guard))))):
+            v = _num(row, col)
+            if v - v == 0.0:  # finite (inf - inf and NaN - NaN are NaN)
+                continue
+            if math.isinf(v) or guard is None or (
+                    guard != col and math.isfinite(_num(row, guard))):
                 return v, col
         return None
 
@@ -99,37 +109,37 @@ class HealthMonitor:
         if rule.check == "non_finite":
             hit = self._non_finite(row)
             return (True, *hit) if hit else (False, 0.0, "")
-        vals = [(v, c) for c in rule.columns if math.isfinite(v := _num(row, c))]
-        if not vals:
+        best, col = math.nan, ""
+        low = rule.check == "below"
+        for c in rule.columns:
+            v = _num(row, c)
+            if v - v == 0.0 and (col == "" or (v < best if low else v > best)):
+                best, col = v, c
+        if not col:
             return None
-        v, col = min(vals) if rule.check == "below" else max(vals)
         t = self._threshold(rule)
-        breaks = (v > t if rule.check == "above" else v >= t if rule.check == "at_least"
-                  else v < t)
-        return breaks, v, col
+        breaks = best < t if low else best >= t if rule.check == "at_least" else best > t
+        return breaks, best, col
 
     def observe(self, row: dict[str, float]) -> list[Violation]:
         """Check one episode's row; return the rules broken for the first time here."""
         self._episodes += 1
-        episode = int(_num(row, "episode")) if math.isfinite(_num(row, "episode")) \
-            else self._episodes
-        for col in {c for r in self._rules if r.bound == "first" for c in r.columns}:
-            v = _num(row, col)
-            if col not in self._first and math.isfinite(v):
+        ep = _num(row, "episode")
+        episode = int(ep) if math.isfinite(ep) else self._episodes
+        for col in self._first_columns:
+            if col not in self._first and math.isfinite(v := _num(row, col)):
                 self._first[col] = v
-        done = {v.rule for v in self._broken}
         new: list[Violation] = []
         for rule in self._rules:
-            got = self._test(rule, row)
-            if got is None:
+            if rule.name in self._done or (got := self._test(rule, row)) is None:
                 continue
             breaks, value, col = got
             n, since = self._streak.get(rule.name, (0, episode))
             n, since = (n + 1, since if n else episode) if breaks else (0, episode)
             self._streak[rule.name] = (n, since)
-            if rule.name in done or n < rule.episodes:
-                continue
-            new.append(self._violation(rule, row, episode, value, col, since))
+            if n >= rule.episodes:
+                new.append(self._violation(rule, row, episode, value, col, since))
+                self._done.add(rule.name)
         self._broken += new
         return new
 

@@ -130,23 +130,20 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     from harness import tracking
 
     uri = tracking_uri or tracking.resolve_tracking_uri()
-    try:
-        planned, orphans = plan(grid, uri, stale_after_s, dry_run=True)  # read-only
-    except Exception as exc:  # an unreachable tracking server, a foreign database, ...
-        print(f"error: tracking store {uri}: {type(exc).__name__}: {exc}".splitlines()[0],
-              file=sys.stderr)
-        return 2
     k = None if population in (None, "auto") else int(population)
     n_workers = workers or (os.cpu_count() or 1)
-    if dry_run:
+    if dry_run:  # read-only: a store that does not exist is not created
+        try:
+            planned, orphans = plan(grid, uri, stale_after_s, dry_run=True)
+        except Exception as exc:
+            return _store_error(uri, exc)
         todo = [p.spec for p in planned if p.action in ("start", "resume")]
         _print_plan(grid, planned, orphans,
                     pack(grid.name, todo, k, n_workers, [p.spec for p in planned]))
         return 0
-    pool: Pool | None = None
-    if any(p.action in ("start", "resume") for p in planned) and backend == "local":
-        # Workers import torch & co. while the driver creates the store and plans.
-        pool = LocalPool(n_workers)
+    # Workers import torch & co. while the driver creates the store and plans.
+    pool: Pool | None = LocalPool(n_workers) if backend == "local" else None
+    if isinstance(pool, LocalPool):
         pool.warm()
     try:
         return _launch(grid, pool, uri, k=k, workers=workers, backend=backend,
@@ -155,6 +152,13 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     finally:
         if pool is not None:
             pool.close()  # a no-op when the run closed it already
+
+
+def _store_error(uri: str, exc: Exception) -> int:
+    """An unreachable tracking server, a foreign database, ...: one line, exit 2."""
+    print(f"error: tracking store {uri}: {type(exc).__name__}: {exc}".splitlines()[0],
+          file=sys.stderr)
+    return 2
 
 
 def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: int | None,
@@ -167,8 +171,11 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
         print(f"warning: the Ray workers log to {uri}: on a multi-node cluster set "
               "MLFLOW_TRACKING_URI to a tracking server every node can reach",
               file=sys.stderr)
-    tracking.ensure_experiment(grid.name, uri)
-    planned, orphans = plan(grid, uri, stale_after_s, dry_run=False)
+    try:  # the one planning pass: the store is created (if need be) and read once
+        tracking.ensure_experiment(grid.name, uri)
+        planned, orphans = plan(grid, uri, stale_after_s, dry_run=False)
+    except Exception as exc:
+        return _store_error(uri, exc)
     if orphans:
         print(f"marked {len(orphans)} orphan run(s) KILLED: {', '.join(orphans)}",
               file=sys.stderr)

@@ -146,7 +146,7 @@ BAD: list[tuple[str, object, str]] = [
     ("unknown-key", _with("colour", "red"), "colour: unknown key"),
     ("missing-axes", _with("axes", ...), "axes: required key is missing"),
     ("unknown-profile", _with("profile", "huge"),
-     "profile: 'huge' is not one of smoke, quick, paper"),
+     "profile: 'huge' is not one of smoke, quick, standard, paper"),
     ("bad-name", _with("name", "My Grid"), "name: 'My Grid' must match [a-z0-9_-]+"),
     ("study-off-axis", _with("studies.table5", {"strategy": ["random"], "seed": [0, 9]}),
      "studies.table5.seed[1]: 9 is not on axes.seed (0)"),

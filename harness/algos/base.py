@@ -110,6 +110,36 @@ class Learner(nn.Module):
         return {k: v.detach().clone() for k, v in self.state_dict().items()}
 
 
+class DeterministicActorCritic(Learner):
+    """DDPG/TD3: a tanh actor, ``critics`` Q-critics stacked as copies, both with targets.
+
+    Exploration adds each member's Gaussian noise σ to the actor's action, projected
+    back into [-1, 1].
+    """
+
+    critics = 1
+
+    def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
+                 device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
+        super().__init__(configs, obs_dim, act_dim, device)
+        self.actor = mlp(self, obs_dim, act_dim, gens, out_act="tanh")
+        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=self.critics)
+        self.actor_target = target_copy(self.actor)
+        self.critic_target = target_copy(self.critic)
+
+    def groups(self) -> dict[str, list[torch.Tensor]]:
+        return {"critic": [self.critic.flat], "actor": [self.actor.flat]}
+
+    def targets(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        return [(self.actor.flat, self.actor_target), (self.critic.flat, self.critic_target)]
+
+    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+    def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        return (self.actor(obs) + self.sigma.view(-1, 1, 1) * noise).clamp(-1.0, 1.0)
+
+
 def mlp(learner: Learner, in_features: int, out_features: int, gens: Sequence[torch.Generator],
         copies: int = 1, out_act: str | None = None) -> EnsembleMLP:
     """Three linear layers with two ReLUs (the paper's actor and critic bodies), stacked."""

@@ -6,11 +6,10 @@ from collections.abc import Sequence
 
 import torch
 
-from harness.algos.base import Batch, Learner, mlp, sa, saturation, target_copy, td_target
-from harness.config import RunConfig
+from harness.algos.base import Batch, DeterministicActorCritic, sa, saturation, td_target
 
 
-class DDPG(Learner):
+class DDPG(DeterministicActorCritic):
     """Deterministic actor (tanh) and one Q-critic, each with a soft-updated target.
 
     As TorchRL's ``DDPGLoss(delay_actor=True, delay_value=True, loss_function="l2")``:
@@ -19,26 +18,6 @@ class DDPG(Learner):
     """
 
     name = "ddpg"
-
-    def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
-                 device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
-        super().__init__(configs, obs_dim, act_dim, device)
-        self.actor = mlp(self, obs_dim, act_dim, gens, out_act="tanh")
-        self.critic = mlp(self, obs_dim + act_dim, 1, gens)
-        self.actor_target = target_copy(self.actor)
-        self.critic_target = target_copy(self.critic)
-
-    def groups(self) -> dict[str, list[torch.Tensor]]:
-        return {"critic": [self.critic.flat], "actor": [self.actor.flat]}
-
-    def targets(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        return [(self.actor.flat, self.actor_target), (self.critic.flat, self.critic_target)]
-
-    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(obs)
-
-    def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        return (self.actor(obs) + self.sigma.view(-1, 1, 1) * noise).clamp(-1.0, 1.0)
 
     def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
                       action: torch.Tensor) -> torch.Tensor:

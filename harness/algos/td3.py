@@ -6,13 +6,13 @@ from collections.abc import Sequence
 
 import torch
 
-from harness.algos.base import Batch, Learner, mlp, sa, saturation, target_copy, td_target
+from harness.algos.base import Batch, DeterministicActorCritic, sa, saturation, td_target
 from harness.config import RunConfig
 
 POLICY_NOISE, NOISE_CLIP = 0.2, 0.5  # TorchRL's TD3Loss defaults (the TD3 paper's)
 
 
-class TD3(Learner):
+class TD3(DeterministicActorCritic):
     """As TorchRL's ``TD3Loss(num_qvalue_nets=2, loss_function="l2")``.
 
     Critic loss Σ_i mean (Q_i(s,a) − y)², y = r + γ(1−d) min_i Q'_i(s', clip(μ'(s') + ε));
@@ -21,32 +21,17 @@ class TD3(Learner):
     """
 
     name = "td3"
+    critics = 2
 
     def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
                  device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
-        super().__init__(configs, obs_dim, act_dim, device)
+        super().__init__(configs, obs_dim, act_dim, device, gens)
         self.delay = configs[0].policy_delay
         self.noise_dim = act_dim  # target policy smoothing
-        self.actor = mlp(self, obs_dim, act_dim, gens, out_act="tanh")
-        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=2)
-        self.actor_target = target_copy(self.actor)
-        self.critic_target = target_copy(self.critic)
-
-    def groups(self) -> dict[str, list[torch.Tensor]]:
-        return {"critic": [self.critic.flat], "actor": [self.actor.flat]}
-
-    def targets(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        return [(self.actor.flat, self.actor_target), (self.critic.flat, self.critic_target)]
 
     def due(self, updates: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
         delayed = mask & (updates % self.delay == 0)
         return {"critic": mask, "actor": delayed, "target": delayed}
-
-    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(obs)
-
-    def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        return (self.actor(obs) + self.sigma.view(-1, 1, 1) * noise).clamp(-1.0, 1.0)
 
     def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
                       action: torch.Tensor) -> torch.Tensor:

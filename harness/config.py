@@ -77,16 +77,19 @@ ENV_RESERVED: dict[str, str | None] = {
 class RunConfig(BaseModel):
     """Everything one training run needs. Defaults are the paper's (Table 3)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # No NaN or infinity anywhere (an infinite learning rate is refused here, not by a
+    # FAILED run).
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     algo: Algo = Field(description="DRL algorithm")
     strategy: Strategy = Field("dynamic", description="action selection: random or dynamic")
     reward: RewardSubset = Field("all", description="reward subset of Eq. 6 (Table 5)")
-    seed: int = Field(0, ge=0, description="fixes env, networks and exploration")
+    seed: int = Field(0, ge=0, lt=2**32, description="fixes env, networks and exploration")
     profile: ProfileName = Field("paper", description="budget profile the run came from")
 
-    episodes: PositiveInt = Field(5000, description="MAX_EPISODES; the blend rate's denominator")
-    max_steps: PositiveInt = Field(300, description="MAX_STEPS per episode")
+    episodes: PositiveInt = Field(5000, le=1_000_000,
+                                  description="MAX_EPISODES; the blend rate's denominator")
+    max_steps: PositiveInt = Field(300, le=100_000, description="MAX_STEPS per episode")
     batch_size: PositiveInt = Field(256, description="minibatch size of one update")
     buffer_size: PositiveInt = Field(1_000_000, description="replay buffer capacity")
     updates_per_step: PositiveInt = Field(1, description="gradient updates per env step")
@@ -126,7 +129,8 @@ class RunConfig(BaseModel):
     eval_episodes: PositiveInt = Field(5, description="episodes per greedy evaluation")
     checkpoint_every: PositiveInt = Field(50, description="checkpoint every N episodes")
     gif: bool = Field(True, description="render one greedy episode to a GIF at the end")
-    device: str = Field("cpu", description="torch device: cpu, cuda, cuda:N or auto")
+    device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]+)?)$",
+                        description="torch device: cpu, cuda, cuda:N or auto")
     threads: PositiveInt = Field(1, description="torch intra-op threads of this run")
     env_options: dict[str, float | int | bool | str] = Field(
         default_factory=dict, description="extra keyword arguments for the environment"

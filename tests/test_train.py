@@ -150,3 +150,14 @@ def test_checkpoint_of_a_run_no_longer_in_the_store_is_a_clear_error(store: str)
 def test_cuda_smoke(store: str) -> None:
     result = train(make_config("sac", "smoke", device="cuda"), experiment="cuda")
     assert result.status == "FINISHED", result.reason
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--set", "lr=.inf"], "lr"), (["--seed", "4294967296"], "seed"),
+    (["--device", "banana"], "device"), (["--episodes", "1000000000000"], "episodes")])
+def test_cli_run_refuses_hostile_values_before_recording_anything(
+        store: str, capsys: pytest.CaptureFixture, argv: list[str], field: str) -> None:
+    assert cli_main(["run", "--algo", "td3", "--profile", "smoke", "--quiet", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {field}: ")
+    assert not os.path.exists(store.removeprefix("sqlite:///"))  # no store was created

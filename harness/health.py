@@ -75,6 +75,7 @@ class HealthMonitor:
         self._stop: str | None = None
         self._episodes = 0
         self._done: set[str] = set()
+        self._static = {r.name: self._threshold(r) for r in self._rules if r.bound != "first"}
         self._first_columns = tuple({c for r in self._rules if r.bound == "first"
                                      for c in r.columns})
         # (column, the loss column that says whether it must be finite); entropy: SAC only
@@ -112,12 +113,16 @@ class HealthMonitor:
         best, col = math.nan, ""
         low = rule.check == "below"
         for c in rule.columns:
-            v = _num(row, c)
-            if v - v == 0.0 and (col == "" or (v < best if low else v > best)):
+            v = row.get(c)
+            if v is None or (v := float(v)) - v != 0.0:  # absent, NaN or inf
+                continue
+            if not col or (v < best if low else v > best):
                 best, col = v, c
         if not col:
             return None
-        t = self._threshold(rule)
+        t = self._static.get(rule.name)
+        if t is None:
+            t = self._threshold(rule)
         breaks = best < t if low else best >= t if rule.check == "at_least" else best > t
         return breaks, best, col
 

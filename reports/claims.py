@@ -33,6 +33,18 @@ HOLDS, FAILS, NOT_MEASURABLE = "holds", "does not hold", "not measurable"
 OTHERS = ("target_obstacle", "energy_time")
 
 
+def claim_configs(claim: str, scope: str) -> list[tuple[str, str, str]]:
+    """The configurations (algo, strategy, reward) that a claims row compares: for the
+    std, ``dynamic`` with reward ``all`` and the other subset(s); otherwise ``random``
+    and ``dynamic`` with reward ``all``. Scope ``overall`` covers every algorithm."""
+    algos = ALGOS if scope == "overall" else (scope.split(" vs ")[0],)
+    if claim == "std_reduction":
+        others = (scope.split(" vs ")[1],) if " vs " in scope else OTHERS
+        return ([(a, "dynamic", "all") for a in algos]
+                + [(a, "dynamic", o) for a in algos for o in others])
+    return [(a, s, "all") for a in algos for s in ("random", "dynamic")]
+
+
 def paper_values() -> dict[str, dict[str, float]]:
     """Per-scope values of each claim derived from the paper's own tables by the rules
     above (convergence: from the text, random never converged → not derivable)."""

@@ -26,14 +26,20 @@ from mlflow.exceptions import MlflowException  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
 CONFIG_KEYS = ("algo", "strategy", "reward")
-EPISODE_COLUMNS = ("episode", "return", "success", "reached", "collided", "d_target")
+#: the learner's per-episode columns the health page reads (docs/mlflow_schema.md)
+LEARNER_COLUMNS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic",
+                   "saturation", "entropy", "buffer_fill")
+EPISODE_COLUMNS = ("episode", "return", "success", "reached", "collided", "d_target",
+                   "rate", "explore", "loss_actor", "loss_critic", *LEARNER_COLUMNS)
 EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return")
 #: metric key → column, for the fallback when an artifact is missing
-EPISODE_METRICS = {f"episode/{c}": c for c in EPISODE_COLUMNS[1:]}
+EPISODE_METRICS = {**{f"episode/{c}": c for c in EPISODE_COLUMNS[1:8]},
+                   "loss/actor": "loss_actor", "loss/critic": "loss_critic",
+                   **{f"learner/{c}": c for c in LEARNER_COLUMNS}}
 EVAL_METRICS = {f"eval/{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
-               "heartbeat", "artifact_uri", "source", "note")
+               "heartbeat", "artifact_uri", "health", "health_rules", "source", "note")
 
 
 @dataclass
@@ -42,13 +48,15 @@ class GridData:
 
     ``runs``: one row per MLflow run of the experiment (columns :data:`RUN_COLUMNS`);
     ``note`` is empty for the runs aggregated and says why a run is left out otherwise.
+    ``health``/``health_rules`` are the run's health tags (empty when not recorded).
     ``episodes`` / ``evals``: run id → per-episode / per-evaluation frame, for the runs
-    aggregated only."""
+    aggregated only. ``params``: run id → the run's MLflow params (its run config)."""
 
     experiment: str
     runs: pd.DataFrame
     episodes: dict[str, pd.DataFrame] = field(default_factory=dict)
     evals: dict[str, pd.DataFrame] = field(default_factory=dict)
+    params: dict[str, dict[str, str]] = field(default_factory=dict)
 
     @property
     def used(self) -> pd.DataFrame:
@@ -100,15 +108,19 @@ def _run_row(run) -> dict:
         "end_time": int(info.end_time or 0),
         "heartbeat": _utc(tags.get("heartbeat", "")),
         "artifact_uri": info.artifact_uri or "",
+        "health": tags.get("health", ""),
+        "health_rules": tags.get("health_rules", ""),
         "source": "",
         "note": "",
         **tag_columns(tags),
     }
 
 
-def list_runs(client: MlflowClient, experiment: str) -> pd.DataFrame:
+def list_runs(client: MlflowClient, experiment: str,
+              params: dict[str, dict[str, str]] | None = None) -> pd.DataFrame:
     """All runs of ``experiment`` (every status) as a frame sorted by configuration,
     seed and start time, with ``note`` set for those that will not be aggregated.
+    ``params``, when given, receives each run's MLflow params by run id.
 
     Raises ``ValueError`` when the experiment does not exist."""
     exp = client.get_experiment_by_name(experiment)
@@ -119,6 +131,8 @@ def list_runs(client: MlflowClient, experiment: str) -> pd.DataFrame:
     while True:
         page = client.search_runs([exp.experiment_id], max_results=1000, page_token=token)
         rows.extend(_run_row(r) for r in page)
+        if params is not None:
+            params.update({r.info.run_id: dict(r.data.params) for r in page})
         token = page.token
         if not token:
             break
@@ -204,8 +218,9 @@ def _cached_run(client: MlflowClient, row: pd.Series, cache_dir: Path | None
     p_eps, p_ev = cache_dir / f"{stem}.episodes.parquet", cache_dir / f"{stem}.eval.parquet"
     if p_eps.exists() and p_ev.exists():
         eps = pd.read_parquet(p_eps)
-        src = str(eps["_source"].iloc[0])
-        return eps.drop(columns="_source"), pd.read_parquet(p_ev), src
+        if set(EPISODE_COLUMNS) <= set(eps.columns):  # else: cached by an older report
+            src = str(eps["_source"].iloc[0])
+            return eps.drop(columns="_source"), pd.read_parquet(p_ev), src
     eps, evs, src = fetch_run(client, row["run_id"], row["artifact_uri"])
     if len(eps):  # an empty curve is not cached: it may be filled in later
         cache_dir.mkdir(parents=True, exist_ok=True)
@@ -223,8 +238,9 @@ def fetch_grid(experiment: str, tracking_uri: str, cache_dir: Path | None = None
     ``cache_dir`` (None: no cache) holds one parquet set per FINISHED run. A FINISHED
     run with no episodes at all is left out with a note."""
     client = MlflowClient(tracking_uri=tracking_uri)
-    runs = list_runs(client, experiment)
-    data = GridData(experiment=experiment, runs=runs)
+    params: dict[str, dict[str, str]] = {}
+    runs = list_runs(client, experiment, params)
+    data = GridData(experiment=experiment, runs=runs, params=params)
     if runs.empty:
         return data
     todo = [row for _, row in runs[runs["note"] == ""].iterrows()]

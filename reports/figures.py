@@ -142,3 +142,88 @@ def table_pages(table: Table, wrap: int = 40) -> list[Figure]:
                  family="monospace", linespacing=1.25)
         figs.append(fig)
     return figs
+
+
+#: the health figure's panels: column → y label (``q_abs`` is |q_policy|)
+HEALTH_PANELS = {"return": "episode return", "explore": "α (SAC) / σ (DDPG, TD3)",
+                 "saturation": "saturation (share |a| > 0.99)",
+                 "q_abs": "|Q| of the policy's action"}
+LOG_PANELS = ("explore", "q_abs")
+
+
+@dataclass
+class SeedSeries:
+    """One seed's per-episode health curves (keys of :data:`HEALTH_PANELS`); ``flagged``
+    is the first episode of its first broken rule (NaN: none known)."""
+
+    label: str
+    episode: np.ndarray
+    columns: dict[str, np.ndarray]
+    unhealthy: bool = False
+    flagged: float = math.nan
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Causal moving average that skips NaN (mean of the values present in the window)."""
+    v = np.asarray(y, dtype=float)
+    ok = ~np.isnan(v)
+    c = np.concatenate(([0.0], np.cumsum(np.where(ok, v, 0.0))))
+    k = np.concatenate(([0], np.cumsum(ok)))
+    idx = np.arange(1, v.size + 1)
+    lo = np.maximum(idx - window, 0)
+    n = k[idx] - k[lo]
+    with np.errstate(all="ignore"):
+        return np.where(n > 0, (c[idx] - c[lo]) / np.maximum(n, 1), np.nan)
+
+
+def _health_panel(ax: object, col: str, seeds: list[SeedSeries], window: int | None
+                  ) -> None:
+    """One panel: each seed's smoothed curve of ``col``; log scale for :data:`LOG_PANELS`
+    when the values span more than a decade; ``n/a`` when no seed recorded it."""
+    drawn: list[np.ndarray] = []
+    for color, s in zip(COLORS * (1 + len(seeds) // len(COLORS)), seeds, strict=False):
+        y = s.columns.get(col, np.full(s.episode.size, np.nan))
+        n = s.episode.size
+        w = metrics.default_window(n) if window is None else max(1, int(window))
+        sm = _smooth(y, w)
+        step = max(1, math.ceil(n / MAX_POINTS))
+        ax.plot(s.episode[::step], sm[::step], color=color, lw=1.0,
+                ls="--" if s.unhealthy else "-", label=s.label)
+        if not math.isnan(s.flagged):
+            ax.axvline(s.flagged, color=color, ls=":", lw=0.9)
+        drawn.append(sm[np.isfinite(sm)])
+    vals = np.concatenate(drawn) if drawn else np.empty(0)
+    if not vals.size:
+        ax.text(0.5, 0.5, "n/a (not recorded)", ha="center", va="center",
+                transform=ax.transAxes)
+        return
+    pos = vals[vals > 0]
+    if col in LOG_PANELS and pos.size and pos.max() > 10 * pos.min():
+        ax.set_yscale("log", nonpositive="mask")
+
+
+def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
+                  window: int | None = None) -> Figure:
+    """One row per configuration, one panel per :data:`HEALTH_PANELS` column: each seed
+    smoothed (``window``, default :func:`reports.metrics.default_window`), an unhealthy
+    seed dashed with a dotted line at its first broken rule. α/σ and |Q| on a log axis."""
+    rows = max(1, len(configs))
+    fig = Figure(figsize=(12, 0.9 + 2.1 * rows))  # keep in step with ``height`` below
+    axes = fig.subplots(rows, len(HEALTH_PANELS), squeeze=False, sharex=True)
+    for ax, ylabel in zip(axes[0], HEALTH_PANELS.values(), strict=True):
+        ax.set_title(ylabel)
+    for r, (label, seeds) in enumerate(configs):
+        for ax, col in zip(axes[r], HEALTH_PANELS, strict=True):
+            _health_panel(ax, col, seeds, window)
+        axes[r][0].set_ylabel(f"{label}\n(moving average)", fontsize=7)
+        axes[r][0].legend(fontsize=5.5, loc="best")
+    if not configs:
+        axes[0][0].text(0.5, 0.5, "n/a (no finished runs)", ha="center", va="center",
+                        transform=axes[0][0].transAxes)
+    for ax in axes[-1]:
+        ax.set_xlabel("episode")
+    height = 0.9 + 2.1 * rows  # inches
+    fig.suptitle(title, y=1 - 0.12 / height, va="top")
+    fig.subplots_adjust(left=0.08, right=0.99, bottom=0.55 / height, top=1 - 0.7 / height,
+                        wspace=0.25, hspace=0.3)
+    return fig

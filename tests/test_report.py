@@ -164,8 +164,8 @@ def test_pdf_pages(grid):
     reader = PdfReader(grid["pdf1"])
     text = [p.extract_text() for p in reader.pages]
     # title, Table 4, Table 5, Fig. 9, Fig. 10, claims, greedy eval, runs, left out,
-    # aggregates for few seeds
-    assert len(reader.pages) == 10
+    # health table, health figure, aggregates for few seeds
+    assert len(reader.pages) == 12
     assert "tiny" in text[0] and "c0ffee" in text[0] and "smoke" in text[0]
     assert "1 failed" in text[0] and "1 unfinished" in text[0]
     assert "Table 4" in text[1] and "93.22" in text[1]

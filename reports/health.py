@@ -18,7 +18,7 @@ import yaml
 from pydantic import ValidationError
 
 from harness.config import ENV_PREFIX, RunConfig
-from harness.health import RULES, Violation, scan
+from harness.health import RULES, SHOWN, Violation, scan
 from reports.claims import claim_configs
 from reports.fetch import CONFIG_KEYS, GridData
 from reports.figures import SeedSeries
@@ -66,10 +66,15 @@ def run_config(params: dict[str, str], run: pd.Series) -> RunConfig:
             return RunConfig(algo=run["algo"], reward=run["reward"])
 
 
+#: the columns the monitor reads (rule columns, the values shown in its messages)
+READ = tuple(dict.fromkeys(("episode", *SHOWN, *(c for r in RULES for c in r.columns))))
+
+
 def _rows(episodes: pd.DataFrame) -> list[dict[str, float]]:
     """The episodes as monitor rows; a column with no value at all was not recorded (an
     older run, the metric-history fallback) and is left out rather than read as NaN."""
-    return episodes.dropna(axis=1, how="all").to_dict("records")
+    cols = [c for c in READ if c in episodes.columns]
+    return episodes[cols].dropna(axis=1, how="all").to_dict("records")
 
 
 def grid_health(data: GridData) -> dict[str, RunHealth]:
@@ -183,8 +188,9 @@ def health_series(data: GridData, health: dict[str, RunHealth]
         bad = h.verdict == UNHEALTHY
         found = [h.violations[r].episode for r in h.rules if r in h.violations]
         flagged = float(min(found)) if bad and found else math.nan
-        label = f"s{run.seed}" + (f" unhealthy: {', '.join(h.rules)}"
-                                  if h.verdict == UNHEALTHY else "")
+        prefix = f"{run.algo}-{run.strategy}-{run.reward}-"  # the rest: seed, extra axes
+        name = run.run_name[len(prefix):] if run.run_name.startswith(prefix) else run.run_name
+        label = name + (f" unhealthy: {', '.join(h.rules)}" if bad else "")
         cols = {c: eps[c].to_numpy(dtype=float) for c in ("return", "explore", "saturation")}
         cols["q_abs"] = np.abs(eps["q_policy"].to_numpy(dtype=float))
         groups.setdefault((run.algo, run.strategy, run.reward), []).append(

@@ -311,6 +311,11 @@ class RunTracker:
             self.client.set_tag(self.run_id, "heartbeat", f"{time.time():.1f}")
         self._last_beat = time.time()
 
+    def set_tags(self, tags: dict[str, str]) -> None:
+        """Set run tags now (e.g. a health verdict, visible while the run goes on)."""
+        with self._timed():
+            self.client.log_batch(self.run_id, tags=[RunTag(k, v) for k, v in tags.items()])
+
     def log_text(self, text: str, name: str) -> None:
         """Store ``text`` as the artifact ``name``."""
         with self._timed():

@@ -38,6 +38,7 @@ from harness.config import RunConfig
 from harness.ensemble import MaskedAdam, member_generators, per_member
 from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
 from harness.exploration import blend, blend_rate
+from harness.health import HealthMonitor
 from harness.population_env import GUIDE, OUTCOMES, STATS, STATS_KEY, TERMS, MemberEnvs
 from harness.replay import MemberReplay
 
@@ -62,6 +63,8 @@ class MemberSink(Protocol):
     def log_metrics(self, metrics: dict[str, float], step: int) -> None: ...
     def log_table(self, frame: pd.DataFrame, name: str) -> None: ...
     def log_bytes(self, data: bytes, name: str) -> None: ...
+    def log_text(self, text: str, name: str) -> None: ...
+    def set_tags(self, tags: dict[str, str]) -> None: ...
     def flush(self) -> None: ...
     def heartbeat(self) -> None: ...
 
@@ -154,6 +157,7 @@ class Trainer:
         torch.set_num_threads(self.cfg.threads)
         self.device = torch.device(resolve_device(self.cfg.device))
         self.members = [Member() for _ in self.configs]
+        self.health = [HealthMonitor(c) for c in self.configs]
         self.gens = member_generators([c.seed for c in self.configs], self.device)
         # The specs of one env fix the networks' shapes.
         probe = MemberEnvs(self.configs[:1], [0])
@@ -204,6 +208,10 @@ class Trainer:
         if state.get("config_hashes") != hashes:
             raise ValueError("checkpoint is not of this population (its members differ)")
         self.members = [Member(**m) for m in state["members"]]
+        self.health = [HealthMonitor(c) for c in self.configs]
+        for monitor, member in zip(self.health, self.members, strict=True):
+            for row in member.rows:  # the verdict so far (its tags were set back then)
+                monitor.observe(row)
         self.learner.load_state_dict(state["learner"])
         for g, opt in self.optimizers.items():
             opt.load_state_dict(state["optimizers"][g])
@@ -346,6 +354,11 @@ class Trainer:
         row = {"episode": m.episode, **row}
         m.rows.append(row)
         self.sinks[k].log_metrics(_episode_metrics(row), step=m.episode)
+        monitor = self.health[k]
+        if monitor.observe(row):  # a rule broke: say so in MLflow now, not at the end
+            self.sinks[k].set_tags(monitor.tags())
+            if monitor.stop_reason:
+                self.pending_failures.append((k, f"health: {monitor.stop_reason}"))
         if m.episode % cfg.eval_every == 0 or m.episode == cfg.episodes:
             result = self.evaluator.evaluate(self._greedy, [k])[k]
             m.evals.append({"episode": m.episode, **result})
@@ -369,15 +382,25 @@ class Trainer:
         sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), "eval.parquet")
         if cfg.gif:
             sink.log_bytes(greedy_gif(self._greedy, cfg, k), "greedy_episode.gif")
+        self._record_health(k)
         m.status = "finished"
         if self.on_member_end is not None:
             self.on_member_end(k, m)
+
+    def _record_health(self, k: int) -> None:
+        """The member's health verdict as tags, and ``health.md`` when a rule broke."""
+        monitor = self.health[k]
+        tags = monitor.tags()
+        self.sinks[k].set_tags(tags)
+        if tags.get("health") == "unhealthy":
+            self.sinks[k].log_text(monitor.report_md(), "health.md")
 
     def _fail_pending(self) -> None:
         for k, reason in self.pending_failures:
             m = self.members[k]
             if m.status == "running":
                 m.status, m.reason = "failed", reason
+                self._record_health(k)
                 if self.on_member_end is not None:
                     self.on_member_end(k, m)
         self.pending_failures = []

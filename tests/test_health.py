@@ -233,8 +233,13 @@ def test_diverging_run_is_flagged_and_the_report_lists_it(
     assert monitor.tags()["health"] == "unhealthy"
     first = min(found, key=lambda v: v.episode)
 
-    # The report: the healthy run's verdict from its tag, the other recomputed.
-    MlflowClient(tracking_uri=store).set_tag(ok.run_id, "health", "healthy")
+    # The report: the healthy run's verdict from its tag (the loop sets it), the other
+    # recomputed from its rows once its tags are gone (as for a run recorded before them).
+    client = MlflowClient(tracking_uri=store)
+    assert client.get_run(ok.run_id).data.tags["health"] == "healthy"
+    assert client.get_run(bad.run_id).data.tags["health"] == "unhealthy"
+    for tag in ("health", "health_rules"):
+        client.delete_tag(bad.run_id, tag)
     out = tmp_path / "report"
     build_report("health-grid", store, out)
     table = pd.read_csv(out / "health_runs.csv").set_index("run_id")

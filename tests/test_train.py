@@ -161,3 +161,23 @@ def test_cli_run_refuses_hostile_values_before_recording_anything(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {field}: ")
     assert not os.path.exists(store.removeprefix("sqlite:///"))  # no store was created
+
+
+def test_a_diverging_run_is_tagged_unhealthy_while_it_runs_and_keeps_running(
+        store: str) -> None:
+    tags_seen: list[str] = []
+    client = MlflowClient(store)
+
+    def watch(episode: int, _row: dict) -> None:  # what the MLflow UI shows mid-run
+        run = client.search_runs([client.get_experiment_by_name("div").experiment_id])[0]
+        tags_seen.append(run.data.tags.get("health", ""))
+
+    diverging = train(make_config("ddpg", "smoke", lr=5.0, episodes=6), experiment="div",
+                      on_episode=watch)
+    assert diverging.status == "FINISHED"  # a tag, not a stop
+    assert tags_seen[0] == "unhealthy"  # flagged at its first episode, while running
+    run = client.get_run(diverging.run_id)
+    assert "q_below_floor" in run.data.tags["health_rules"].split(",")
+    assert "health.md" in {a.path for a in client.list_artifacts(diverging.run_id)}
+    healthy = train(make_config("td3", "smoke"), experiment="ok")
+    assert client.get_run(healthy.run_id).data.tags["health"] == "healthy"

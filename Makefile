@@ -39,7 +39,9 @@ report: $(STAMP)
 ui: $(STAMP)
 	$(VENV)/bin/harness ui
 
+# Benchmarks measure against stable-baselines3 too: the optional `peers` extra.
 bench: $(STAMP)
+	$(PY) -m pip install -q -e '.[peers]'
 	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
 
 clean:

@@ -9,6 +9,7 @@ import os
 import signal
 
 import pytest
+import torch
 from mlflow.tracking import MlflowClient
 
 from harness import checkpoint
@@ -141,3 +142,10 @@ def test_the_launcher_packs_by_algorithm_and_picks_k_for_the_workers(store: str)
     assert sorted(s.config_hash for p in auto for s in p.specs) == sorted(
         s.config_hash for s in specs)
     assert pack("packing", specs, 1, workers=2)[0].label.endswith("×1")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here")
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_population_trains_on_the_gpu(store: str, algo: str) -> None:
+    results = train_population(_members(algo, episodes=3, device="cuda"), experiment="cuda")
+    assert [r.status for r in results] == ["FINISHED"] * 3, [r.reason for r in results]

@@ -41,7 +41,9 @@ REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
 NOT_HASHED: frozenset[str] = frozenset({"device", "checkpoint_every", "gif", "threads"})
 # Fields that only mean something to one algorithm are hashed only for it, so adding one
 # leaves the other algorithms' recorded runs recognisable.
-_ALGO_ONLY = {"sac_target_q": "sac", "sac_alpha": "sac"}
+_ALGO_ONLY = {"sac_target_q": "sac", "sac_alpha": "sac", "alpha_min": "sac", "alpha_max": "sac"}
+# Optional bounds, left out of the hash while unset (None), like the legacy readings.
+_UNSET_NOT_HASHED = frozenset({"alpha_min", "alpha_max"})
 # The readings (docs/readings.md), each with the value that reproduces the code from
 # before the field existed. A reading is left out of the hash while it has that value, so
 # every run recorded before the field existed keeps its hash (and is resumed, not
@@ -101,6 +103,12 @@ class RunConfig(BaseModel):
     noise_kappa: float = Field(0.01, ge=0, lt=1, description="per-episode noise decay κ")
     noise_floor: float = Field(0.05, ge=0, description="σ never decays below this")
     alpha_init: PositiveFloat = Field(0.9, description="SAC entropy coefficient at start")
+    alpha_min: PositiveFloat | None = Field(
+        None, description="SAC with sac_alpha=tuned: α is never tuned below this (None: "
+        "no bound; docs/health.md says why that is the default)")
+    alpha_max: PositiveFloat | None = Field(
+        None, description="SAC with sac_alpha=tuned: α is never tuned above this (None: "
+        "no bound)")
     sac_target_q: bool = Field(
         False, description="SAC: also keep target Q-critics (TorchRL's default); the paper's "
         "Table 2 has none, V's target comes from the live Q-critics")
@@ -161,7 +169,8 @@ class RunConfig(BaseModel):
         """
         data = {k: v for k, v in self.model_dump().items()
                 if k not in NOT_HASHED and self.applies(k)
-                and not (k in _LEGACY_READINGS and v == _LEGACY_READINGS[k])}
+                and not (k in _LEGACY_READINGS and v == _LEGACY_READINGS[k])
+                and not (k in _UNSET_NOT_HASHED and v is None)}
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 

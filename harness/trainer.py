@@ -291,6 +291,7 @@ class Trainer:
             self.learner.stats = {}
         for g in groups:
             self.optimizers[g].step(due[g])
+            self.learner.after_step(g, due[g])
 
     # -- the loop ---------------------------------------------------------------------
     def run(self) -> list[Member]:

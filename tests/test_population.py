@@ -149,3 +149,16 @@ def test_the_launcher_packs_by_algorithm_and_picks_k_for_the_workers(store: str)
 def test_a_population_trains_on_the_gpu(store: str, algo: str) -> None:
     results = train_population(_members(algo, episodes=3, device="cuda"), experiment="cuda")
     assert [r.status for r in results] == ["FINISHED"] * 3, [r.reason for r in results]
+
+
+def test_tuned_alpha_stays_inside_its_bounds_per_member(store: str) -> None:
+    # A large learning rate moves α fast; member 0 is bounded below at 0.85, member 1 not.
+    base = dict(episodes=3, sac_alpha="tuned", lr=0.05)
+    configs = [make_config("sac", "smoke", seed=0, alpha_min=0.85, **base),
+               make_config("sac", "smoke", seed=1, **base)]
+    bounded, free = train_population(configs, experiment="alpha")
+    alphas = [[v for _, v in _curve(store, r.run_id, "episode/explore")] for r in (bounded, free)]
+    assert min(alphas[1]) < 0.85  # unbounded, α falls below the bound...
+    assert min(alphas[0]) == pytest.approx(0.85, rel=1e-5)  # ...the bounded one stops at it
+    with pytest.raises(ValueError, match="alpha_max"):
+        make_config("sac", "smoke", alpha_max=-1.0)

@@ -90,6 +90,9 @@ class Learner(nn.Module):
         """The ``[K]`` loss of each optimiser group in ``groups`` on ``batch``."""
         raise NotImplementedError
 
+    def after_step(self, group: str, mask: torch.Tensor) -> None:
+        """Called after the optimiser step of ``group`` (SAC keeps α inside its bounds)."""
+
     def set_episode(self, member: int, episode: int) -> None:
         """Per-episode exploration schedule of one member (DDPG/TD3 noise σ)."""
         self.sigma[member] = gaussian_noise_schedule(self.configs[member], episode)

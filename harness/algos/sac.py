@@ -47,6 +47,13 @@ class SAC(Learner):
             self.critic_target = target_copy(self.critic)
         alpha = torch.tensor([math.log(c.alpha_init) for c in configs], device=self.device)
         self.log_alpha = nn.Parameter(alpha, requires_grad=self.tuned)
+        # Bounds of the tuned α per member (TorchRL's min_alpha / max_alpha), ±inf if unset.
+        self.register_buffer("log_alpha_lo", torch.tensor(
+            [math.log(c.alpha_min) if c.alpha_min else -math.inf for c in configs],
+            device=self.device), persistent=False)  # from the configs: not checkpointed
+        self.register_buffer("log_alpha_hi", torch.tensor(
+            [math.log(c.alpha_max) if c.alpha_max else math.inf for c in configs],
+            device=self.device), persistent=False)
 
     def groups(self) -> dict[str, list[torch.Tensor]]:
         out = {"critic": [self.critic.flat, self.value.flat], "actor": [self.actor.flat]}
@@ -87,6 +94,12 @@ class SAC(Learner):
 
     def explore_value(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
+
+    @torch.no_grad()
+    def after_step(self, group: str, mask: torch.Tensor) -> None:
+        if group == "alpha":
+            self.log_alpha.copy_(torch.maximum(torch.minimum(self.log_alpha, self.log_alpha_hi),
+                                               self.log_alpha_lo))
 
     def _min_q(self, flat: torch.Tensor, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.critic.apply_flat(flat, sa(obs, action)).squeeze(-1).min(dim=1).values

@@ -19,7 +19,7 @@ from typing import Any
 import torch
 
 from harness.config import RunConfig
-from harness.tracking import harness_home
+from harness.contract import harness_home
 
 FORMAT = 2
 MANIFEST = "members.txt"

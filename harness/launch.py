@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from harness.contract import harness_home
 from harness.grid import Grid, GridError, RunSpec, load
 from harness.planning import Planned, Population, pack, plan
 from harness.pools import Job, JobResult, LocalPool, Pool, RayPool
@@ -198,7 +199,7 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                       file=sys.stderr)
                 return 2
         populations = pack(grid.name, todo, k, pool.workers, [p.spec for p in planned])
-        env = {"MLFLOW_TRACKING_URI": uri, "HARNESS_HOME": str(tracking.harness_home())}
+        env = {"MLFLOW_TRACKING_URI": uri, "HARNESS_HOME": str(harness_home())}
         jobs = [Job(configs=[s.config.model_dump() for s in p.specs],
                     studies=[list(s.studies) for s in p.specs], experiment=grid.name,
                     grid=grid.name, command=command or shlex.join(sys.argv),

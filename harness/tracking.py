@@ -24,19 +24,14 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from harness.config import RunConfig
+from harness.contract import (
+    COMMAND_FILE,
+    CONFIG_FILE,
+    iter_runs,
+    resolve_tracking_uri,
+)
 
 _BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
-
-
-def harness_home() -> Path:
-    """Folder of the local state: ``$HARNESS_HOME``, else ``./runs``."""
-    return Path(os.environ.get("HARNESS_HOME", "runs")).resolve()
-
-
-def resolve_tracking_uri() -> str:
-    """``MLFLOW_TRACKING_URI`` when set (MLflow's convention), else the local sqlite store."""
-    uri = os.environ.get("MLFLOW_TRACKING_URI")
-    return uri if uri else f"sqlite:///{harness_home() / 'mlflow.db'}"
 
 
 def _sqlite_path(uri: str) -> Path | None:
@@ -96,17 +91,12 @@ def existing_runs(experiment: str, tracking_uri: str | None = None) -> dict[str,
     if exp is None:
         return {}
     out: dict[str, list[RunInfoLite]] = {}
-    token = None
-    while True:
-        page = client.search_runs([exp.experiment_id], max_results=1000, page_token=token)
-        for run in page:
-            tags = dict(run.data.tags)
-            lite = RunInfoLite(run.info.run_id, run.info.status, run.info.run_name or "",
-                               run.info.start_time or 0, tags)
-            out.setdefault(tags.get("config_hash", ""), []).append(lite)
-        token = page.token
-        if not token:
-            return out
+    for run in iter_runs(client, exp.experiment_id):
+        tags = dict(run.data.tags)
+        lite = RunInfoLite(run.info.run_id, run.info.status, run.info.run_name or "",
+                           run.info.start_time or 0, tags)
+        out.setdefault(tags.get("config_hash", ""), []).append(lite)
+    return out
 
 
 def episodes_done(experiment: str, hashes: set[str], tracking_uri: str | None = None) -> int:
@@ -267,8 +257,8 @@ class RunTracker:
                 client.log_batch(run.info.run_id, params=params[i : i + 90])
             client.log_batch(run.info.run_id, tags=live)
             tracker = cls(client, run.info.run_id)
-            tracker.log_text(yaml.safe_dump(config.model_dump(), sort_keys=True), "config.yaml")
-            tracker.log_text((command or "") + "\n", "command.txt")
+            tracker.log_text(yaml.safe_dump(config.model_dump(), sort_keys=True), CONFIG_FILE)
+            tracker.log_text((command or "") + "\n", COMMAND_FILE)
         tracker.log_seconds += time.time() - t0
         return tracker
 

@@ -24,6 +24,7 @@ import numpy as np
 from harness import checkpoint
 from harness.algos import SHARED_FIELDS
 from harness.config import RunConfig
+from harness.contract import TRACEBACK_FILE
 from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
 from harness.trainer import Member, Trainer, resolve_device
 
@@ -183,7 +184,7 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
         reason = f"{type(exc).__name__}: {exc}"
         for tracker in trackers.values():
             if tracker.status == "RUNNING":
-                tracker.log_text(traceback.format_exc(), "traceback.txt")
+                tracker.log_text(traceback.format_exc(), TRACEBACK_FILE)
         _end_open(trackers, results, "FAILED", reason, t0)
         checkpoint.remove(path)  # a retry starts afresh rather than replaying the failure
     else:

@@ -35,6 +35,7 @@ from torchrl.collectors import Collector
 
 from harness.algos import LEARNERS, Learner
 from harness.config import RunConfig
+from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
 from harness.ensemble import MaskedAdam, member_generators, per_member
 from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
 from harness.exploration import blend, blend_rate
@@ -379,10 +380,10 @@ class Trainer:
     def _finish(self, k: int) -> None:
         """Write a member's tables (and GIF) and end it FINISHED."""
         m, cfg, sink = self.members[k], self.configs[k], self.sinks[k]
-        sink.log_table(pd.DataFrame(m.rows), "episodes.parquet")
-        sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), "eval.parquet")
+        sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
+        sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), EVAL_TABLE)
         if cfg.gif:
-            sink.log_bytes(greedy_gif(self._greedy, cfg, k), "greedy_episode.gif")
+            sink.log_bytes(greedy_gif(self._greedy, cfg, k), GREEDY_GIF)
         self._record_health(k)
         m.status = "finished"
         if self.on_member_end is not None:
@@ -394,7 +395,7 @@ class Trainer:
         tags = monitor.tags()
         self.sinks[k].set_tags(tags)
         if tags.get("health") == "unhealthy":
-            self.sinks[k].log_text(monitor.report_md(), "health.md")
+            self.sinks[k].log_text(monitor.report_md(), HEALTH_REPORT)
 
     def _fail_pending(self) -> None:
         for k, reason in self.pending_failures:

@@ -25,6 +25,16 @@ from mlflow.artifacts import download_artifacts  # noqa: E402
 from mlflow.exceptions import MlflowException  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
+from harness.contract import (  # noqa: E402  (the names the writer uses)
+    EPISODE_PREFIX,
+    EPISODES_TABLE,
+    EVAL_PREFIX,
+    EVAL_TABLE,
+    LEARNER_PREFIX,
+    LOSS_PREFIX,
+    iter_runs,
+)
+
 CONFIG_KEYS = ("algo", "strategy", "reward")
 #: the learner's per-episode columns the health page reads (docs/mlflow_schema.md)
 LEARNER_COLUMNS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic",
@@ -33,10 +43,10 @@ EPISODE_COLUMNS = ("episode", "return", "success", "reached", "collided", "d_tar
                    "rate", "explore", "loss_actor", "loss_critic", *LEARNER_COLUMNS)
 EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return")
 #: metric key → column, for the fallback when an artifact is missing
-EPISODE_METRICS = {**{f"episode/{c}": c for c in EPISODE_COLUMNS[1:8]},
-                   "loss/actor": "loss_actor", "loss/critic": "loss_critic",
-                   **{f"learner/{c}": c for c in LEARNER_COLUMNS}}
-EVAL_METRICS = {f"eval/{c}": c for c in EVAL_COLUMNS[1:]}
+EPISODE_METRICS = {**{f"{EPISODE_PREFIX}{c}": c for c in EPISODE_COLUMNS[1:8]},
+                   f"{LOSS_PREFIX}actor": "loss_actor", f"{LOSS_PREFIX}critic": "loss_critic",
+                   **{f"{LEARNER_PREFIX}{c}": c for c in LEARNER_COLUMNS}}
+EVAL_METRICS = {f"{EVAL_PREFIX}{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
                "heartbeat", "artifact_uri", "health", "health_rules", "source", "note")
@@ -127,15 +137,10 @@ def list_runs(client: MlflowClient, experiment: str,
     if exp is None:
         raise ValueError(f"no MLflow experiment named {experiment!r}")
     rows: list[dict] = []
-    token = None
-    while True:
-        page = client.search_runs([exp.experiment_id], max_results=1000, page_token=token)
-        rows.extend(_run_row(r) for r in page)
+    for run in iter_runs(client, exp.experiment_id):
+        rows.append(_run_row(run))
         if params is not None:
-            params.update({r.info.run_id: dict(r.data.params) for r in page})
-        token = page.token
-        if not token:
-            break
+            params[run.info.run_id] = dict(run.data.params)
     tagged = ["studies", *sorted({k for r in rows for k in r if k.startswith(AXIS_PREFIX)})]
     runs = pd.DataFrame(rows, columns=[*RUN_COLUMNS, *tagged]).fillna(dict.fromkeys(tagged, ""))
     if runs.empty:
@@ -199,12 +204,12 @@ def fetch_run(client: MlflowClient, run_id: str, artifact_uri: str | None = None
     ``artifact_uri`` (the run's, looked up when None) saves a query."""
     if artifact_uri is None:
         artifact_uri = client.get_run(run_id).info.artifact_uri
-    eps = _read_artifact(client, artifact_uri, "episodes.parquet")
+    eps = _read_artifact(client, artifact_uri, EPISODES_TABLE)
     source = "artifact"
     if eps is None:
         eps = _from_history(client, run_id, EPISODE_METRICS)
         source = "history"
-    evs = _read_artifact(client, artifact_uri, "eval.parquet")
+    evs = _read_artifact(client, artifact_uri, EVAL_TABLE)
     if evs is None:
         evs = _from_history(client, run_id, EVAL_METRICS)
     return _tidy(eps, EPISODE_COLUMNS), _tidy(evs, EVAL_COLUMNS), source

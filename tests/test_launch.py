@@ -15,6 +15,7 @@ from mlflow.tracking import MlflowClient
 
 from harness import tracking
 from harness.cli import main as _cli_main
+from harness.contract import harness_home
 from harness.grid import expand, parse_grid
 from harness.launch import run_grid
 from harness.planning import plan
@@ -141,7 +142,7 @@ def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
     grid = parse_grid(yaml.safe_load(path.read_text()))
     good, bad = expand(grid)
     # A corrupt checkpoint makes exactly one of the two runs fail.
-    broken = tracking.harness_home() / "checkpoints" / grid.name / bad.config_hash
+    broken = harness_home() / "checkpoints" / grid.name / bad.config_hash
     broken.mkdir(parents=True)
     (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")
 
@@ -196,7 +197,7 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
         # a database while the driver creates it races in MLflow's migration), then
         # kill -9 the worker that runs it.
         victim = None
-        ckpts = tracking.harness_home() / "checkpoints" / grid.name
+        ckpts = harness_home() / "checkpoints" / grid.name
         deadline = time.time() + 45
         while victim is None and time.time() < deadline and launcher.poll() is None:
             time.sleep(0.3)
@@ -238,4 +239,4 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
     for ids in finished.values():
         steps = [m.step for m in client.get_metric_history(ids[0], "episode/return")]
         assert sorted(steps) == list(range(1, 11))
-    assert not list((tracking.harness_home() / "checkpoints" / grid.name).glob("*/*.pt"))
+    assert not list((harness_home() / "checkpoints" / grid.name).glob("*/*.pt"))

@@ -1,0 +1,64 @@
+"""The MLflow contract in one place: where runs are stored, the names of what a run
+leaves there, and how runs are listed (``docs/mlflow_schema.md``).
+
+``harness.tracking`` (the one writer) and ``reports.fetch`` (the one reader) both take
+their names from here, so the two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from mlflow.entities import Run
+from mlflow.tracking import MlflowClient
+
+# Artifacts of a run.
+EPISODES_TABLE = "episodes.parquet"
+EVAL_TABLE = "eval.parquet"
+CONFIG_FILE = "config.yaml"
+COMMAND_FILE = "command.txt"
+GREEDY_GIF = "greedy_episode.gif"
+TRACEBACK_FILE = "traceback.txt"
+HEALTH_REPORT = "health.md"
+
+# Tags (beyond ``mlflow.runName``): identity, provenance, liveness, outcome.
+TAG_CONFIG_HASH = "config_hash"
+TAG_GIT_COMMIT = "git_commit"
+TAG_GRID = "grid"
+TAG_STUDIES = "studies"
+TAG_HOST, TAG_PID, TAG_HEARTBEAT = "host", "pid", "heartbeat"
+TAG_PROGRESS = "progress"
+TAG_RESUMED = "resumed"
+TAG_KILLED_REASON = "killed_reason"
+TAG_FAILURE_REASON = "failure_reason"
+TAG_HEALTH, TAG_HEALTH_RULES = "health", "health_rules"
+TAG_POPULATION, TAG_POPULATION_SIZE = "population", "population_size"
+AXIS_TAG_PREFIX = "axis."  # one tag per extra grid axis: axis.<name>
+
+# Metric keys: ``<prefix><name>``, step = episode (1-based); summaries at step 0.
+EPISODE_PREFIX, LOSS_PREFIX, LEARNER_PREFIX = "episode/", "loss/", "learner/"
+EVAL_PREFIX, SUMMARY_PREFIX = "eval/", "summary/"
+
+
+def harness_home() -> Path:
+    """Folder of the local state: ``$HARNESS_HOME``, else ``./runs``."""
+    return Path(os.environ.get("HARNESS_HOME", "runs")).resolve()
+
+
+def resolve_tracking_uri() -> str:
+    """``MLFLOW_TRACKING_URI`` when set (MLflow's convention), else the local sqlite store."""
+    uri = os.environ.get("MLFLOW_TRACKING_URI")
+    return uri if uri else f"sqlite:///{harness_home() / 'mlflow.db'}"
+
+
+def iter_runs(client: MlflowClient, experiment_id: str, page: int = 1000) -> Iterator[Run]:
+    """Every run of an experiment (any status), page by page."""
+    token = None
+    while True:
+        batch = client.search_runs([experiment_id], max_results=page, page_token=token)
+        yield from batch
+        token = batch.token
+        if not token:
+            return

@@ -142,6 +142,11 @@ class DeterministicActorCritic(Learner):
     def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         return (self.actor(obs) + self.sigma.view(-1, 1, 1) * noise).clamp(-1.0, 1.0)
 
+    def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
+                      action: torch.Tensor) -> torch.Tensor:
+        """Q(s, a) with critic parameters ``flat``: ``[K, B]``, or ``[K, 2, B]`` for two."""
+        return self.critic.apply_flat(flat, sa(obs, action)).squeeze(-1)
+
 
 def mlp(learner: Learner, in_features: int, out_features: int, gens: Sequence[torch.Generator],
         copies: int = 1, out_act: str | None = None) -> EnsembleMLP:

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from harness.algos.base import Batch, DeterministicActorCritic, sa, saturation, td_target
+from harness.algos.base import Batch, DeterministicActorCritic, saturation, td_target
 
 
 class DDPG(DeterministicActorCritic):
@@ -18,11 +18,6 @@ class DDPG(DeterministicActorCritic):
     """
 
     name = "ddpg"
-
-    def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
-                      action: torch.Tensor) -> torch.Tensor:
-        """Q(s, a) ``[K, B]`` with critic parameters ``flat``."""
-        return self.critic.apply_flat(flat, sa(obs, action)).squeeze(-1)
 
     def losses(self, batch: Batch, noise: torch.Tensor,
                groups: Sequence[str]) -> dict[str, torch.Tensor]:

@@ -33,11 +33,6 @@ class TD3(DeterministicActorCritic):
         delayed = mask & (updates % self.delay == 0)
         return {"critic": mask, "actor": delayed, "target": delayed}
 
-    def critic_values(self, flat: torch.Tensor, obs: torch.Tensor,
-                      action: torch.Tensor) -> torch.Tensor:
-        """Q_1(s, a), Q_2(s, a) as ``[K, 2, B]`` with critic parameters ``flat``."""
-        return self.critic.apply_flat(flat, sa(obs, action)).squeeze(-1)
-
     def losses(self, batch: Batch, noise: torch.Tensor,
                groups: Sequence[str]) -> dict[str, torch.Tensor]:
         out = {}

@@ -138,11 +138,32 @@ def step_reward_floor(reward: str, params: rewards.RewardParams | None = None) -
     return float(sum(floor[t] for t in terms))
 
 
+ACTION_DIM = 6  # the UR5's joints: the dimension of every action
+
+
 def q_bounds(config: RunConfig) -> tuple[float, float]:
     """(lower, upper) bound of a sound Q: (:func:`step_reward_floor` / (1 − γ), return cap).
 
     The cap is ``env.max_return`` when the run sets it, else :data:`RETURN_CAP`; the
-    floor is −inf for γ = 1 (no bound)."""
+    floor is −inf for γ = 1 (no bound). SAC's Q is a *soft* value: it also sums the
+    discounted entropy bonus −α log π. That bonus is at most α · |A| · log 2 a step (the
+    entropy of the uniform policy on [-1, 1]^|A|, the largest a bounded action can have),
+    so SAC's cap is raised by α_max · |A| · log 2 / (1 − γ) (α_max: ``alpha_max`` if set,
+    else ``alpha_init``, or 10 × ``alpha_init`` when α is tuned without a bound); and it
+    has no floor, since a near-deterministic policy's log π, hence −α log π, is
+    unbounded below."""
+    low, high = _reward_q_bounds(config)
+    if config.algo == "sac":
+        alpha = config.alpha_init
+        if config.sac_alpha == "tuned":
+            alpha = config.alpha_max or 10.0 * config.alpha_init
+        bonus = alpha * ACTION_DIM * math.log(2.0)
+        high += bonus / (1.0 - config.gamma) if config.gamma < 1 else math.inf
+        low = -math.inf
+    return low, high
+
+
+def _reward_q_bounds(config: RunConfig) -> tuple[float, float]:
     opts = config.env_options
     keys = ("delta", "d_ref1", "p", "d_ref2", "d_target_floor")
     params = rewards.RewardParams(**{k: float(opts[k]) for k in keys if k in opts},

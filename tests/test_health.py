@@ -175,12 +175,12 @@ def test_report_md_names_rule_episode_values_and_meaning() -> None:
     assert m.tags() == {"health": "healthy"}
     assert "healthy" in m.report_md() and "## Rules checked" in m.report_md()
     m.observe(updated(1))
-    m.observe(updated(2, explore=7.0, q_batch=300.0))
+    m.observe(updated(2, explore=7.0, q_batch=1000.0))
     md = m.report_md()
     assert md.startswith("# Health of sac-dynamic-all-s0: unhealthy")
     assert "## alpha_above_bound (episode 2, action: tag)" in md
     assert "## q_above_cap (episode 2, action: tag)" in md
-    assert "| q_batch | 300 |" in md and "threshold 200" in md
+    assert "| q_batch | 1000 |" in md and "threshold 407.9" in md
     assert "what it means: the critic values a state-action above the return cap" in md
     assert m.tags()["health_rules"] == "alpha_above_bound,q_above_cap"
 

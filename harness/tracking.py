@@ -108,15 +108,6 @@ def episodes_done(experiment: str, hashes: set[str], tracking_uri: str | None = 
     return sum(int(r.tags.get("progress", "0") or 0) for r in newest.values())
 
 
-def run_exists(run_id: str, tracking_uri: str | None = None) -> bool:
-    """Whether the store holds an active (not deleted) run ``run_id``."""
-    try:
-        run = MlflowClient(tracking_uri or resolve_tracking_uri()).get_run(run_id)
-    except MlflowException:
-        return False
-    return run.info.lifecycle_stage == "active"
-
-
 def run_status(run_id: str | None, tracking_uri: str | None = None) -> str | None:
     """Status of an active run ``run_id`` (RUNNING, FINISHED, ...), None when there is none."""
     if not run_id:

@@ -98,7 +98,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.grid import GridError, load_grid
     from harness.tracking import git_commit, resolve_tracking_uri, store_exists
-    from reports.build import build_report
+    from reports.build import make_report
+    from reports.completeness import expected_runs, stderr_lines
 
     try:
         grid = load_grid(args.file)
@@ -109,12 +110,15 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if not store_exists(uri):  # reading must not create an empty store
         return _fail(f"no MLflow store at {uri}: run the grid first (harness grid {args.file})")
     try:
-        pdf = build_report(grid.name, uri, out, commit=git_commit(), profile=grid.profile,
-                           exclude_unhealthy=args.exclude_unhealthy)
+        report = make_report(grid.name, uri, out, commit=git_commit(), profile=grid.profile,
+                             exclude_unhealthy=args.exclude_unhealthy,
+                             expected=expected_runs(grid),
+                             command=shlex.join(["harness", *sys.argv[1:]]))
     except ValueError as exc:
         return _fail(str(exc))
-    print(f"report written: {pdf}")
-    return 0
+    print("\n".join(stderr_lines(report.completeness)), file=sys.stderr)
+    print(f"report written: {report.pdf}")
+    return report.exit_code  # 3: written but incomplete (docs/report.md)
 
 
 def _cmd_ui(args: argparse.Namespace) -> int:
@@ -172,7 +176,12 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--command", help=argparse.SUPPRESS)
     grid.set_defaults(func=_cmd_grid)
 
-    report = sub.add_parser("report", help="rebuild the paper's tables and figures")
+    from reports import EXIT_CODES  # a constant: imports nothing heavy
+
+    report = sub.add_parser("report", help="rebuild the paper's tables and figures",
+                            description="Rebuild the paper's tables, figures, claims and "
+                            "report.pdf from the store; name the grid's configurations "
+                            "that have no FINISHED run.", epilog=EXIT_CODES)
     report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
     report.add_argument("--out", help="output folder (default reports/<grid name>)")
     report.add_argument("--exclude-unhealthy", action="store_true",

@@ -22,13 +22,11 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 from scipy.stats import trim_mean
 
 from reports import metrics
 from reports.fetch import AXIS_PREFIX, GridData
-from reports.figures import A4_LANDSCAPE, table_pages, text_table
 from reports.tables import ALGOS, LABELS, REWARDS, STRATEGIES, Table, fmt_ci
 
 #: (per-run metric, label, digits) of the IQM table; the first three also get P(dyn > rnd)
@@ -266,30 +264,3 @@ def report_tables(data: GridData, per_run: pd.DataFrame) -> list[Table]:
     pooled = [a.removeprefix(AXIS_PREFIX) for a in axis_columns(tagged) if _varies(tagged, a)]
     return [few_seeds_table(per_run, pooled), improvement_table(per_run, pooled),
             *axis_tables(data, per_run)]
-
-
-def few_seeds_page(tables: Sequence[Table], wrap: int = 40) -> list[Figure]:
-    """The tables on one landscape page titled :data:`FEW_SEEDS_TITLE` (each caption,
-    then its fixed-width text), or one page set per table when they do not fit."""
-    lines: list[str] = []
-    for t in tables:
-        lines += [t.caption.removeprefix(f"{FEW_SEEDS_TITLE}: "), "", *text_table(t, wrap),
-                  ""]
-    width = max(len(x) for x in lines)
-    size = min(8.0, 0.92 * A4_LANDSCAPE[0] * 72 / (0.63 * width))
-    if len(lines) > int(0.82 * A4_LANDSCAPE[1] * 72 / (1.25 * size)):
-        return [page for t in tables for page in table_pages(t, wrap)]
-    fig = Figure(figsize=A4_LANDSCAPE)
-    fig.text(0.04, 0.95, FEW_SEEDS_TITLE, fontsize=12, weight="bold", va="top")
-    fig.text(0.04, 0.89, "\n".join(lines), fontsize=size, va="top", family="monospace",
-             linespacing=1.25)
-    return [fig]
-
-
-def pdf_pages(tables: Sequence[Table]) -> list[Figure]:
-    """The report's pages for :func:`report_tables`: the few-seeds page, then one page
-    (or more, when long) per axis table."""
-    few = [t for t in tables if t.name in ("aggregates", "improvement")]
-    rest = [t for t in tables if t.name not in ("aggregates", "improvement")]
-    return [*(few_seeds_page(few) if few else []),
-            *(page for t in rest for page in table_pages(t))]

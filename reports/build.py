@@ -6,16 +6,17 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
 import matplotlib
 import pandas as pd
-import yaml
-from matplotlib.backends.backend_pdf import PdfPages
 
-from reports import aggregates, metrics
+from reports import EXIT_CODES, aggregates, completeness, metrics, pdf_report
 from reports.claims import claims_table
+from reports.completeness import Completeness, Expected
 from reports.fetch import GridData, fetch_grid
 from reports.figures import (
     PDF_METADATA,
@@ -24,8 +25,6 @@ from reports.figures import (
     Curve,
     curves_figure,
     health_figure,
-    table_pages,
-    text_page,
 )
 from reports.health import (
     RunHealth,
@@ -53,6 +52,11 @@ from reports.tables import (
     write_table,
 )
 
+FIG9_TITLE = "Figure 9: random vs dynamic action selection (reward all)"
+FIG10_TITLE = "Figure 10: reward subsets (strategy dynamic)"
+HEALTH_TITLE = ("Learner health per configuration (every run judged; dashed: unhealthy, "
+                "dotted line: first broken rule)")
+
 
 def default_tracking_uri() -> str:
     """``MLFLOW_TRACKING_URI``, else ``sqlite:///$HARNESS_HOME/mlflow.db`` (HARNESS_HOME
@@ -75,36 +79,60 @@ def _curve(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame, key: tuple[
     return Curve(label, rets, float(row["conv_episode"]), int(row["n_converged"]))
 
 
-def _figures(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame,
-             window: int | None, health: dict[str, RunHealth]) -> dict[str, object]:
-    fig9 = {a: [_curve(data, per_run, agg, (a, s, "all"), s) for s in STRATEGIES]
-            for a in ALGOS}
-    fig10 = {a: [_curve(data, per_run, agg, (a, "dynamic", r), LABELS[r]) for r in REWARDS]
-             for a in ALGOS}
+def _panels(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame
+            ) -> dict[str, dict[str, list[Curve]]]:
+    """Figure 9's and Figure 10's panels: algorithm → curves."""
     return {
-        "fig9": curves_figure("Figure 9: random vs dynamic action selection (reward all)",
-                              fig9, window),
-        "fig10": curves_figure("Figure 10: reward subsets (strategy dynamic)", fig10,
-                               window),
-        "health": health_figure("Learner health per configuration (every run judged; "
-                                "dashed: unhealthy, dotted line: first broken rule)",
-                                health_series(data, health), window),
-    }
+        FIG9_TITLE: {a: [_curve(data, per_run, agg, (a, s, "all"), s) for s in STRATEGIES]
+                     for a in ALGOS},
+        FIG10_TITLE: {a: [_curve(data, per_run, agg, (a, "dynamic", r), LABELS[r])
+                          for r in REWARDS] for a in ALGOS}}
 
 
-def _health_line(health: dict[str, RunHealth], excluded: int | None) -> list[str]:
+def _figures(panels: dict[str, dict[str, list[Curve]]], window: int | None,
+             series: list) -> dict[str, object]:
+    fig9, fig10 = (curves_figure(title, p, window) for title, p in panels.items())
+    return {"fig9": fig9, "fig10": fig10,
+            "health": health_figure(HEALTH_TITLE, series, window)}
+
+
+def _health_line(health: dict[str, RunHealth], excluded: int | None
+                 ) -> list[tuple[str, str]]:
     """The title page's health lines; ``excluded``: runs left out, None: not excluding."""
     bad = len(unhealthy_ids(health))
     tagged = sum(h.source == "tag" for h in health.values())
     how = (f"{excluded} left out of tables and claims (--exclude-unhealthy)"
            if excluded is not None else "included in tables and claims")
-    return [f"health:            {bad} of {len(health)} runs unhealthy, {how}",
-            f"                   verdicts: {tagged} from run tags, {len(health) - tagged} "
-            "recomputed (docs/health.md)"]
+    return [("health", f"{bad} of {len(health)} runs unhealthy, {how}"),
+            ("", f"verdicts: {tagged} from run tags, {len(health) - tagged} recomputed "
+             "(docs/health.md)")]
+
+
+def _duration(ms: float) -> str:
+    s = int(round(ms / 1000))
+    if s >= 3600:
+        return f"{s // 3600} h {s % 3600 // 60:02d} min"
+    return f"{s // 60} min {s % 60:02d} s" if s >= 60 else f"{s} s"
+
+
+def _provenance(data: GridData, command: str | None) -> list[tuple[str, str]]:
+    """What the runs say of where and how long they ran (tags and MLflow times)."""
+    used = data.used
+    hosts = sorted(set(used["host"]) - {""})
+    machines = ", ".join(hosts[:3]) + (f" and {len(hosts) - 3} more" if len(hosts) > 3
+                                       else "") if hosts else "unknown (no host tags)"
+    span = float(used["end_time"].max() - used["start_time"].min())
+    total = float((used["end_time"] - used["start_time"]).clip(lower=0).sum())
+    return [("report command", command or "not given"),
+            ("runs' wall time", f"{_duration(span)} from the first start to the last end; "
+             f"{_duration(total)} summed over the {len(used)} runs aggregated"),
+            ("runs' machines", machines)]
 
 
 def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | None,
-             window: int | None, health: list[str]) -> list[str]:
+             window: int | None, health: list[tuple[str, str]],
+             extra: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """The title page: (key, value) lines; an empty key continues the line above."""
     runs = data.runs
     status = runs["status"].value_counts()
     profiles = profile or ", ".join(sorted(set(runs["profile"]) - {""})) or "unknown"
@@ -113,24 +141,32 @@ def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | 
     date = datetime.fromtimestamp(last / 1000, tz=UTC).strftime("%Y-%m-%d %H:%M UTC")
     n = lambda s: int(status.get(s, 0))  # noqa: E731
     return [
-        f"grid (experiment): {grid_name}", f"profile:           {profiles}",
-        f"report commit:     {commit or 'not given'}",
-        f"runs' code commit: {commits}", f"data as of:        {date} (latest run end)",
-        f"runs:              {len(runs)} in MLflow, {len(data.used)} aggregated",
-        f"                   {n('FINISHED')} finished, {n('FAILED')} failed, "
-        f"{n('RUNNING') + n('SCHEDULED')} unfinished, {n('KILLED')} killed",
-        f"left out:          {len(data.excluded)} (listed at the end)", *health,
-        "success:           share of training episodes with return > 0 (paper)",
-        "reached:           share of training episodes in which the end-effector came",
-        "                   within the target radius (4 cm) at some step",
-        f"smoothing window:  {window or 'max(5, episodes // 50)'} episodes (moving average)",
-        f"intervals:         95 % percentile bootstrap over seeds, "
-        f"{metrics.N_RESAMPLES} resamples, seed {metrics.BOOTSTRAP_SEED}",
+        ("grid (experiment)", grid_name), ("profile", profiles),
+        ("report commit", commit or "not given"), ("runs' code commit", commits),
+        ("data as of", f"{date} (latest run end)"),
+        ("runs", f"{len(runs)} in MLflow, {len(data.used)} aggregated"),
+        ("", f"{n('FINISHED')} finished, {n('FAILED')} failed, "
+         f"{n('RUNNING') + n('SCHEDULED')} unfinished, {n('KILLED')} killed"),
+        ("left out", f"{len(data.excluded)} (listed at the end)"), *health, *extra,
+        ("success", "share of training episodes with return > 0 (paper)"),
+        ("reached", "share of training episodes in which the end-effector came"),
+        ("", "within the target radius (4 cm) at some step"),
+        ("smoothing window", f"{window or 'max(5, episodes // 50)'} episodes "
+         "(moving average)"),
+        ("intervals", f"95 % percentile bootstrap over seeds, {metrics.N_RESAMPLES} "
+         f"resamples, seed {metrics.BOOTSTRAP_SEED}"),
     ]
 
 
-def _markdown(grid_name: str, summary: list[str], tables: list[Table]) -> str:
-    parts = [f"# Report: {grid_name}", "", "```", *summary, "```", ""]
+def _block(pairs: list[tuple[str, str]]) -> list[str]:
+    """The (key, value) lines as the fixed-width block of ``report.md``."""
+    return [f"{k + ':' if k else '':<19}{v}".rstrip() for k, v in pairs]
+
+
+def _markdown(grid_name: str, summary: list[tuple[str, str]], tables: list[Table],
+              complete: Table) -> str:
+    parts = [f"# Report: {grid_name}", "", "```", *_block(summary), "```", "",
+             to_markdown(complete)]
     for t in tables[:2]:
         parts += [to_markdown(t)]
     parts += ["![Figure 9](fig9.png)", "", "![Figure 10](fig10.png)", ""]
@@ -139,21 +175,44 @@ def _markdown(grid_name: str, summary: list[str], tables: list[Table]) -> str:
     return "\n".join(parts)
 
 
-def build_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
-                 cache_dir: Path | None = None, commit: str | None = None,
-                 profile: str | None = None, window: int | None = None,
-                 exclude_unhealthy: bool = False) -> Path:
-    """Build the report of experiment ``grid_name`` into ``out_dir`` and return the path
-    of ``report.pdf``.
+@dataclass
+class Report:
+    """What :func:`make_report` wrote: the PDF's path, and the grid's completeness
+    (None when no expected configurations were given)."""
 
-    Writes Table 4, Table 5, the claims, the greedy evaluation and the run lists as
-    ``.md``/``.tex``/``.csv``; Figures 9 and 10 as PNG and PDF; ``report.md`` and
-    ``report.pdf``. ``cache_dir`` (default ``out_dir/.cache``) caches the curves of
-    FINISHED runs; ``window`` overrides the smoothing window. The health page (table and
+    pdf: Path
+    completeness: Completeness | None
+
+    @property
+    def exit_code(self) -> int:
+        """0, or :data:`reports.completeness.EXIT_INCOMPLETE` when something is missing."""
+        return self.completeness.exit_code if self.completeness else 0
+
+
+def build_report(grid_name: str, tracking_uri: str, out_dir: Path, **kw) -> Path:
+    """:func:`make_report`, returning the path of ``report.pdf`` only."""
+    return make_report(grid_name, tracking_uri, out_dir, **kw).pdf
+
+
+def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
+                cache_dir: Path | None = None, commit: str | None = None,
+                profile: str | None = None, window: int | None = None,
+                exclude_unhealthy: bool = False,
+                expected: Sequence[Expected] | None = None,
+                command: str | None = None) -> Report:
+    """Build the report of experiment ``grid_name`` into ``out_dir``.
+
+    Writes Table 4, Table 5, the claims, the greedy evaluation, the run lists and the
+    completeness table as ``.md``/``.tex``/``.csv``; Figures 9 and 10 as PNG and PDF;
+    ``report.md`` and ``report.pdf`` (:func:`reports.pdf_report.write`).
+    ``cache_dir`` (default ``out_dir/.cache``) caches the curves of FINISHED runs;
+    ``window`` overrides the smoothing window. The health page (table and
     ``health.{png,pdf}``) judges every FINISHED run; ``exclude_unhealthy`` leaves
-    the unhealthy ones out of the tables, claims and Figures 9-10. Raises ``ValueError``
-    when the experiment is missing or has no FINISHED run with episodes (with
-    ``exclude_unhealthy``: no healthy one)."""
+    the unhealthy ones out of the tables, claims and Figures 9-10. ``expected`` (the
+    grid's configurations, :func:`reports.completeness.expected_runs`) is checked
+    against the store: the report then names what is missing. ``command`` is shown on
+    the title page. Raises ``ValueError`` when the experiment is missing or has no
+    FINISHED run with episodes (with ``exclude_unhealthy``: no healthy one)."""
     out_dir = Path(out_dir)
     data = fetch_grid(grid_name, tracking_uri, Path(cache_dir or out_dir / ".cache"))
     if data.used.empty:
@@ -162,6 +221,8 @@ def build_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                          + (f"; runs: {listed}" if listed else ""))
     health = grid_health(data)
     htable = health_table(data, health)
+    done = completeness.check(expected, data.runs, unhealthy_ids(health)) \
+        if expected is not None else None
     excluded = leave_out_unhealthy(data, health) if exclude_unhealthy else None
     if data.used.empty:
         raise ValueError(f"every FINISHED run of {grid_name!r} is unhealthy: nothing to "
@@ -173,39 +234,35 @@ def build_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     add_run_counts(claims, per_run, data, health, exclude_unhealthy)
     tables = [table4(agg), table5(agg), claims, eval_table(agg),
               runs_table(data, per_run), excluded_table(data), htable]
-    for t in tables:
-        write_table(t, out_dir)
+    complete = completeness.table(done)
     extra = aggregates.report_tables(data, per_run)  # few-seeds aggregates, axis tables
-    for t in extra:
+    for t in [*tables, complete, *extra]:
         write_table(t, out_dir)
     summary = _summary(data, grid_name, commit, profile, window,
-                       _health_line(health, excluded))
-    (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables)
+                       _health_line(health, excluded),
+                       [*completeness.summary(done), *_provenance(data, command)])
+    (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables, complete)
                                        + "".join("\n" + to_markdown(t) for t in extra))
     pdf_path = out_dir / "report.pdf"
     with matplotlib.rc_context(RC):
-        figs = _figures(data, per_run, agg, window, health)
+        panels, series = _panels(data, per_run, agg), health_series(data, health)
+        figs = _figures(panels, window, series)
         for name, fig in figs.items():
             fig.savefig(out_dir / f"{name}.png", dpi=110, metadata=PNG_METADATA)
             fig.savefig(out_dir / f"{name}.pdf", metadata=PDF_METADATA)
-        with PdfPages(pdf_path, metadata=PDF_METADATA) as pdf:
-            pdf.savefig(text_page(f"UR5 DRL ablation report: {grid_name}", summary))
-            for page in [*table_pages(tables[0]), *table_pages(tables[1]), figs["fig9"],
-                         figs["fig10"], *table_pages(tables[2]),
-                         *table_pages(tables[3]), *table_pages(tables[4]),
-                         *table_pages(tables[5]), *table_pages(tables[6]),
-                         figs["health"]]:
-                pdf.savefig(page)
-            for page in aggregates.pdf_pages(extra):
-                pdf.savefig(page)
-    return pdf_path
+        pdf_report.write(pdf_path, pdf_report.Contents(
+            grid_name, summary, tables, complete, extra, panels, series, HEALTH_TITLE,
+            window))
+    return Report(pdf_path, done)
 
 
 def main(argv: list[str] | None = None) -> int:
     """CLI: ``python -m reports.build --experiment NAME [--tracking-uri URI] [--out DIR]
-    [--exclude-unhealthy]`` (or ``--grid FILE`` to take the name from a grid YAML).
-    Exit 2 on a missing experiment or one with no finished run."""
-    ap = argparse.ArgumentParser(prog="python -m reports.build", description=__doc__)
+    [--exclude-unhealthy]`` (or ``--grid FILE``: the name from a grid YAML, and its
+    configurations checked against the store). Exit 2 on a missing experiment or one
+    with no finished run (or an invalid grid), 3 when the grid's report is incomplete."""
+    ap = argparse.ArgumentParser(prog="python -m reports.build", description=__doc__,
+                                 epilog=EXIT_CODES)
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--experiment", help="MLflow experiment (the grid's name)")
     src.add_argument("--grid", type=Path, help="grid YAML whose `name:` is the experiment")
@@ -218,17 +275,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exclude-unhealthy", action="store_true",
                     help="leave unhealthy runs out of tables and claims (docs/health.md)")
     args = ap.parse_args(argv)
-    name = args.experiment or str(yaml.safe_load(args.grid.read_text())["name"])
     try:
-        pdf = build_report(name, args.tracking_uri or default_tracking_uri(),
-                           args.out or Path("reports") / name, cache_dir=args.cache_dir,
-                           commit=args.commit, profile=args.profile, window=args.window,
-                           exclude_unhealthy=args.exclude_unhealthy)
+        expected = completeness.expected_runs(args.grid) if args.grid else None
+        name = args.experiment or _grid_name(args.grid)
+        report = make_report(name, args.tracking_uri or default_tracking_uri(),
+                             args.out or Path("reports") / name, cache_dir=args.cache_dir,
+                             commit=args.commit, profile=args.profile, window=args.window,
+                             exclude_unhealthy=args.exclude_unhealthy, expected=expected,
+                             command=" ".join(["python -m reports.build", *(argv or [])]))
     except ValueError as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 2
-    print(pdf)
-    return 0
+    if report.completeness is not None:
+        print("\n".join(completeness.stderr_lines(report.completeness)), file=sys.stderr)
+    print(report.pdf)
+    return report.exit_code
+
+
+def _grid_name(path: Path) -> str:
+    from harness.grid import load_grid
+
+    return load_grid(path).name
 
 
 if __name__ == "__main__":

@@ -32,6 +32,8 @@ from harness.contract import (  # noqa: E402  (the names the writer uses)
     EVAL_TABLE,
     LEARNER_PREFIX,
     LOSS_PREFIX,
+    TAG_CONFIG_HASH,
+    TAG_HOST,
     iter_runs,
 )
 
@@ -49,7 +51,8 @@ EPISODE_METRICS = {**{f"{EPISODE_PREFIX}{c}": c for c in EPISODE_COLUMNS[1:8]},
 EVAL_METRICS = {f"{EVAL_PREFIX}{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
-               "heartbeat", "artifact_uri", "health", "health_rules", "source", "note")
+               "heartbeat", "artifact_uri", "health", "health_rules", "config_hash", "host",
+               "source", "note")
 
 
 @dataclass
@@ -120,6 +123,8 @@ def _run_row(run) -> dict:
         "artifact_uri": info.artifact_uri or "",
         "health": tags.get("health", ""),
         "health_rules": tags.get("health_rules", ""),
+        "config_hash": tags.get(TAG_CONFIG_HASH, ""),
+        "host": tags.get(TAG_HOST, ""),
         "source": "",
         "note": "",
         **tag_columns(tags),

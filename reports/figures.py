@@ -1,19 +1,19 @@
 """Figures 9 and 10 (smoothed return curves, mean over seeds with a bootstrap band) and
-the PDF pages that show tables and text. Only ``matplotlib.figure.Figure`` is used (no
+the health figure, drawn alone (PNG/PDF files) or into an area of a PDF page
+(:mod:`reports.pdf`). Only ``matplotlib.figure.Figure`` is used (no
 pyplot, no global backend): rendering is headless and Agg-based; :data:`RC` pins the
 settings that keep the output reproducible."""
 
 from __future__ import annotations
 
 import math
-import textwrap
 from dataclasses import dataclass
 
 import numpy as np
-from matplotlib.figure import Figure
+from matplotlib.figure import Figure, FigureBase
 
 from reports import metrics
-from reports.tables import LABELS, Table
+from reports.tables import LABELS
 
 #: rcParams for every figure (use with ``matplotlib.rc_context(RC)``)
 RC = {"svg.hashsalt": "ur5-drl-report", "pdf.fonttype": 3, "font.size": 8,
@@ -21,7 +21,6 @@ RC = {"svg.hashsalt": "ur5-drl-report", "pdf.fonttype": 3, "font.size": 8,
 #: metadata that would otherwise carry the current time or version-dependent strings
 PDF_METADATA = {"CreationDate": None, "ModDate": None}
 PNG_METADATA = {"Software": None}
-A4_LANDSCAPE = (11.69, 8.27)
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 MAX_POINTS = 500
 BAND_RESAMPLES = 1000
@@ -55,12 +54,29 @@ def curve_band(returns: list[np.ndarray], window: int | None = None
     return idx + w, mean, low, high
 
 
-def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None = None
-                  ) -> Figure:
+#: a figure's area on its figure: (left, bottom, right, top) in figure fractions
+Rect = tuple[float, float, float, float]
+
+
+def _axes(fig: FigureBase, rect: Rect, rows: int, cols: int, *, wspace: float,
+          hspace: float = 0.2, sharex: bool = False) -> np.ndarray:
+    """A rows × cols grid of axes filling ``rect`` of ``fig``."""
+    gs = fig.add_gridspec(rows, cols, left=rect[0], bottom=rect[1], right=rect[2],
+                          top=rect[3], wspace=wspace, hspace=hspace)
+    return gs.subplots(sharex=sharex, squeeze=False)
+
+
+def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None = None,
+                  fig: FigureBase | None = None, rect: Rect | None = None) -> FigureBase:
     """One panel per algorithm; each curve with its band and its mean convergence
-    episode marked (dashed line and dot, label gives converged seeds / seeds)."""
-    fig = Figure(figsize=(12, 3.8))
-    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    episode marked (dashed line and dot, label gives converged seeds / seeds).
+
+    Alone (``fig`` None): a 12 × 3.8 in figure titled ``title``. Drawn into ``rect`` of
+    ``fig`` (a page of the PDF): untitled, the page's caption says it."""
+    alone = fig is None
+    if fig is None:
+        fig = Figure(figsize=(12, 3.8))
+    axes = _axes(fig, rect or (0.06, 0.13, 0.99, 0.86), 1, len(panels), wspace=0.18)[0]
     for ax, (algo, curves) in zip(axes, panels.items(), strict=True):
         ax.set_title(LABELS.get(algo, algo))
         ax.set_xlabel("episode")
@@ -85,63 +101,9 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
             ax.text(0.5, 0.5, "n/a (no finished runs)", ha="center", va="center",
                     transform=ax.transAxes)
     axes[0].set_ylabel("episode return (moving average)")
-    fig.suptitle(title)
-    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.13, top=0.86, wspace=0.18)
+    if alone:
+        fig.suptitle(title)
     return fig
-
-
-def text_page(title: str, lines: list[str]) -> Figure:
-    """A landscape page with a title and lines of text (title page, notes)."""
-    fig = Figure(figsize=A4_LANDSCAPE)
-    fig.text(0.06, 0.92, title, fontsize=16, weight="bold", va="top")
-    y = 0.84
-    for line in lines:
-        fig.text(0.06, y, line, fontsize=10, va="top", family="monospace")
-        y -= 0.035
-    return fig
-
-
-def text_table(table: Table, wrap: int = 40) -> list[str]:
-    """The table's display frame as fixed-width text lines (cells wrapped at ``wrap``
-    characters; header, a rule, then the rows)."""
-    d = table.display
-    cols = [str(c) for c in d.columns]
-    rows = [[str(v) for v in row] for row in d.itertuples(index=False)]
-    widths = [min(wrap, max([9, *map(len, c.split()), *(len(r[i]) for r in rows)]))
-              for i, c in enumerate(cols)]
-
-    def block(cells: list[str]) -> list[str]:
-        parts = [textwrap.wrap(c, w) or [""] for c, w in zip(cells, widths, strict=True)]
-        return ["  ".join((p[k] if k < len(p) else "").ljust(w)
-                          for p, w in zip(parts, widths, strict=True)).rstrip()
-                for k in range(max(len(p) for p in parts))]
-
-    lines = block(cols) + ["  ".join("-" * w for w in widths)]
-    for r in rows:
-        lines += block(r)
-    return lines
-
-
-def table_pages(table: Table, wrap: int = 40) -> list[Figure]:
-    """The table as one or more landscape pages of fixed-width text (one text object
-    per page: fast to draw, and read back by text extraction)."""
-    lines = text_table(table, wrap)
-    if not table.display.shape[0]:
-        lines.append("(none)")
-    width = max(len(x) for x in lines)
-    size = min(8.0, 0.92 * A4_LANDSCAPE[0] * 72 / (0.63 * width))
-    per_page = max(10, int(0.82 * A4_LANDSCAPE[1] * 72 / (1.25 * size)))
-    head, body = lines[:2], lines[2:]
-    chunks = [body[i:i + per_page - 2] for i in range(0, max(len(body), 1), per_page - 2)]
-    figs = []
-    for k, chunk in enumerate(chunks, 1):
-        fig = Figure(figsize=A4_LANDSCAPE)
-        suffix = f" ({k}/{len(chunks)})" if len(chunks) > 1 else ""
-        fig.text(0.04, 0.95, table.caption + suffix, fontsize=12, weight="bold", va="top")
-        fig.text(0.04, 0.89, "\n".join(head + chunk), fontsize=size, va="top",
-                 family="monospace", linespacing=1.25)
-        figs.append(fig)
-    return figs
 
 
 #: the health figure's panels: column → y label (``q_abs`` is |q_policy|)
@@ -203,13 +165,21 @@ def _health_panel(ax: object, col: str, seeds: list[SeedSeries], window: int | N
 
 
 def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
-                  window: int | None = None) -> Figure:
+                  window: int | None = None, fig: FigureBase | None = None,
+                  rect: Rect | None = None) -> FigureBase:
     """One row per configuration, one panel per :data:`HEALTH_PANELS` column: each seed
     smoothed (``window``, default :func:`reports.metrics.default_window`), an unhealthy
-    seed dashed with a dotted line at its first broken rule. α/σ and |Q| on a log axis."""
+    seed dashed with a dotted line at its first broken rule. α/σ and |Q| on a log axis.
+
+    Alone (``fig`` None): a figure 12 in wide, 2.1 in per row, titled ``title``; drawn
+    into ``rect`` of ``fig`` (a page of the PDF): untitled."""
     rows = max(1, len(configs))
-    fig = Figure(figsize=(12, 0.9 + 2.1 * rows))  # keep in step with ``height`` below
-    axes = fig.subplots(rows, len(HEALTH_PANELS), squeeze=False, sharex=True)
+    height = 0.9 + 2.1 * rows  # inches, when alone
+    alone = fig is None
+    if fig is None:
+        fig = Figure(figsize=(12, height))
+    axes = _axes(fig, rect or (0.08, 0.55 / height, 0.99, 1 - 0.7 / height), rows,
+                 len(HEALTH_PANELS), wspace=0.25, hspace=0.3, sharex=True)
     for ax, ylabel in zip(axes[0], HEALTH_PANELS.values(), strict=True):
         ax.set_title(ylabel)
     for r, (label, seeds) in enumerate(configs):
@@ -222,8 +192,6 @@ def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
                         transform=axes[0][0].transAxes)
     for ax in axes[-1]:
         ax.set_xlabel("episode")
-    height = 0.9 + 2.1 * rows  # inches
-    fig.suptitle(title, y=1 - 0.12 / height, va="top")
-    fig.subplots_adjust(left=0.08, right=0.99, bottom=0.55 / height, top=1 - 0.7 / height,
-                        wspace=0.25, hspace=0.3)
+    if alone:
+        fig.suptitle(title, y=1 - 0.12 / height, va="top")
     return fig

@@ -1,0 +1,95 @@
+"""What goes where in ``report.pdf`` (the layout engine is :mod:`reports.pdf`).
+
+Title page: provenance and definitions, the claims' overall verdicts, the completeness
+of the grid (and the missing configurations). Then Tables 4 and 5, Figures 9 and 10,
+the claims with their verdicts, the greedy evaluation, the aggregates for few seeds and
+the extra axes, the health figure; the appendices list the runs aggregated, the runs
+left out and the health of every run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from reports.figures import PDF_METADATA, Curve, SeedSeries, curves_figure, health_figure
+from reports.pdf import Document
+from reports.tables import Table
+
+HEALTH_ROWS = 3  # configurations per page of the health figure
+CURVES_HEIGHT, HEALTH_ROW_HEIGHT = 2.75, 1.85  # inches
+
+
+@dataclass
+class Contents:
+    """Everything the PDF shows, already computed by :func:`reports.build.make_report`.
+
+    ``tables``: Table 4, Table 5, claims, greedy evaluation, runs, runs left out,
+    health (that order); ``extra``: the few-seeds and axis tables; ``panels``: figure
+    caption → the panels of :func:`reports.figures.curves_figure`."""
+
+    grid_name: str
+    summary: list[tuple[str, str]]
+    tables: list[Table]
+    completeness: Table
+    extra: list[Table]
+    panels: dict[str, dict[str, list[Curve]]]
+    health: list[tuple[str, list[SeedSeries]]]
+    health_title: str
+    window: int | None = None
+
+
+def verdicts(claims: Table) -> list[tuple[str, str]]:
+    """Each claim's text and its overall verdict (the claims table's ``overall`` rows)."""
+    out, text = [], ""
+    for row in claims.display.itertuples(index=False):
+        text = row.Claim or text
+        if row.Scope == "overall":
+            out.append((text, row.Verdict))
+    return out
+
+
+def _title_page(doc: Document, c: Contents) -> None:
+    doc.title_block("UR5 DRL ablation report", f"grid {c.grid_name}")
+    doc.heading("Provenance and definitions", 12)
+    doc.fields(c.summary)
+    doc.heading("Claims: overall verdicts (details: the claims table)", 12)
+    doc.fields([(v, t) for t, v in verdicts(c.tables[2])])
+    doc.heading("Completeness", 12)
+    if len(c.completeness.display):
+        doc.table(c.completeness)
+    else:
+        doc.fields([("", c.completeness.caption)])
+
+
+def write(path: Path, c: Contents) -> None:
+    """Lay the report out and write it to ``path`` (byte-stable: no dates)."""
+    doc = Document(f"UR5 DRL ablation report: {c.grid_name}")
+    _title_page(doc, c)
+    t4, t5, claims, greedy, runs, left_out, health = c.tables
+    doc.heading("Results: the paper's tables")
+    doc.table(t4)
+    doc.table(t5)
+    doc.heading("Results: the paper's figures")
+    for caption, panels in c.panels.items():
+        doc.figure(lambda fig, rect, p=panels: curves_figure("", p, c.window, fig, rect),
+                   CURVES_HEIGHT, caption + ": smoothed return, mean over seeds with its "
+                   "95 % bootstrap band; dashed: mean convergence episode")
+    doc.heading("Claims and their verdicts")
+    doc.table(claims)
+    doc.heading("Greedy evaluation and aggregates")
+    for t in (greedy, *c.extra):
+        doc.table(t)
+    chunks = [c.health[i:i + HEALTH_ROWS] for i in range(0, len(c.health), HEALTH_ROWS)]
+    doc.heading("Learner health")
+    for k, chunk in enumerate(chunks or [[]], 1):
+        part = f" ({k}/{len(chunks)})" if len(chunks) > 1 else ""
+        doc.figure(lambda fig, rect, ch=chunk: health_figure("", ch, c.window, fig, rect),
+                   0.6 + HEALTH_ROW_HEIGHT * max(1, len(chunk)),
+                   f"Figure H{part}: {c.health_title}", pad=(0.75, 0.45, 0.1, 0.3))
+    for letter, (title, t) in zip("ABC", (("Runs aggregated", runs),
+                                          ("Runs left out", left_out),
+                                          ("Learner health per run", health)), strict=True):
+        doc.heading(f"Appendix {letter}: {title}")
+        doc.table(t)
+    doc.save(path, PDF_METADATA)

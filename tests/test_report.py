@@ -163,18 +163,24 @@ def test_two_reports_are_byte_identical(grid):
 def test_pdf_pages(grid):
     reader = PdfReader(grid["pdf1"])
     text = [p.extract_text() for p in reader.pages]
-    # title, Table 4, Table 5, Fig. 9, Fig. 10, claims, greedy eval, runs, left out,
-    # health table, health figure, aggregates for few seeds
-    assert len(reader.pages) == 12
+    # title (portrait); Tables 4-5; Figures 9-10; claims; greedy eval + aggregates;
+    # health figure; appendices A-C (portrait: the run tables fit unwrapped)
+    assert len(reader.pages) == 7
+    wide = [p.mediabox.width > p.mediabox.height for p in reader.pages]
+    assert wide == [False, True, True, True, True, True, False]
     assert "tiny" in text[0] and "c0ffee" in text[0] and "smoke" in text[0]
     assert "1 failed" in text[0] and "1 unfinished" in text[0]
-    assert "Table 4" in text[1] and "93.22" in text[1]
-    assert "Table 5" in text[2]
-    assert "Figure 9" in text[3] and "Figure 10" in text[4]
-    assert "Headline claims" in text[5] and "does not hold" in text[5]
-    assert "Greedy evaluation" in text[6]
-    assert "nan_loss" in text[8] and "RUNNING" in text[8]
-    assert "Aggregates for few seeds" in text[-1] and "IQM" in text[-1]
+    assert "completeness not checked (no grid given" in text[0]
+    assert "does not hold success rate +72.72-82.62 points" in text[0]  # verdicts
+    assert "Table 4: action-selection" in text[1] and "93.22" in text[1]
+    assert "Table 5: reward subsets" in text[1]
+    assert "Figure 9: random vs dynamic" in text[2] and "Figure 10: reward" in text[2]
+    assert "Headline claims: the paper beside" in text[3] and "does not hold" in text[3]
+    assert "Greedy evaluation" in text[3] and "Aggregates for few seeds" in text[4]
+    assert "IQM" in text[4] and "Figure H: Learner health" in text[5]
+    assert "Appendix A: Runs aggregated" in text[6] and "nan_loss" in text[6]
+    assert "Appendix B: Runs left out" in text[6] and "RUNNING" in text[6]
+    assert "Appendix C: Learner health per run" in text[6]
 
 
 def test_history_fallback_and_cache(store, tmp_path):

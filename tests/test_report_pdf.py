@@ -1,0 +1,90 @@
+"""The typeset PDF (``reports/pdf.py``): layout rules, read back with pypdf, and bytes
+that do not change from one build to the next."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+import pandas as pd
+from pypdf import PdfReader
+
+from reports.figures import PDF_METADATA, RC
+from reports.pdf import MARGIN, PORTRAIT, Document, layout, text_width
+from reports.pdf_report import verdicts
+from reports.tables import Table
+
+
+def table(name: str, caption: str, rows: list[dict]) -> Table:
+    frame = pd.DataFrame(rows)
+    return Table(name, caption, frame, frame.astype(str))
+
+
+CLAIMS = table("claims", "Headline claims: the paper beside our measurements", [
+    {"Claim": "success rate up", "Scope": "DDPG", "Verdict": "holds",
+     "Note": "inside the paper's range; interval clears its low end " * 3},
+    {"Claim": "", "Scope": "overall", "Verdict": "holds", "Note": ""},
+    {"Claim": "std down", "Scope": "SAC", "Verdict": "does not hold", "Note": "below"},
+    {"Claim": "", "Scope": "overall", "Verdict": "not measurable", "Note": ""}])
+NARROW = table("small", "Table 1: a narrow table", [{"a": "1", "b": "x y"}] * 3)
+WIDE = table("wide", "Table 2: a wide table",
+             [{f"Column {i}": f"{i}.0 [{i - 1}.5, {i}.5]" for i in range(14)}] * 2)
+LONG = table("long", "Table 3: a long table", [{"Run": f"run-{i:03d}", "Value": str(i)}
+                                               for i in range(150)])
+
+
+def build(path: Path) -> Path:
+    with matplotlib.rc_context(RC):
+        doc = Document("test report")
+        doc.title_block("Title", "sub")
+        doc.fields([("commit", "c0ffee"), ("", "continued")])
+        doc.fields(verdicts(CLAIMS))
+        for t in (NARROW, WIDE, CLAIMS, LONG):
+            doc.table(t)
+        doc.figure(lambda fig, rect: fig.add_axes(
+            (rect[0], rect[1], rect[2] - rect[0], rect[3] - rect[1])).plot([0, 1]),
+            2.0, "Figure 1: a line")
+        doc.save(path, PDF_METADATA)
+    return path
+
+
+def test_pdf_reads_back_with_captions_verdicts_and_orientation(tmp_path: Path) -> None:
+    reader = PdfReader(build(tmp_path / "a.pdf"))
+    text = [p.extract_text() for p in reader.pages]
+    wide = [p.mediabox.width > p.mediabox.height for p in reader.pages]
+    # title + narrow table (portrait); wide table, claims and the long table's start
+    # (landscape); its continuations on new pages (portrait: it fits); the figure
+    # (landscape)
+    assert wide == [False, True, False, False, True]
+    assert "Table 1: a narrow table" in text[0] and "c0ffee" in text[0]
+    assert "holds" in text[0] and "success rate up" in text[0]
+    assert "not measurable" in text[0] and "std down" in text[0]
+    assert "Table 2: a wide table" in text[1] and "Headline claims:" in text[1]
+    assert "does not hold" in text[1] and "not measurable" in text[1]
+    assert "Table 3: a long table" in text[1]
+    assert all("Table 3: a long table (continued)" in text[i] for i in (2, 3))
+    assert all("Run" in text[i] and "Value" in text[i] for i in (1, 2, 3))  # header again
+    seen = [f"run-{i:03d}" for i in range(150) if any(f"run-{i:03d}" in t for t in text)]
+    assert len(seen) == 150  # no row lost at a page break
+    assert "Figure 1: a line" in text[4]
+    assert all(t.startswith(f"test report {i + 1}") for i, t in enumerate(text[:4]))
+
+
+def test_pdf_is_byte_identical_when_built_twice(tmp_path: Path) -> None:
+    a = build(tmp_path / "a.pdf").read_bytes()
+    assert a == build(tmp_path / "b.pdf").read_bytes()
+    assert b"CreationDate" not in a and b"ModDate" not in a
+
+
+def test_layout_fits_the_page_and_wraps_only_long_cells() -> None:
+    land, size, ws, head, body = layout(NARROW)
+    assert land is False and size == 7.0 and body[0] == [["1"], ["x y"]]
+    land, size, ws, head, body = layout(WIDE)
+    assert land is True  # too wide for portrait unwrapped
+    assert not any(len(c) > 1 for r in body for c in r)  # short cells never wrap
+    land, size, ws, head, body = layout(CLAIMS, landscape=False)
+    avail = PORTRAIT[0] * 72 - 2 * MARGIN
+    assert sum(ws) + 1.2 * size * (len(ws) - 1) <= avail + 1e-6
+    note = body[0][3]
+    assert len(note) > 1  # the long note wraps ...
+    assert all(text_width(line, size) <= ws[3] for line in note)  # ... inside its column

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -282,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
                              args.out or Path("reports") / name, cache_dir=args.cache_dir,
                              commit=args.commit, profile=args.profile, window=args.window,
                              exclude_unhealthy=args.exclude_unhealthy, expected=expected,
-                             command=" ".join(["python -m reports.build", *(argv or [])]))
+                             command=shlex.join(["python", "-m", "reports.build",
+                                                 *(sys.argv[1:] if argv is None else argv)]))
     except ValueError as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 2

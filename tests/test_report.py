@@ -211,6 +211,10 @@ def test_no_finished_run_is_an_error(store, tmp_path, capsys):
     assert main(["--experiment", "nope", "--tracking-uri", uri]) == 2
     assert "no MLflow experiment" in capsys.readouterr().err
     grid_yaml = tmp_path / "g.yaml"
-    grid_yaml.write_text("name: empty\nprofile: smoke\n")
+    grid_yaml.write_text("name: empty\nprofile: smoke\n")  # --grid: validated in full
+    assert main(["--grid", str(grid_yaml), "--tracking-uri", uri]) == 2
+    assert "axes: required key is missing" in capsys.readouterr().err
+    grid_yaml.write_text("name: empty\nprofile: smoke\naxes: {algo: [sac], strategy: "
+                         "[dynamic], reward: [all], seed: [0]}\n")
     assert main(["--grid", str(grid_yaml), "--tracking-uri", uri]) == 2
     assert "'empty' has no FINISHED run" in capsys.readouterr().err

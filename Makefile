@@ -31,7 +31,8 @@ lint: $(STAMP)
 # grid's.
 ablations: $(STAMP)
 	$(VENV)/bin/harness grid $(GRID) $(ARGS); status=$$?; \
-	$(VENV)/bin/harness report $(GRID) || exit $$?; exit $$status
+	$(VENV)/bin/harness report $(GRID); report=$$?; \
+	if [ $$status -ne 0 ]; then exit $$status; fi; exit $$report
 
 report: $(STAMP)
 	$(VENV)/bin/harness report $(GRID)

@@ -215,7 +215,8 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     the title page. Raises ``ValueError`` when the experiment is missing or has no
     FINISHED run with episodes (with ``exclude_unhealthy``: no healthy one)."""
     out_dir = Path(out_dir)
-    data = fetch_grid(grid_name, tracking_uri, Path(cache_dir or out_dir / ".cache"))
+    data = fetch_grid(grid_name, tracking_uri, Path(cache_dir or out_dir / ".cache"),
+                      expected=expected)
     if data.used.empty:
         listed = ", ".join(f"{r.run_name} ({r.status})" for r in data.runs.itertuples())
         raise ValueError(f"experiment {grid_name!r} has no FINISHED run to report"

@@ -30,6 +30,9 @@ class Expected:
 
     run_name: str
     config_hash: str
+    studies: tuple[str, ...] = ()
+    #: (axis name, value) for each extra axis of the grid that applies to the run
+    axis_values: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -69,7 +72,8 @@ def expected_runs(grid: str | Path | Any) -> list[Expected]:
     ``ValueError``) on an invalid grid."""
     from harness.grid import expand, load  # the grid's own expansion: one copy of it
 
-    return [Expected(s.run_name, s.config_hash) for s in expand(load(grid)[0])]
+    return [Expected(s.run_name, s.config_hash, tuple(s.studies),
+                     tuple(s.axis_values.items())) for s in expand(load(grid)[0])]
 
 
 def _state(runs: pd.DataFrame) -> str:

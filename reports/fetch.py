@@ -1,7 +1,8 @@
 """MLflow → tidy data (the only reader of MLflow; contract: ``docs/mlflow_schema.md``).
 
 :func:`fetch_grid` lists every run of an experiment, keeps the latest FINISHED run per
-(algo, strategy, reward, seed, extra axes: the ``axis.<name>`` tags), and loads its
+(algo, strategy, reward, seed, extra axes: the ``axis.<name>`` tags; given the grid, per
+config hash, with studies and axes from the grid), and loads its
 per-episode curve (``episodes.parquet``, else the ``episode/*`` metric history) and its
 greedy evaluations (``eval.parquet``, else the ``eval/*`` metric history). Curves of
 FINISHED runs are cached on disk as parquet, keyed by run id + end time + status, so a
@@ -12,10 +13,12 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
@@ -36,6 +39,9 @@ from harness.contract import (  # noqa: E402  (the names the writer uses)
     TAG_HOST,
     iter_runs,
 )
+
+if TYPE_CHECKING:
+    from reports.completeness import Expected
 
 CONFIG_KEYS = ("algo", "strategy", "reward")
 #: the learner's per-episode columns the health page reads (docs/mlflow_schema.md)
@@ -132,10 +138,18 @@ def _run_row(run) -> dict:
 
 
 def list_runs(client: MlflowClient, experiment: str,
-              params: dict[str, dict[str, str]] | None = None) -> pd.DataFrame:
+              params: dict[str, dict[str, str]] | None = None,
+              expected: Sequence[Expected] | None = None) -> pd.DataFrame:
     """All runs of ``experiment`` (every status) as a frame sorted by configuration,
     seed and start time, with ``note`` set for those that will not be aggregated.
     ``params``, when given, receives each run's MLflow params by run id.
+
+    ``expected`` (a grid's configurations, :func:`reports.completeness.expected_runs`)
+    makes the grid the authority on what a run is: its ``studies`` and ``axis.<name>``
+    columns come from the grid by config hash (not from the tags written when it ran,
+    so a run that an earlier grid made and this one reuses is counted in this grid's
+    studies), a run whose hash the grid does not expand to is left out, and one run is
+    kept per config hash.
 
     Raises ``ValueError`` when the experiment does not exist."""
     exp = client.get_experiment_by_name(experiment)
@@ -146,6 +160,8 @@ def list_runs(client: MlflowClient, experiment: str,
         rows.append(_run_row(run))
         if params is not None:
             params[run.info.run_id] = dict(run.data.params)
+    if expected is not None:
+        _label_from_grid(rows, expected)
     tagged = ["studies", *sorted({k for r in rows for k in r if k.startswith(AXIS_PREFIX)})]
     runs = pd.DataFrame(rows, columns=[*RUN_COLUMNS, *tagged]).fillna(dict.fromkeys(tagged, ""))
     if runs.empty:
@@ -158,12 +174,32 @@ def list_runs(client: MlflowClient, experiment: str,
     runs.loc[unfinished, "note"] = "status " + runs.loc[unfinished, "status"]
     alive = unfinished & (runs["status"] == "RUNNING") & (runs["heartbeat"] != "")
     runs.loc[alive, "note"] += ", last heartbeat " + runs.loc[alive, "heartbeat"]
-    key = [*CONFIG_KEYS, "seed", *tagged[1:]]  # each value of an extra axis counts
+    if expected is not None:
+        outside = runs["note"].eq("") & ~runs["config_hash"].isin(
+            {e.config_hash for e in expected})
+        runs.loc[outside, "note"] = "not a configuration of the grid"
+    # each value of an extra axis counts; with a grid, its config hash is the identity
+    key = ["config_hash"] if expected is not None else [*CONFIG_KEYS, "seed", *tagged[1:]]
     ok = runs[runs["note"] == ""].sort_values(["end_time", "start_time", "run_id"],
                                               kind="mergesort")
     dup = ok.duplicated(key, keep="last")
     runs.loc[dup[dup].index, "note"] = "superseded by a later FINISHED run"
     return runs
+
+
+def _label_from_grid(rows: list[dict], expected: Sequence[Expected]) -> None:
+    """Set each row's ``studies`` and ``axis.<name>`` from the grid (by config hash)."""
+    by_hash = {e.config_hash: e for e in expected}
+    axes = {AXIS_PREFIX + name for e in expected for name, _ in e.axis_values}
+    for row in rows:
+        for col in [c for c in row if c.startswith(AXIS_PREFIX)]:
+            del row[col]
+        row.update(dict.fromkeys(axes, ""))
+        spec = by_hash.get(row["config_hash"])
+        if spec is None:
+            continue
+        row["studies"] = ",".join(spec.studies)
+        row.update({AXIS_PREFIX + name: value for name, value in spec.axis_values})
 
 
 def _read_artifact(client: MlflowClient, artifact_uri: str, name: str
@@ -242,14 +278,16 @@ def _cached_run(client: MlflowClient, row: pd.Series, cache_dir: Path | None
 
 
 def fetch_grid(experiment: str, tracking_uri: str, cache_dir: Path | None = None,
-               *, workers: int = 4) -> GridData:
+               *, workers: int = 4, expected: Sequence[Expected] | None = None
+               ) -> GridData:
     """Fetch an experiment's runs and the curves of the runs to aggregate.
 
     ``cache_dir`` (None: no cache) holds one parquet set per FINISHED run. A FINISHED
-    run with no episodes at all is left out with a note."""
+    run with no episodes at all is left out with a note. ``expected``: see
+    :func:`list_runs`."""
     client = MlflowClient(tracking_uri=tracking_uri)
     params: dict[str, dict[str, str]] = {}
-    runs = list_runs(client, experiment, params)
+    runs = list_runs(client, experiment, params, expected)
     data = GridData(experiment=experiment, runs=runs, params=params)
     if runs.empty:
         return data

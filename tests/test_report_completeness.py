@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pandas as pd
+import pytest
 
 from reports.completeness import Expected, check, expected_runs, stderr_lines, table
 
@@ -51,3 +52,37 @@ def test_expected_runs_are_the_grids_expansion() -> None:
     assert [e.run_name for e in got] == ["ddpg-random-all-s0", "ddpg-random-all-s1",
                                          "ddpg-dynamic-all-s0", "ddpg-dynamic-all-s1"]
     assert len({e.config_hash for e in got}) == 4
+
+
+@pytest.mark.slow
+def test_the_grid_labels_runs_that_an_earlier_grid_made(store: str, tmp_path) -> None:
+    """A run made by a grid without an extra axis is counted, by its config hash, in the
+    study of a later grid that adds the axis at its default value; a run the later grid
+    does not expand to is left out of the aggregate."""
+    import yaml
+    from mlflow.tracking import MlflowClient
+
+    from harness.launch import run_grid
+    from reports.fetch import list_runs
+
+    first = {"name": "relabel", "profile": "smoke",
+             "axes": {"algo": ["ddpg"], "strategy": ["dynamic"], "reward": ["all"],
+                      "seed": [0, 1]},
+             "overrides": {"episodes": 2, "max_steps": 8}}
+    path = tmp_path / "first.yaml"
+    path.write_text(yaml.safe_dump(first, sort_keys=False))
+    assert run_grid(path, workers=1, progress=False) == 0
+    later = {**first, "axes": {**first["axes"], "seed": [0],
+                               "r_time_far": ["equation", "prose"]},
+             "studies": {"readings": {}, "table4": {"r_time_far": ["equation"]}}}
+    expected = expected_runs(later)
+    client = MlflowClient(tracking_uri=store)
+    runs = list_runs(client, "relabel", expected=expected).set_index("run_name")
+    kept = runs.loc["ddpg-dynamic-all-s0"]
+    assert (kept["note"], kept["studies"], kept["axis.r_time_far"]) == (
+        "", "readings,table4", "equation")
+    assert runs.loc["ddpg-dynamic-all-s1", "note"] == "not a configuration of the grid"
+    # Without the grid the tags written at run time are all there is.
+    bare = list_runs(client, "relabel").set_index("run_name")
+    assert bare.loc["ddpg-dynamic-all-s0", "studies"] == "full"
+    assert "axis.r_time_far" not in bare.columns

@@ -36,6 +36,12 @@ TAG_FAILURE_REASON = "failure_reason"
 TAG_HEALTH, TAG_HEALTH_RULES = "health", "health_rules"
 TAG_POPULATION, TAG_POPULATION_SIZE = "population", "population_size"
 AXIS_TAG_PREFIX = "axis."  # one tag per extra grid axis: axis.<name>
+TAG_PARENT_RUN = "mlflow.parentRunId"  # a member run: the grid run that created it
+TAG_GRID_RUN = "grid_run"  # a member run: the grid run that last trained it
+TAG_RUN_KIND = "harness.kind"  # "grid" on the parent run of a `harness grid` invocation
+
+# Experiment tag: MLflow 3's UI opens a model-training experiment on its runs table.
+TAG_EXPERIMENT_KIND, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 
 # Metric keys: ``<prefix><name>``, step = episode (1-based); summaries at step 0.
 EPISODE_PREFIX, LOSS_PREFIX, LEARNER_PREFIX = "episode/", "loss/", "learner/"
@@ -53,12 +59,14 @@ def resolve_tracking_uri() -> str:
     return uri if uri else f"sqlite:///{harness_home() / 'mlflow.db'}"
 
 
-def iter_runs(client: MlflowClient, experiment_id: str, page: int = 1000) -> Iterator[Run]:
-    """Every run of an experiment (any status), page by page."""
+def iter_runs(client: MlflowClient, experiment_id: str, page: int = 1000,
+              grid_runs: bool = False) -> Iterator[Run]:
+    """Every training run of an experiment (any status), page by page; the parent runs
+    of grid invocations (tag ``harness.kind=grid``) too when ``grid_runs``."""
     token = None
     while True:
         batch = client.search_runs([experiment_id], max_results=page, page_token=token)
-        yield from batch
+        yield from (r for r in batch if grid_runs or r.data.tags.get(TAG_RUN_KIND) != "grid")
         token = batch.token
         if not token:
             return

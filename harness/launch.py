@@ -2,26 +2,39 @@
 
 The driver validates the grid fully, then creates the MLflow store and experiment (sqlite
 races when workers open a fresh database at once), marks orphans (runs left RUNNING by a
-dead process) KILLED, skips every configuration that already has a FINISHED run, packs
-the rest into populations (``harness.planning.pack``) and hands them to a pool
-(``harness.pools``), at most ``workers`` at a time. A population resumes from its
-checkpoint when it has one. One failing run does not stop the grid; the exit code is 0
-only when every run of the grid has FINISHED.
+dead process) KILLED, claims what it will train (``harness.claims``: one owner per
+configuration; what another driver holds is "running elsewhere"), skips every
+configuration that already has a FINISHED run, packs the rest into populations
+(``harness.planning.pack``) and hands them to a pool (``harness.pools``), at most
+``workers`` at a time, under one parent MLflow "grid run" for the invocation. A
+population resumes from its checkpoint when it has one. One failing run does not stop
+the grid; the exit code is 0 only when every run of the grid has FINISHED.
+
+SIGTERM or SIGINT (Ctrl-C) of the driver stops it in order: nothing more is started, the
+workers get one SIGTERM (their runs end KILLED, resumable from their last checkpoint),
+the driver waits for them, prints the summary and exits 1. A second signal kills the
+workers at once (their runs are orphans for the next grid to mark KILLED).
 """
 
 from __future__ import annotations
 
 import os
 import shlex
+import signal
 import sys
+import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from harness.contract import harness_home
+import yaml
+
+from harness.claims import Claims
+from harness.contract import TAG_GRID_RUN, TAG_PARENT_RUN, harness_home
 from harness.grid import Grid, GridError, RunSpec, load
 from harness.planning import Planned, Population, pack, plan
 from harness.pools import Job, JobResult, LocalPool, Pool, RayPool
@@ -48,43 +61,88 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
     return "\n".join(lines)
 
 
-def _print_plan(grid: Grid, planned: list[Planned], orphans: list[str],
-                populations: list[Population]) -> None:
-    labels = {"start": "would start", "resume": "would resume (orphan)",
-              "done": "done (FINISHED)", "busy": "running elsewhere (skipped)"}
+def _label(p: Planned, orphans: list[str]) -> str:
+    if p.action == "resume":
+        return "would resume (orphan)" if p.run_id in orphans else "would resume (KILLED)"
+    if p.action == "busy":
+        return "running elsewhere (skipped)" + (f" claimed by {p.holder}" if p.holder else "")
+    return {"start": "would start", "done": "done (FINISHED)"}[p.action]
+
+
+def _plan_text(grid: Grid, planned: list[Planned], orphans: list[str],
+               populations: list[Population], marked: bool = False) -> str:
     where = {s.config_hash: f"P{i}" for i, p in enumerate(populations) for s in p.specs}
     rows = [[p.spec.run_name, p.spec.config_hash, ",".join(p.spec.studies),
-             labels[p.action], where.get(p.spec.config_hash, "-") if p.action in
+             _label(p, orphans), where.get(p.spec.config_hash, "-") if p.action in
              ("start", "resume") else "-", p.run_id] for p in planned]
-    print(_table(rows, ["run", "config_hash", "studies", "action", "population", "mlflow run"]))
+    table = _table(rows, ["run", "config_hash", "studies", "action", "population",
+                          "mlflow run"])
     todo = sum(p.action in ("start", "resume") for p in planned)
     done = sum(p.action == "done" for p in planned)
-    print(f"grid {grid.name}: {len(planned)} runs: {done} done, {todo} to run in "
-          f"{len(populations)} population(s) "
-          f"({', '.join(p.label for p in populations) or 'none'}), "
-          f"{len(orphans)} orphan(s) would be marked KILLED"
-          + (f" ({', '.join(orphans)})" if orphans else ""))
+    busy = sum(p.action == "busy" for p in planned)
+    return (f"{table}\ngrid {grid.name}: {len(planned)} runs: {done} done, {todo} to run in "
+            f"{len(populations)} population(s) "
+            f"({', '.join(p.label for p in populations) or 'none'}), "
+            + (f"{busy} running elsewhere, " if busy else "")
+            + f"{len(orphans)} orphan(s) {'marked' if marked else 'would be marked'} KILLED"
+            + (f" ({', '.join(orphans)})" if orphans else ""))
 
 
-def _print_summary(grid: Grid, outcomes: list[Outcome]) -> None:
+def _summary_text(grid: Grid, outcomes: list[Outcome]) -> str:
     rows = [[o.spec.run_name, o.spec.config_hash, o.status,
              "-" if o.wall_s is None else f"{o.wall_s:.1f}", o.reason.splitlines()[0][:100]
              if o.reason else ""] for o in outcomes]
-    print(_table(rows, ["run", "config_hash", "status", "wall_s", "reason"]))
     counts: dict[str, int] = {}
     for o in outcomes:
         counts[o.status] = counts.get(o.status, 0) + 1
-    print(f"grid {grid.name}: {len(outcomes)} runs: "
-          + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
+    return (_table(rows, ["run", "config_hash", "status", "wall_s", "reason"])
+            + f"\ngrid {grid.name}: {len(outcomes)} runs: "
+            + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
+
+
+class _Stop:
+    """The driver's SIGTERM/SIGINT handler: the first stops in order, a second at once."""
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self.pool: Pool | None = None
+
+    def __call__(self, signum: int, _frame: Any) -> None:
+        if self.signum:
+            if self.pool is not None:
+                self.pool.interrupt(hard=True)
+            os._exit(128 + signum)
+        self.signum = signum
+        print(f"{signal.Signals(signum).name}: stopping: the runs in flight end KILLED "
+              "(resumable); again to kill them now", file=sys.stderr)
+        if self.pool is not None:
+            self.pool.interrupt()
+
+
+@contextmanager
+def _handle_signals(stop: _Stop) -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, previous in old.items():
+            signal.signal(sig, previous)
 
 
 def _schedule(pool: Pool, jobs: list[Job], workers: int, on_done: Callable[[int, JobResult],
-              None], on_tick: Callable[[int], None]) -> None:
-    """Keep at most ``workers`` jobs in flight; call back as jobs end and every second."""
+              None], on_tick: Callable[[int], None], stop: _Stop | None = None) -> None:
+    """Keep at most ``workers`` jobs in flight; call back as jobs end and every second.
+
+    Once ``stop`` has caught a signal nothing more is submitted; the jobs in flight are
+    waited for (they end their runs KILLED).
+    """
     queue = deque(range(len(jobs)))
     inflight: dict[Any, int] = {}
-    while queue or inflight:
-        while queue and len(inflight) < workers:
+    while (queue and not (stop and stop.signum)) or inflight:
+        while queue and len(inflight) < workers and not (stop and stop.signum):
             i = queue.popleft()
             inflight[pool.submit(jobs[i])] = i
         for handle in pool.wait(list(inflight), timeout=1.0):
@@ -116,8 +174,8 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
 
     ``population``: members per population (an int), ``auto`` (chosen for the workers by
     the cost model) or None (same as auto). 0: every run of the grid is FINISHED; 1: some
-    run failed, was killed or is still running elsewhere; 2: the grid (or an argument)
-    is invalid, nothing was touched.
+    run failed, was killed (a SIGTERM/SIGINT of the driver included) or is still running
+    elsewhere; 2: the grid (or an argument) is invalid, nothing was touched.
     """
     try:
         grid, _ = load(grid_path_or_obj)
@@ -139,20 +197,26 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
         except Exception as exc:
             return _store_error(uri, exc)
         todo = [p.spec for p in planned if p.action in ("start", "resume")]
-        _print_plan(grid, planned, orphans,
-                    pack(grid.name, todo, k, n_workers, [p.spec for p in planned]))
+        print(_plan_text(grid, planned, orphans,
+                         pack(grid.name, todo, k, n_workers, [p.spec for p in planned])))
         return 0
-    # Workers import torch & co. while the driver creates the store and plans.
-    pool: Pool | None = LocalPool(n_workers) if backend == "local" else None
-    if isinstance(pool, LocalPool):
-        pool.warm()
-    try:
-        return _launch(grid, pool, uri, k=k, workers=workers, backend=backend,
-                       ray_address=ray_address, stale_after_s=stale_after_s,
-                       command=command, progress=progress)
-    finally:
-        if pool is not None:
-            pool.close()  # a no-op when the run closed it already
+    stop = _Stop()
+    claims = Claims(grid.name)
+    pool: Pool | None = None
+    with _handle_signals(stop):
+        try:
+            # Workers import torch & co. while the driver creates the store and plans.
+            pool = stop.pool = LocalPool(n_workers) if backend == "local" else None
+            if isinstance(pool, LocalPool):
+                pool.warm()
+            return _launch(grid, pool, uri, k=k, workers=workers, backend=backend,
+                           ray_address=ray_address, stale_after_s=stale_after_s,
+                           command=command or shlex.join(sys.argv), progress=progress,
+                           claims=claims, stop=stop, source=grid_path_or_obj)
+        finally:
+            if pool is not None:
+                pool.close()  # a no-op when the run closed it already
+            claims.close()  # only now: the workers are gone
 
 
 def _store_error(uri: str, exc: Exception) -> int:
@@ -162,9 +226,16 @@ def _store_error(uri: str, exc: Exception) -> int:
     return 2
 
 
+def _grid_text(source: Any, grid: Grid) -> str:
+    """The grid file as given (a path), else the grid as YAML."""
+    if isinstance(source, str | Path):
+        return Path(source).read_text(encoding="utf-8")
+    return yaml.safe_dump(grid.model_dump(), sort_keys=False)
+
+
 def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: int | None,
             backend: Backend, ray_address: str | None, stale_after_s: float,
-            command: str | None, progress: bool) -> int:
+            command: str, progress: bool, claims: Claims, stop: _Stop, source: Any) -> int:
     """:func:`run_grid` once the grid is valid (and the local pool, if any, warming up)."""
     from harness import tracking
 
@@ -172,9 +243,9 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
         print(f"warning: the Ray workers log to {uri}: on a multi-node cluster set "
               "MLFLOW_TRACKING_URI to a tracking server every node can reach",
               file=sys.stderr)
-    try:  # the one planning pass: the store is created (if need be) and read once
+    try:  # the store is created (if need be, under a file lock), claims taken, then read
         tracking.ensure_experiment(grid.name, uri)
-        planned, orphans = plan(grid, uri, stale_after_s, dry_run=False)
+        planned, orphans = plan(grid, uri, stale_after_s, dry_run=False, claims=claims)
     except Exception as exc:
         return _store_error(uri, exc)
     if orphans:
@@ -185,40 +256,91 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                 for p in planned if p.action == "done"}
     for p in planned:
         if p.action == "busy":
+            why = f"claimed by {p.holder}" if p.holder else "live process"
             outcomes[p.spec.config_hash] = Outcome(
-                p.spec, "RUNNING", reason="running elsewhere (live process); skipped",
+                p.spec, "RUNNING", reason=f"running elsewhere ({why}); skipped",
                 run_id=p.run_id)
     todo = [p.spec for p in planned if p.action in ("start", "resume")]
-    if todo:
+    parent = ""
+    if todo and not stop.signum:
         if pool is None:
             try:
-                pool = (RayPool(workers, ray_address) if backend == "ray"
-                        else LocalPool(workers or os.cpu_count() or 1))
+                pool = stop.pool = (RayPool(workers, ray_address) if backend == "ray"
+                                    else LocalPool(workers or os.cpu_count() or 1))
             except Exception as exc:  # e.g. no Ray cluster at the address given
                 print(f"error: backend {backend}: {type(exc).__name__}: {exc}",
                       file=sys.stderr)
                 return 2
         populations = pack(grid.name, todo, k, pool.workers, [p.spec for p in planned])
+        parent = _open_grid_run(grid, uri, command, source,
+                                _plan_text(grid, planned, orphans, populations, marked=True))
+        reopen = {p.spec.config_hash: p.run_id for p in planned if p.action == "resume"}
         env = {"MLFLOW_TRACKING_URI": uri, "HARNESS_HOME": str(harness_home())}
+        links = {TAG_PARENT_RUN: parent, TAG_GRID_RUN: parent} if parent else {}
         jobs = [Job(configs=[s.config.model_dump() for s in p.specs],
                     studies=[list(s.studies) for s in p.specs], experiment=grid.name,
-                    grid=grid.name, command=command or shlex.join(sys.argv),
-                    tracking_uri=uri, env=env, names=[s.run_name for s in p.specs],
-                    tags=[{f"axis.{a}": v for a, v in s.axis_values.items()} for s in p.specs])
+                    grid=grid.name, command=command, tracking_uri=uri, env=env,
+                    names=[s.run_name for s in p.specs],
+                    tags=[{**{f"axis.{a}": v for a, v in s.axis_values.items()}, **links}
+                          for s in p.specs],
+                    reopen=[reopen.get(s.config_hash) for s in p.specs])
                 for p in populations]
-        if _run_all(grid, pool, populations, jobs, outcomes, uri, len(planned), progress):
-            # A worker died: leave its runs KILLED in the store, not RUNNING.
+        if _run_all(grid, pool, populations, jobs, outcomes, uri, len(planned), progress,
+                    stop):
+            # A worker died or the driver was stopped: leave no run RUNNING in the store.
             tracking.mark_orphans(grid.name, uri, stale_after_s=stale_after_s)
+    for spec in todo:  # stopped before they started
+        outcomes.setdefault(spec.config_hash, Outcome(spec, "KILLED", reason="interrupted "
+                                                      "before it started"))
     ordered = [outcomes[p.spec.config_hash] for p in planned]
-    _print_summary(grid, ordered)
+    text = _summary_text(grid, ordered)
+    print(text)
+    if parent:
+        _close_grid_run(parent, uri, text, ordered, bool(stop.signum))
     return 0 if all(o.status == "FINISHED" for o in ordered) else 1
 
 
+def _open_grid_run(grid: Grid, uri: str, command: str, source: Any, plan_text: str) -> str:
+    """The parent run of this invocation, holding the grid file and the plan ("" on error)."""
+    from harness import tracking
+
+    try:
+        name = f"grid-{grid.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        run_id = tracking.start_grid_run(grid.name, name, command, uri)
+        mlflow_client = tracking.client(uri)
+        mlflow_client.log_text(run_id, _grid_text(source, grid), "grid.yaml")
+        mlflow_client.log_text(run_id, plan_text + "\n", "plan.txt")
+        mlflow_client.log_text(run_id, command + "\n", "command.txt")
+        return run_id
+    except Exception as exc:  # the grid still runs; only its parent run is missing
+        print(f"warning: no grid run in MLflow: {type(exc).__name__}: {exc}".splitlines()[0],
+              file=sys.stderr)
+        return ""
+
+
+def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Outcome],
+                    stopped: bool) -> None:
+    from harness import tracking
+
+    status = ("KILLED" if stopped or any(o.status == "KILLED" for o in outcomes)
+              else "FINISHED" if all(o.status in ("FINISHED", "RUNNING") for o in outcomes)
+              else "FAILED")
+    try:
+        mlflow_client = tracking.client(uri)
+        mlflow_client.log_text(run_id, summary_text + "\n", "summary.txt")
+        mlflow_client.set_terminated(run_id, status=status)
+    except Exception as exc:
+        print(f"warning: grid run {run_id}: {type(exc).__name__}: {exc}".splitlines()[0],
+              file=sys.stderr)
+
+
 def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[Job],
-             outcomes: dict[str, Outcome], uri: str, total: int, progress: bool) -> bool:
+             outcomes: dict[str, Outcome], uri: str, total: int, progress: bool,
+             stop: _Stop) -> bool:
     """Run the jobs with a progress bar (episodes, from the store); fill ``outcomes``.
 
-    Returns whether a worker process died (its runs are then orphans in the store).
+    Returns whether a worker process died or the driver was stopped (its runs may then
+    be orphans in the store).
     """
     from tqdm import tqdm
 
@@ -255,8 +377,8 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
 
     interrupted = False
     try:
-        _schedule(pool, jobs, min(pool.workers, len(jobs)), on_done, on_tick)
-    except KeyboardInterrupt:
+        _schedule(pool, jobs, min(pool.workers, len(jobs)), on_done, on_tick, stop)
+    except KeyboardInterrupt:  # no handler (not the main thread): leave them for a rerun
         interrupted = True
         bar.write("interrupted: the populations in flight are left for a rerun to resume",
                   file=sys.stderr)
@@ -267,4 +389,4 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
             on_tick(0, force=True)
         bar.close()
         pool.close(wait=not interrupted)
-    return died
+    return died or interrupted or bool(stop.signum)

@@ -1,7 +1,10 @@
 """What a grid needs done (against the store), and how it is packed into populations.
 
-:func:`plan` reads the store once: each run of the grid is done (a FINISHED run exists),
-busy (a live process runs it), resume (its run was left by a dead process) or start.
+:func:`plan` reads the store: each run of the grid is done (a FINISHED run exists), busy
+(a live process runs it, or another driver holds its claim, ``harness.claims``), resume
+(its run was left by a dead process, or ended KILLED: it is trained again in that same
+MLflow run) or start. A driver claims what it will train, then reads the store again,
+so a configuration another driver finished meanwhile is not trained twice.
 :func:`pack` turns the runs to do into populations: first the populations that have a
 checkpoint (a stopped population resumes whole, as it was), then the rest grouped by
 what must be shared (``harness.algos.SHARED_FIELDS``: the algorithm, the network and
@@ -18,6 +21,7 @@ from typing import Literal
 
 from harness import checkpoint, tracking
 from harness.algos import SHARED_FIELDS
+from harness.claims import Claims, holder
 from harness.config import RunConfig
 from harness.grid import Grid, RunSpec, expand
 
@@ -30,7 +34,8 @@ class Planned:
 
     spec: RunSpec
     action: Literal["start", "resume", "done", "busy"]
-    run_id: str = ""  # the FINISHED run (done), the orphan (resume) or the live run (busy)
+    run_id: str = ""  # the FINISHED run (done), the KILLED/orphan run (resume), the live run
+    holder: str = ""  # busy: who holds the claim (``pid@host since …``), when it is that
 
 
 @dataclass
@@ -47,21 +52,38 @@ class Population:
         return f"{self.specs[0].config.algo} ×{len(self.specs)}"
 
 
-def plan(grid: Grid, tracking_uri: str, stale_after_s: float,
-         dry_run: bool) -> tuple[list[Planned], list[str]]:
+def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
+         claims: Claims | None = None) -> tuple[list[Planned], list[str]]:
     """What to do with each run of the grid, and the orphans (marked unless ``dry_run``).
 
-    Read-only when ``dry_run``: a store that does not exist is not created.
+    With ``claims``, every run to do is claimed (or found claimed elsewhere: busy) and
+    the store read again; without, claims are only looked at. Read-only when
+    ``dry_run``: a store that does not exist is not created.
     """
     orphans = tracking.mark_orphans(grid.name, tracking_uri, stale_after_s=stale_after_s,
                                     dry_run=dry_run)
+    planned = _classify(grid, tracking_uri, orphans)
+    if claims is not None:
+        _claim(grid.name, planned, claims)
+        planned = _classify(grid, tracking_uri, orphans)  # what finished while we claimed
+    for p in planned:
+        key = p.spec.config_hash
+        if p.action in ("start", "resume") and (
+                key not in claims.held if claims is not None else holder(grid.name, key)):
+            p.action, p.holder = "busy", holder(grid.name, key) or "another process"
+        elif claims is not None and p.action in ("done", "busy"):
+            claims.release(key)
+    return planned, orphans
+
+
+def _classify(grid: Grid, tracking_uri: str, orphans: list[str]) -> list[Planned]:
     runs = tracking.existing_runs(grid.name, tracking_uri)
     planned = []
     for spec in expand(grid):
-        found = runs.get(spec.config_hash, [])
+        found = sorted(runs.get(spec.config_hash, []), key=lambda r: -r.start_time)
         finished = [r for r in found if r.status == "FINISHED"]
         live = [r for r in found if r.status == "RUNNING" and r.run_id not in orphans]
-        dead = [r for r in found if r.run_id in orphans]
+        dead = [r for r in found if r.run_id in orphans or r.status == "KILLED"]
         if finished:
             planned.append(Planned(spec, "done", finished[0].run_id))
         elif live:
@@ -70,7 +92,18 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float,
             planned.append(Planned(spec, "resume", dead[0].run_id))
         else:
             planned.append(Planned(spec, "start"))
-    return planned, orphans
+    return planned
+
+
+def _claim(experiment: str, planned: list[Planned], claims: Claims) -> None:
+    """Claim the runs to do: a checkpointed population whole (or not at all), first."""
+    todo = {p.spec.config_hash for p in planned if p.action in ("start", "resume")}
+    for members in checkpoint.populations(experiment).values():
+        if set(members) & todo:
+            claims.claim(members)  # all or nothing: two drivers never share a checkpoint
+            todo -= set(members)
+    for key in sorted(todo):
+        claims.claim([key])
 
 
 # -- cost model (docs/populations.md): seconds per lock-step frame of a population ------

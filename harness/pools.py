@@ -3,14 +3,26 @@
 Both take a :class:`Job` (the members' configs and what to record them under) and give
 back a :class:`JobResult` with one :class:`MemberOutcome` per member, also when the
 worker died (every member then reads FAILED with ``worker_died``).
+
+The driver owns its local workers (:func:`_worker_init`): each gets the parent-death
+signal SIGTERM (Linux ``prctl``), plus a thread that watches the parent pid (other
+systems, and a backstop), so a driver killed even with kill -9 leaves no worker behind:
+a worker in a run ends it KILLED (its last checkpoint kept) and exits within
+``_ORPHAN_GRACE_S``; an idle one exits at once. Workers are in their own process group:
+a Ctrl-C in the terminal reaches the driver only, which then stops them with one
+SIGTERM each (:meth:`LocalPool.interrupt`).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import logging
 import multiprocessing
 import os
+import signal
+import sys
+import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
@@ -19,6 +31,8 @@ from typing import Any, Protocol
 
 _REPO_ROOT = str(Path(__file__).resolve().parent.parent)
 _ONE_THREAD = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+_PR_SET_PDEATHSIG = 1
+_ORPHAN_GRACE_S = 10.0  # a worker whose driver died: time to end its runs KILLED
 
 
 @dataclass(frozen=True)
@@ -34,6 +48,7 @@ class Job:
     env: dict[str, str] = field(default_factory=dict)
     names: list[str] = field(default_factory=list)  # MLflow run names (grid's, axes shown)
     tags: list[dict[str, str]] = field(default_factory=list)  # per member, e.g. axis.<name>
+    reopen: list[str | None] = field(default_factory=list)  # per member: a KILLED run to reuse
 
 
 @dataclass(frozen=True)
@@ -54,8 +69,88 @@ class JobResult:
     worker_died: bool = False
 
 
+class _Worker:
+    """State of a pool worker process (set by :func:`_worker_init`)."""
+
+    parent = 0  # the driver's pid
+    in_job = False
+    stopping = False  # SIGTERM arrived: start nothing more
+
+
+def _set_pdeathsig() -> bool:
+    """Ask Linux to send SIGTERM to this process when its parent dies."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _on_term(signum: int, _frame: Any) -> None:
+    """A worker's SIGTERM outside training (training installs its own handler)."""
+    if _Worker.stopping:
+        return  # one stop is enough; a second signal must not break the KILLED ending
+    _Worker.stopping = True
+    if _Worker.in_job:
+        from harness.train import Interrupted
+
+        raise Interrupted(signal.Signals(signum).name)
+    if os.getppid() != _Worker.parent:
+        os._exit(128 + signum)
+    # Idle, the driver alive: it stops this worker itself (shutdown of the pool).
+
+
+def _watch_parent(signal_it: bool) -> None:
+    while os.getppid() == _Worker.parent:
+        time.sleep(0.5)
+    if signal_it:  # no parent-death signal on this system: send it ourselves
+        os.kill(os.getpid(), signal.SIGTERM)
+    deadline = time.time() + _ORPHAN_GRACE_S
+    while _Worker.in_job and time.time() < deadline:  # let the run end KILLED
+        time.sleep(0.2)
+    os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    """Tie this worker's life to the driver's (``parent``); see the module docstring."""
+    _Worker.parent = parent
+    os.setpgid(0, 0)  # a terminal's Ctrl-C goes to the driver, which stops us in order
+    signal.signal(signal.SIGTERM, _on_term)
+    signal.signal(signal.SIGINT, _on_term)
+    has_signal = _set_pdeathsig()
+    if os.getppid() != parent:  # the driver died before the signal was asked for
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(not has_signal,), daemon=True,
+                     name="watch-driver").start()
+
+
+def _killed(job: Job, reason: str) -> JobResult:
+    return JobResult([MemberOutcome("KILLED", reason=reason) for _ in job.configs])
+
+
 def execute_job(job: Job) -> JobResult:
     """Train one population in this (worker) process; never raises for a failed run."""
+    _Worker.in_job = True
+    try:
+        if _Worker.stopping:
+            return _killed(job, "interrupted before it started")
+        result = _execute(job)
+        if any(m.status == "KILLED" for m in result.members):  # training caught a signal
+            _Worker.stopping = True  # so a job queued behind this one is not started
+        return result
+    except KeyboardInterrupt:
+        return _killed(job, "interrupted before training began")
+    except BaseException as exc:  # Interrupted (a SIGTERM) outside training's own handler
+        if type(exc).__name__ != "Interrupted":  # harness.train's, not imported here
+            raise
+        return _killed(job, f"interrupted ({exc}) before training began")
+    finally:
+        _Worker.in_job = False
+
+
+def _execute(job: Job) -> JobResult:
     os.environ.update(job.env)
     for var in _ONE_THREAD:  # before numpy/torch load: one core per process
         os.environ.setdefault(var, "1")
@@ -70,7 +165,7 @@ def execute_job(job: Job) -> JobResult:
         results = train_population(
             [RunConfig(**c) for c in job.configs], experiment=job.experiment, grid=job.grid,
             studies=job.studies, command=job.command, tracking_uri=job.tracking_uri,
-            run_names=job.names or None, tags=job.tags or None)
+            run_names=job.names or None, tags=job.tags or None, reopen=job.reopen or None)
         return JobResult([MemberOutcome(r.status, r.wall_s, r.reason or "", r.run_id)
                           for r in results])
     except Exception as exc:  # a bug outside train's own guard: every member failed
@@ -102,6 +197,7 @@ class Pool(Protocol):
     def submit(self, job: Job) -> Any: ...
     def wait(self, handles: list[Any], timeout: float) -> list[Any]: ...
     def result(self, handle: Any, job: Job) -> JobResult: ...
+    def interrupt(self, hard: bool = False) -> None: ...
     def close(self, wait: bool = True) -> None: ...
 
 
@@ -114,7 +210,20 @@ class LocalPool:
         self.current: set[cf.Future] = set()  # futures of the pool now in use
 
     def _new(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return cf.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                      initializer=_worker_init, initargs=(os.getpid(),))
+
+    def pids(self) -> list[int]:
+        """The worker processes alive now."""
+        return [p.pid for p in (self.pool._processes or {}).values() if p.is_alive()]
+
+    def interrupt(self, hard: bool = False) -> None:
+        """Stop the workers: SIGTERM (their runs end KILLED), or SIGKILL when ``hard``."""
+        for pid in self.pids():
+            try:
+                os.kill(pid, signal.SIGKILL if hard else signal.SIGTERM)
+            except ProcessLookupError:
+                pass
 
     def warm(self) -> None:
         """Start every worker on its imports now (while the driver sets MLflow up)."""
@@ -174,18 +283,29 @@ class RayPool:
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = workers or max(cpus, 1)
         self.task = ray.remote(num_cpus=1, max_retries=0)(_ray_job)
+        self.inflight: set[Any] = set()
 
     def submit(self, job: Job) -> Any:
-        return self.task.remote(asdict(job))
+        ref = self.task.remote(asdict(job))
+        self.inflight.add(ref)
+        return ref
+
+    def interrupt(self, hard: bool = False) -> None:
+        """Cancel the tasks in flight (KeyboardInterrupt in each: its runs end KILLED)."""
+        for ref in list(self.inflight):
+            self.ray.cancel(ref, force=hard)
 
     def wait(self, handles: list[Any], timeout: float) -> list[Any]:
         done, _ = self.ray.wait(handles, num_returns=1, timeout=timeout)
         return done
 
     def result(self, handle: Any, job: Job) -> JobResult:
+        self.inflight.discard(handle)
         try:
             return self.ray.get(handle)
         except Exception as exc:  # WorkerCrashedError, TaskCancelledError, ...
+            if isinstance(exc, self.ray.exceptions.TaskCancelledError):
+                return _killed(job, "interrupted (task cancelled)")
             if isinstance(exc, self.ray.exceptions.WorkerCrashedError):
                 return died(job, f"{type(exc).__name__}: {exc}")
             return JobResult([MemberOutcome("FAILED", reason=f"{type(exc).__name__}: {exc}")

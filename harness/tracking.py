@@ -23,10 +23,15 @@ from mlflow.entities import Metric, Param, RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
+from harness.claims import store_lock
 from harness.config import RunConfig
 from harness.contract import (
     COMMAND_FILE,
     CONFIG_FILE,
+    EXPERIMENT_KIND,
+    TAG_EXPERIMENT_KIND,
+    TAG_PARENT_RUN,
+    TAG_RUN_KIND,
     iter_runs,
     resolve_tracking_uri,
 )
@@ -36,6 +41,23 @@ _BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
 
 def _sqlite_path(uri: str) -> Path | None:
     return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
+_OPENED: set[str] = set()  # URIs whose store this process has opened (and so migrated)
+
+
+def client(tracking_uri: str | None = None) -> MlflowClient:
+    """An MLflow client; the first open of a local sqlite store in this process is made
+    under ``claims.store_lock``, so two processes never race in MLflow's schema migration
+    of a fresh database (``duplicate column name``)."""
+    uri = tracking_uri or resolve_tracking_uri()
+    db = _sqlite_path(uri)
+    if db is None or uri in _OPENED:
+        return MlflowClient(uri)
+    with store_lock(db):
+        out = MlflowClient(uri)  # builds (and if need be migrates) the store, cached per URI
+    _OPENED.add(uri)
+    return out
 
 
 def store_exists(tracking_uri: str | None = None) -> bool:
@@ -48,23 +70,28 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
     """Create (if needed) the store and the experiment ``name``; return its id.
 
     Call this in the driver before any worker starts: sqlite races in its schema
-    migration when several processes open a fresh database at once.
+    migration when several processes open a fresh database at once (the first open is
+    made under a file lock, see :func:`client`).
+    The experiment is tagged as a model-training one (``mlflow.experimentKind``), so
+    MLflow 3's UI opens it on the runs table rather than its GenAI (traces) page.
     """
     uri = tracking_uri or resolve_tracking_uri()
     db = _sqlite_path(uri)
-    if db is not None:
-        db.parent.mkdir(parents=True, exist_ok=True)
-    client = MlflowClient(uri)
-    exp = client.get_experiment_by_name(name)
+    mlflow_client = client(uri)
+    exp = mlflow_client.get_experiment_by_name(name)
     if exp is not None:
+        if TAG_EXPERIMENT_KIND not in exp.tags:  # created before the tag was set
+            mlflow_client.set_experiment_tag(exp.experiment_id, TAG_EXPERIMENT_KIND,
+                                             EXPERIMENT_KIND)
         return exp.experiment_id
     location = None
     if db is not None:
         location = (db.parent / "artifacts" / name).as_uri()
     try:
-        return client.create_experiment(name, artifact_location=location)
+        return mlflow_client.create_experiment(
+            name, artifact_location=location, tags={TAG_EXPERIMENT_KIND: EXPERIMENT_KIND})
     except MlflowException:  # created meanwhile by another process
-        exp = client.get_experiment_by_name(name)
+        exp = mlflow_client.get_experiment_by_name(name)
         if exp is None:
             raise
         return exp.experiment_id
@@ -81,17 +108,20 @@ class RunInfoLite:
     tags: dict[str, str] = field(default_factory=dict)
 
 
-def existing_runs(experiment: str, tracking_uri: str | None = None) -> dict[str, list[RunInfoLite]]:
-    """All runs of ``experiment`` keyed by their ``config_hash`` tag. Creates nothing."""
+def existing_runs(experiment: str, tracking_uri: str | None = None,
+                  grid_runs: bool = False) -> dict[str, list[RunInfoLite]]:
+    """All runs of ``experiment`` keyed by their ``config_hash`` tag, and the parent runs
+    of grid invocations (which have none) under ``""`` when ``grid_runs``. Creates
+    nothing."""
     uri = tracking_uri or resolve_tracking_uri()
     if not store_exists(uri):
         return {}
-    client = MlflowClient(uri)
-    exp = client.get_experiment_by_name(experiment)
+    mlflow_client = client(uri)
+    exp = mlflow_client.get_experiment_by_name(experiment)
     if exp is None:
         return {}
     out: dict[str, list[RunInfoLite]] = {}
-    for run in iter_runs(client, exp.experiment_id):
+    for run in iter_runs(mlflow_client, exp.experiment_id, grid_runs=grid_runs):
         tags = dict(run.data.tags)
         lite = RunInfoLite(run.info.run_id, run.info.status, run.info.run_name or "",
                            run.info.start_time or 0, tags)
@@ -113,7 +143,7 @@ def run_status(run_id: str | None, tracking_uri: str | None = None) -> str | Non
     if not run_id:
         return None
     try:
-        run = MlflowClient(tracking_uri or resolve_tracking_uri()).get_run(run_id)
+        run = client(tracking_uri or resolve_tracking_uri()).get_run(run_id)
     except MlflowException:
         return None
     return run.info.status if run.info.lifecycle_stage == "active" else None
@@ -142,12 +172,13 @@ def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s
     """Mark RUNNING runs whose process is gone as KILLED; return their ids.
 
     A run is an orphan when its process ran on this host and is dead, or (for runs of
-    other hosts) when its heartbeat is older than ``stale_after_s``.
+    other hosts) when its heartbeat is older than ``stale_after_s``. The parent run of a
+    grid invocation whose driver died is one too.
     """
     uri = tracking_uri or resolve_tracking_uri()
     orphans = []
     now = time.time()
-    for runs in existing_runs(experiment, uri).values():
+    for runs in existing_runs(experiment, uri, grid_runs=True).values():
         for run in runs:
             if run.status != "RUNNING":
                 continue
@@ -156,10 +187,10 @@ def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s
             if alive is False or (alive is None and now - beat > stale_after_s):
                 orphans.append(run.run_id)
     if not dry_run:
-        client = MlflowClient(uri)
+        mlflow_client = client(uri)
         for run_id in orphans:
-            client.set_tag(run_id, "killed_reason", "process died without ending the run")
-            client.set_terminated(run_id, status="KILLED")
+            mlflow_client.set_tag(run_id, "killed_reason", "process died without ending the run")
+            mlflow_client.set_terminated(run_id, status="KILLED")
     return orphans
 
 
@@ -185,6 +216,29 @@ def _read_commit() -> str:
 
 
 _IMPORTED_COMMIT = _read_commit()
+
+
+def source_tags(command: str | None) -> dict[str, str]:
+    """The tags MLflow's UI shows as a run's Source and its Git commit."""
+    return {"mlflow.source.type": "LOCAL",
+            "mlflow.source.name": (command or "harness")[:500],
+            "mlflow.source.git.commit": git_commit()}
+
+
+def start_grid_run(experiment: str, run_name: str, command: str,
+                   tracking_uri: str | None = None) -> str:
+    """Open the parent run of one ``harness grid`` invocation; return its id.
+
+    Tagged ``harness.kind=grid`` (``contract.iter_runs`` leaves it out of the members)
+    and with this process's host/pid, so a driver that dies leaves an orphan that the
+    next grid marks KILLED like any run.
+    """
+    mlflow_client = client(tracking_uri or resolve_tracking_uri())
+    exp_id = ensure_experiment(experiment, mlflow_client.tracking_uri)
+    tags = {TAG_RUN_KIND: "grid", "grid": experiment, "mlflow.runName": run_name,
+            "host": socket.gethostname(), "pid": str(os.getpid()),
+            "heartbeat": f"{time.time():.1f}", **source_tags(command)}
+    return mlflow_client.create_run(exp_id, run_name=run_name, tags=tags).info.run_id
 
 
 class RunTracker:
@@ -214,40 +268,46 @@ class RunTracker:
               run_name: str | None = None) -> RunTracker:
         """Create the run (or reopen ``resume_run_id``) and record who is running it.
 
-        ``extra_tags`` (e.g. the population a member trains in) are set either way;
+        ``extra_tags`` (e.g. the population a member trains in) are set either way, except
+        ``mlflow.parentRunId``: a run stays nested under the grid run that created it;
         ``run_name`` (default: the config's) names a new run.
         """
-        client = MlflowClient(tracking_uri or resolve_tracking_uri())
+        mlflow_client = client(tracking_uri or resolve_tracking_uri())
         t0 = time.time()
         live = [RunTag("host", socket.gethostname()), RunTag("pid", str(os.getpid())),
                 RunTag("heartbeat", f"{time.time():.1f}")]
-        live += [RunTag(k, v) for k, v in (extra_tags or {}).items()]
+        extra = dict(extra_tags or {})
+        parent = extra.pop(TAG_PARENT_RUN, None)
+        live += [RunTag(k, v) for k, v in extra.items()]
         if resume_run_id is not None:
-            client.update_run(resume_run_id, status="RUNNING")
-            history = client.get_metric_history(resume_run_id, "episode/return")
+            mlflow_client.update_run(resume_run_id, status="RUNNING")
+            history = mlflow_client.get_metric_history(resume_run_id, "episode/return")
             logged = max((m.step for m in history), default=0)
-            client.log_batch(resume_run_id, tags=live + [RunTag("resumed", "true")])
-            if "killed_reason" in client.get_run(resume_run_id).data.tags:
-                client.delete_tag(resume_run_id, "killed_reason")  # it is alive again
-            tracker = cls(client, resume_run_id, logged_until=logged)
+            mlflow_client.log_batch(resume_run_id, tags=live + [RunTag("resumed", "true")])
+            if "killed_reason" in mlflow_client.get_run(resume_run_id).data.tags:
+                mlflow_client.delete_tag(resume_run_id, "killed_reason")  # it is alive again
+            tracker = cls(mlflow_client, resume_run_id, logged_until=logged)
         else:
-            exp_id = ensure_experiment(experiment, client.tracking_uri)
+            exp_id = ensure_experiment(experiment, mlflow_client.tracking_uri)
             tags = {
                 "algo": config.algo, "strategy": config.strategy, "reward": config.reward,
                 "seed": str(config.seed), "profile": config.profile,
                 "config_hash": config.config_hash(), "git_commit": git_commit(),
                 "mlflow.runName": run_name or config.run_name,
+                **source_tags(command),
             }
+            if parent:
+                tags[TAG_PARENT_RUN] = parent
             if grid:
                 tags["grid"] = grid
             if studies:
                 tags["studies"] = ",".join(studies)
-            run = client.create_run(exp_id, run_name=run_name or config.run_name, tags=tags)
+            run = mlflow_client.create_run(exp_id, run_name=run_name or config.run_name, tags=tags)
             params = [Param(k, v) for k, v in config.flat_params().items()]
             for i in range(0, len(params), 90):
-                client.log_batch(run.info.run_id, params=params[i : i + 90])
-            client.log_batch(run.info.run_id, tags=live)
-            tracker = cls(client, run.info.run_id)
+                mlflow_client.log_batch(run.info.run_id, params=params[i : i + 90])
+            mlflow_client.log_batch(run.info.run_id, tags=live)
+            tracker = cls(mlflow_client, run.info.run_id)
             tracker.log_text(yaml.safe_dump(config.model_dump(), sort_keys=True), CONFIG_FILE)
             tracker.log_text((command or "") + "\n", COMMAND_FILE)
         tracker.log_seconds += time.time() - t0

@@ -107,13 +107,16 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
                      tracking_uri: str | None = None,
                      on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
                      run_names: Sequence[str] | None = None,
-                     tags: Sequence[dict[str, str]] | None = None) -> list[TrainResult]:
+                     tags: Sequence[dict[str, str]] | None = None,
+                     reopen: Sequence[str | None] | None = None) -> list[TrainResult]:
     """Train ``configs`` in lock-step; one :class:`TrainResult` per config, in order.
 
     Raises ``ValueError`` (before anything is recorded) for configs that cannot share a
     population, a bad device, or a checkpoint that cannot be used; never for a failure
     of a run itself. ``on_episode(member, episode, row)`` follows progress;
-    ``run_names`` and ``tags`` (per config) name new MLflow runs and add tags to them.
+    ``run_names`` and ``tags`` (per config) name new MLflow runs and add tags to them;
+    ``reopen`` (per config) is a KILLED run that left no checkpoint: a member that starts
+    afresh trains in that run again instead of a new one beside it.
     """
     configs = list(configs)
     check_population(configs)
@@ -138,7 +141,11 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     if state is None:
         path = checkpoint.checkpoint_path(experiment, members)
     studies = list(studies) if studies is not None else [[] for _ in configs]
-    run_ids = state["run_ids"] if state else [None] * len(members)
+    if state:
+        run_ids = state["run_ids"]
+    else:  # a run to reopen only while it is still KILLED (or an orphan's RUNNING)
+        run_ids = [reopen[k] if reopen and run_status(reopen[k], uri) in ("RUNNING", "KILLED")
+                   else None for k in todo]
     trackers: dict[int, RunTracker] = {}
     for i, k in enumerate(todo):
         if k in done or (state and run_status(run_ids[i], uri) not in ("RUNNING", "KILLED")):

@@ -1,0 +1,117 @@
+"""One owner per configuration: claims a driver holds on what it trains, and store locks.
+
+A claim is an exclusive ``fcntl.flock`` on
+``$HARNESS_HOME/claims/<experiment>/<config_hash>.lock`` (beside the checkpoints), taken
+without blocking and held by the ``harness grid`` driver until it exits. The kernel
+drops the lock when the holder's process is gone, however it ends (kill -9 included), so
+a claim's lease is the life of its holder: there is nothing to expire by hand. The file
+keeps ``pid@host since <unix time>`` of the last holder, which the plan shows for a
+configuration that is "running elsewhere". Two drivers on one machine (or on machines
+that share ``HARNESS_HOME``) never train one configuration at once; across hosts with
+separate ``HARNESS_HOME`` folders the RUNNING run's heartbeat is the guard
+(``docs/grids.md``).
+
+:func:`store_lock` serialises the first open of a local sqlite store (MLflow migrates a
+fresh database's schema when it first opens it; two processes at once race in that).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import socket
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from harness.contract import harness_home
+
+
+def claims_dir(experiment: str) -> Path:
+    """Folder of the claim files of ``experiment``."""
+    return harness_home() / "claims" / experiment
+
+
+def _holder_text() -> str:
+    return f"{os.getpid()}@{socket.gethostname()} since {time.time():.0f}\n"
+
+
+class Claims:
+    """The claims this process holds on configurations of one experiment."""
+
+    def __init__(self, experiment: str) -> None:
+        self.root = claims_dir(experiment)
+        self.held: dict[str, int] = {}  # config hash -> open, locked fd
+
+    def _take(self, key: str) -> bool:
+        if key in self.held:
+            return True
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.root / f"{key}.lock", os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return False
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, _holder_text().encode(), 0)
+        self.held[key] = fd
+        return True
+
+    def claim(self, keys: Iterable[str]) -> bool:
+        """Claim every one of ``keys`` or none of them (in sorted order: no deadlock)."""
+        taken = []
+        for key in sorted(set(keys)):
+            fresh = key not in self.held
+            if not self._take(key):
+                for k in taken:
+                    self.release(k)
+                return False
+            if fresh:
+                taken.append(key)
+        return True
+
+    def release(self, key: str) -> None:
+        """Give a claim up (the file stays: removing it would race another claimer)."""
+        fd = self.held.pop(key, None)
+        if fd is not None:
+            os.close(fd)  # closing the descriptor drops the lock
+
+    def close(self) -> None:
+        """Release every claim."""
+        for key in list(self.held):
+            self.release(key)
+
+
+def holder(experiment: str, key: str) -> str | None:
+    """Who holds the claim on ``key`` (``pid@host since …``), None when nobody does.
+
+    Read-only: a missing file (or folder) is not created.
+    """
+    path = claims_dir(experiment) / f"{key}.lock"
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def store_lock(db: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``<db>.lock`` (waiting for it) while creating the store."""
+    db.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(db.with_name(db.name + ".lock"), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)

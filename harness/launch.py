@@ -285,8 +285,7 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                           for s in p.specs],
                     reopen=[reopen.get(s.config_hash) for s in p.specs])
                 for p in populations]
-        if _run_all(grid, pool, populations, jobs, outcomes, uri, len(planned), progress,
-                    stop):
+        if _run_all(grid, pool, populations, jobs, outcomes, uri, progress, stop, parent):
             # A worker died or the driver was stopped: leave no run RUNNING in the store.
             tracking.mark_orphans(grid.name, uri, stale_after_s=stale_after_s)
     for spec in todo:  # stopped before they started
@@ -335,8 +334,8 @@ def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Out
 
 
 def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[Job],
-             outcomes: dict[str, Outcome], uri: str, total: int, progress: bool,
-             stop: _Stop) -> bool:
+             outcomes: dict[str, Outcome], uri: str, progress: bool, stop: _Stop,
+             parent: str) -> bool:
     """Run the jobs with a progress bar (episodes, from the store); fill ``outcomes``.
 
     Returns whether a worker process died or the driver was stopped (its runs may then
@@ -352,9 +351,12 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
     died = False
     bar = tqdm(total=episodes, desc=f"grid {grid.name}", unit="ep", file=sys.stderr,
                disable=not progress, dynamic_ncols=True)
-    last_poll = [0.0]
+    last_poll, last_beat = [0.0], [time.time()]
 
     def on_tick(running: int, force: bool = False) -> None:
+        if parent and time.time() - last_beat[0] > 30:  # the grid run is alive (other hosts)
+            last_beat[0] = time.time()
+            tracking.client(uri).set_tag(parent, "heartbeat", f"{time.time():.1f}")
         if not progress or (not force and time.time() - last_poll[0] < 5.0):
             return
         last_poll[0] = time.time()

@@ -170,7 +170,7 @@ def test_two_grids_at_once_on_a_fresh_store_train_each_configuration_once(
     for ids in finished.values():
         tags = client.get_run(ids[0]).data.tags
         assert tags["mlflow.parentRunId"] in grid_runs
-        assert tags["mlflow.source.name"].startswith(sys.executable)  # the command line
+        assert tags["mlflow.source.name"].startswith("harness grid ")  # the command line
         assert tags["mlflow.source.git.commit"] == tags["git_commit"]
     for run in grid_runs.values():
         assert run.info.status == "FINISHED"

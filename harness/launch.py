@@ -26,12 +26,13 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
+from mlflow.exceptions import MlflowException
 
 from harness.claims import Claims
 from harness.contract import TAG_GRID_RUN, TAG_PARENT_RUN, harness_home
@@ -354,13 +355,17 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
     last_poll, last_beat = [0.0], [time.time()]
 
     def on_tick(running: int, force: bool = False) -> None:
+        # Both are best effort: a store busy for longer than sqlite's timeout (another
+        # process holding its write lock) must not end the driver and orphan its workers.
         if parent and time.time() - last_beat[0] > 30:  # the grid run is alive (other hosts)
             last_beat[0] = time.time()
-            tracking.client(uri).set_tag(parent, "heartbeat", f"{time.time():.1f}")
+            with suppress(MlflowException):
+                tracking.client(uri).set_tag(parent, "heartbeat", f"{time.time():.1f}")
         if not progress or (not force and time.time() - last_poll[0] < 5.0):
             return
         last_poll[0] = time.time()
-        bar.n = tracking.episodes_done(grid.name, {s.config_hash for s in todo}, uri)
+        with suppress(MlflowException):
+            bar.n = tracking.episodes_done(grid.name, {s.config_hash for s in todo}, uri)
         bar.set_postfix(populations=running, runs_done=f"{finished}/{len(todo)}",
                         failed=failed, refresh=True)
 

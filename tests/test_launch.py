@@ -240,3 +240,19 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
         steps = [m.step for m in client.get_metric_history(ids[0], "episode/return")]
         assert sorted(steps) == list(range(1, 11))
     assert not list((harness_home() / "checkpoints" / grid.name).glob("*/*.pt"))
+
+
+def test_a_busy_store_while_polling_progress_does_not_end_the_driver(
+        store: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """sqlite's "database is locked" (another process holding the write lock past the
+    timeout) while the driver polls progress once ended the driver with a traceback and
+    left its workers training unwatched; the poll is best effort."""
+    from mlflow.exceptions import MlflowException
+
+    def busy(*_args: object, **_kw: object) -> int:
+        raise MlflowException("(sqlite3.OperationalError) database is locked")
+
+    monkeypatch.setattr(tracking, "episodes_done", busy)
+    path = tiny_grid(tmp_path / "g.yaml", algos=("ddpg",))
+    assert run_grid(path, workers=1, progress=True) == 0
+    assert len(_finished_by_hash(store, "tiny")) == 1

@@ -16,11 +16,12 @@ from pydantic import (
     Field,
     PositiveFloat,
     PositiveInt,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
 
-Algo = Literal["ddpg", "td3", "sac"]
+Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac"]
 Strategy = Literal["random", "dynamic"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
 ProfileName = Literal["smoke", "quick", "standard", "paper"]
@@ -32,6 +33,10 @@ SacAlpha = Literal["fixed", "tuned"]
 UpdateOrder = Literal["simultaneous", "critic_first"]
 
 ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac")
+# stable-baselines3's, run under the same protocol (harness/peers.py, docs/validation.md).
+PEER_ALGOS: tuple[str, ...] = ("sb3-ddpg", "sb3-td3", "sb3-sac")
+PEER_PREFIX = "sb3-"
+DEFAULT_ENV = "UR5DynamicObstacle-v0"  # the paper's env (envs/); env= names any other
 STRATEGIES: tuple[str, ...] = ("random", "dynamic")
 REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
 
@@ -44,6 +49,9 @@ NOT_HASHED: frozenset[str] = frozenset({"device", "checkpoint_every", "gif", "th
 _ALGO_ONLY = {"sac_target_q": "sac", "sac_alpha": "sac", "alpha_min": "sac", "alpha_max": "sac"}
 # Optional bounds, left out of the hash while unset (None), like the legacy readings.
 _UNSET_NOT_HASHED = frozenset({"alpha_min", "alpha_max"})
+# Fields left out of the hash at their default, so that the runs recorded before the
+# field existed keep their hash: ``env`` at the UR5 env.
+_DEFAULT_NOT_HASHED: dict[str, Any] = {"env": DEFAULT_ENV}
 # The readings (docs/readings.md), each with the value that reproduces the code from
 # before the field existed. A reading is left out of the hash while it has that value, so
 # every run recorded before the field existed keeps its hash (and is resumed, not
@@ -140,15 +148,26 @@ class RunConfig(BaseModel):
     device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]+)?)$",
                         description="torch device: cpu, cuda, cuda:N or auto")
     threads: PositiveInt = Field(1, description="torch intra-op threads of this run")
+    env: str = Field(DEFAULT_ENV, min_length=1, description="gymnasium env id (any "
+                     "registered one, or 'module:Id'); docs/environment.md says what "
+                     "another env than the UR5 one gives and refuses")
     env_options: dict[str, float | int | bool | str] = Field(
         default_factory=dict, description="extra keyword arguments for the environment"
     )
 
     @field_validator("env_options")
     @classmethod
-    def _env_options(cls, value: dict[str, Any]) -> dict[str, Any]:
-        check_env_options(value)
+    def _env_options(cls, value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        if info.data.get("env", DEFAULT_ENV) == DEFAULT_ENV:  # another env: at its probe
+            check_env_options(value)
         return value
+
+    @model_validator(mode="after")
+    def _env_fits(self) -> RunConfig:
+        from harness.env_adapter import check_env  # imports gymnasium, not PyBullet
+
+        check_env(self)
+        return self
 
     @model_validator(mode="after")
     def _batch_splits_between_q_critics(self) -> RunConfig:
@@ -159,7 +178,8 @@ class RunConfig(BaseModel):
 
     def applies(self, field: str) -> bool:
         """Whether ``field`` means something to this run's algorithm (``_ALGO_ONLY``)."""
-        return _ALGO_ONLY.get(field, self.algo) == self.algo
+        algo = self.algo.removeprefix(PEER_PREFIX)  # sb3-sac has SAC's fields
+        return _ALGO_ONLY.get(field, algo) == algo
 
     def config_hash(self) -> str:
         """Stable 12-hex-digit hash of everything that determines the run's result.
@@ -170,7 +190,8 @@ class RunConfig(BaseModel):
         data = {k: v for k, v in self.model_dump().items()
                 if k not in NOT_HASHED and self.applies(k)
                 and not (k in _LEGACY_READINGS and v == _LEGACY_READINGS[k])
-                and not (k in _UNSET_NOT_HASHED and v is None)}
+                and not (k in _UNSET_NOT_HASHED and v is None)
+                and not (k in _DEFAULT_NOT_HASHED and v == _DEFAULT_NOT_HASHED[k])}
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -187,6 +208,7 @@ class RunConfig(BaseModel):
         """
         named = [r for r in READINGS
                  if self.applies(r) and getattr(self, r) != RunConfig.model_fields[r].default]
+        named += [k for k in ("env",) if self.env != DEFAULT_ENV]
         named += [k for k in keys if k not in named and self.applies(k)]
         base = f"{self.algo}-{self.strategy}-{self.reward}-s{self.seed}"
         return base + "".join(f"-{k}={self.value(k)}" for k in named)
@@ -201,7 +223,12 @@ class RunConfig(BaseModel):
         return self.name_with()
 
     def env_kwargs(self) -> dict[str, Any]:
-        """The env's keyword arguments: those from fields (``ENV_FIELDS``) and env_options."""
+        """The env's keyword arguments: those from fields (``ENV_FIELDS``) and env_options.
+
+        Another env than the UR5 one gets env_options alone (``max_steps`` becomes its
+        time limit, in ``harness.env_adapter``)."""
+        if self.env != DEFAULT_ENV:
+            return dict(self.env_options)
         return {kwarg: getattr(self, f) for f, kwarg in ENV_FIELDS.items()} | self.env_options
 
     def flat_params(self) -> dict[str, str]:

@@ -4,7 +4,8 @@ Evaluation scenarios are fixed per member: episode e of an evaluation is drawn f
 ``default_rng([seed + EVAL_SEED_OFFSET, e])``, apart from every training episode, and is
 the same at every evaluation, so evaluations of one run are comparable over training.
 What counts as a success is defined here once (:func:`succeeded`) for training rows and
-evaluations alike.
+evaluations alike; on another env than the UR5 one, a success is the env's own
+``reached`` (``info["is_success"]``), absent (NaN) where it has none.
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ import gymnasium as gym
 import numpy as np
 
 from harness.config import RunConfig
-from harness.env_adapter import EVAL_SEED_OFFSET, make_gym_env
+from harness.env_adapter import (
+    EVAL_SEED_OFFSET,
+    is_ur5,
+    make_gym_env,
+    reached_of,
+    reset_episode,
+)
 
 Policy = Callable[[np.ndarray, Sequence[int]], np.ndarray]  # (obs [n, obs], members) → [n, act]
 EVAL_COLUMNS = ["episode", "reached_rate", "success_rate", "return"]
@@ -47,8 +54,9 @@ class Evaluator:
         reached = np.zeros((len(members), episodes))
         for e in range(episodes):
             envs = [self._env(m) for m in members]
-            obs = np.stack([env.reset(seed=self.configs[m].seed + EVAL_SEED_OFFSET,
-                                      options={"episode": e})[0]
+            obs = np.stack([reset_episode(env, self.configs[m],
+                                          self.configs[m].seed + EVAL_SEED_OFFSET, e,
+                                          first=True)[0]
                             for env, m in zip(envs, members, strict=True)])
             live = np.ones(len(members), dtype=bool)
             while live.any():
@@ -59,9 +67,10 @@ class Evaluator:
                     returns[i, e] += r
                     if term or trunc:
                         live[i] = False
-                        reached[i, e] = info["reached"]
+                        reached[i, e] = reached_of(self.configs[members[i]], info)
         return {m: {"reached_rate": float(reached[i].mean()),
-                    "success_rate": float(np.mean([succeeded(r) for r in returns[i]])),
+                    "success_rate": (float(np.mean([succeeded(r) for r in returns[i]]))
+                                     if is_ur5(self.configs[m]) else float(reached[i].mean())),
                     "return": float(returns[i].mean())} for i, m in enumerate(members)}
 
     def close(self) -> None:
@@ -71,14 +80,23 @@ class Evaluator:
         self._envs.clear()
 
 
-def greedy_gif(policy: Policy, config: RunConfig, member: int, every: int = 2) -> bytes:
-    """The first evaluation scenario played greedily, rendered headless every ``every`` steps."""
+def greedy_gif(policy: Policy, config: RunConfig, member: int, every: int = 2) -> bytes | None:
+    """The first evaluation scenario played greedily, rendered headless every ``every`` steps.
+
+    None when another env than the UR5 one cannot render here (a missing renderer, such
+    as pygame for gymnasium's classic-control envs): the run goes on without its GIF.
+    """
     import imageio.v3 as iio
 
     env = make_gym_env(config, render=True)
     try:
-        obs, _ = env.reset(seed=config.seed + EVAL_SEED_OFFSET, options={"episode": 0})
-        frames = [env.render()]
+        obs, _ = reset_episode(env, config, config.seed + EVAL_SEED_OFFSET, 0, first=True)
+        try:
+            frames = [env.render()]
+        except (gym.error.DependencyNotInstalled, ImportError):
+            if is_ur5(config):
+                raise
+            return None
         for step in range(1, config.max_steps + 1):
             obs, _r, term, trunc, _info = env.step(policy(obs[None], [member])[0])
             if step % every == 0:

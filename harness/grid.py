@@ -53,6 +53,7 @@ from harness.config import (
     ENV_PREFIX,
     ENV_RESERVED,
     NOT_HASHED,
+    PEER_ALGOS,
     PROFILES,
     REWARD_SUBSETS,
     STRATEGIES,
@@ -65,7 +66,7 @@ AXES: tuple[str, ...] = ("algo", "strategy", "reward", "seed")
 RunConfig field, or ``env.<option>``) follow them in file order."""
 
 _ALLOWED: dict[str, tuple[str, ...]] = {
-    "algo": ALGOS,
+    "algo": ALGOS + PEER_ALGOS,  # sb3-*: stable-baselines3's (harness/peers.py)
     "strategy": STRATEGIES,
     "reward": REWARD_SUBSETS,
 }
@@ -236,6 +237,13 @@ class Grid(BaseModel):
     def _semantics(self) -> Grid:
         if not self.studies:
             raise _error("studies", "at least one study is needed")
+        if set(self.axes.algo) & set(PEER_ALGOS):
+            from harness.peers import require_sb3
+
+            try:
+                require_sb3()
+            except ValueError as exc:
+                raise _error("axes.algo", str(exc).removeprefix("algo: ")) from None
         self._check_overrides()
         on_axes = {key: self._checked_values(key, values, f"axes.{key}")
                    for key, values in _extra(self.axes).items()}
@@ -258,8 +266,9 @@ class Grid(BaseModel):
                 raise _error(f"overrides.env_options.{name}",
                              f"is on axes.{ENV_PREFIX}{name}; give it in one place")
         for algo in self.axes.algo:
-            try:
-                make_config(algo, self.profile, **self.overrides)
+            try:  # with a strategy of the axis: a peer, or an env with no guide, is random only
+                _with_strategy(self.axes.strategy, lambda s, a=algo: make_config(
+                    a, self.profile, **{**self.overrides, "strategy": s}))
             except ValidationError as exc:
                 err = exc.errors()[0]
                 field = ".".join(str(p) for p in err["loc"])
@@ -287,6 +296,7 @@ class Grid(BaseModel):
         ``env.physics_hz: [100]``). The error is the one the value gives alone.
         """
         others = {k: v for k, v in _extra(self.axes).items() if k != key}
+        others["strategy"] = self.axes.strategy  # sb3-* and guide-less envs: random only
         config = None
         for algo in self.axes.algo:
             first: Mapping[str, Any] | None = None
@@ -331,6 +341,18 @@ class Grid(BaseModel):
                 combo = ", ".join(f"{k}={v}" for k, v in assignment.items())
                 raise _error("axes", f"the combination {combo} is invalid: "
                              f"{_config_message(exc.errors()[0])}") from None
+
+
+def _with_strategy(strategies: list[str], build: Any) -> Any:
+    """``build(strategy)`` for the first strategy it accepts; else the first one's error."""
+    first: ValidationError | None = None
+    for strategy in strategies:
+        try:
+            return build(strategy)
+        except ValidationError as exc:
+            first = first or exc
+    assert first is not None  # axes.strategy is never empty
+    raise first
 
 
 def _check_on_axis(values: list[Any], on_axis: list[Any], axis: str, where: str) -> None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from envs import rewards
-from harness.config import RunConfig
+from harness.config import DEFAULT_ENV, RunConfig
 
 Check = Literal["above", "at_least", "below", "non_finite"]
 Bound = Literal["const", "alpha_init", "first", "return_cap", "q_floor"]
@@ -151,7 +151,9 @@ def q_bounds(config: RunConfig) -> tuple[float, float]:
     so SAC's cap is raised by α_max · |A| · log 2 / (1 − γ) (α_max: ``alpha_max`` if set,
     else ``alpha_init``, or 10 × ``alpha_init`` when α is tuned without a bound); and it
     has no floor, since a near-deterministic policy's log π, hence −α log π, is
-    unbounded below."""
+    unbounded below. Another env than the UR5 one has no known reward bounds: (−inf, inf)."""
+    if config.env != DEFAULT_ENV:
+        return -math.inf, math.inf
     low, high = _reward_q_bounds(config)
     if config.algo == "sac":
         alpha = config.alpha_init

@@ -18,7 +18,7 @@ from typing import Literal
 
 from harness import checkpoint, tracking
 from harness.algos import SHARED_FIELDS
-from harness.config import RunConfig
+from harness.config import PEER_ALGOS, RunConfig
 from harness.grid import Grid, RunSpec, expand
 
 MAX_AUTO_K = 32  # memory: each member holds two PyBullet worlds and its replay buffer
@@ -98,6 +98,8 @@ def makespan(costs: list[float], workers: int) -> float:
 
 
 def _shared_key(config: RunConfig) -> tuple[str, ...]:
+    if config.algo in PEER_ALGOS:  # a peer (sb3-*) run is a population of one
+        return (config.config_hash(),)
     return tuple(repr(getattr(config, name, None)) for name in SHARED_FIELDS)
 
 

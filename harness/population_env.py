@@ -9,7 +9,9 @@ Resets are per member (TorchRL's ``_reset`` mask, sent by the collector when a
 member's episode ends). A member marked inactive (paused at a checkpoint barrier,
 finished or failed) is not stepped: its entries repeat its current observation with a
 zero reward, and the loop ignores them. The IK guide and the episode's task-level
-outcome travel as two tensors, ``guide [K, 6]`` and ``stats [K, len(STATS)]``.
+outcome travel as two tensors, ``guide [K, act]`` and ``stats [K, len(STATS)]``; on an
+env that has no guide it stays zero (only ``random`` runs there), and a stat the env
+does not give is NaN (``harness.env_adapter``).
 """
 
 from __future__ import annotations
@@ -24,9 +26,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from harness.config import RunConfig
-from harness.env_adapter import make_gym_env
+from harness.env_adapter import GUIDE, make_gym_env, outcome_stats, reset_episode
 
-GUIDE = "guide"
 STATS_KEY = "stats"
 # Reward terms (summed over the episode) and outcomes (read at its last step).
 TERMS = ("r_target", "r_obstacle", "r_energy", "r_time")
@@ -40,6 +41,7 @@ class MemberEnvs(EnvBase):
     def __init__(self, configs: Sequence[RunConfig], first_episodes: Sequence[int],
                  seed_offset: int = 0) -> None:
         super().__init__(device="cpu", batch_size=torch.Size([len(configs)]))
+        self.configs = list(configs)
         self.envs = [make_gym_env(c) for c in configs]
         self.seeds = [c.seed + seed_offset for c in configs]
         self.next_episode = list(first_episodes)  # 0-based index of each member's next reset
@@ -62,15 +64,14 @@ class MemberEnvs(EnvBase):
         self._guide = np.zeros((k, self.act_dim), dtype=np.float32)
 
     def _reset_member(self, k: int) -> None:
-        env = self.envs[k]
-        if not self._seeded[k]:  # the first reset fixes the seeded sequence and its place
-            obs, info = env.reset(seed=self.seeds[k], options={"episode": self.next_episode[k]})
-            self._seeded[k] = True
-        else:
-            obs, info = env.reset()
+        # The first reset fixes the seeded sequence and its place.
+        obs, info = reset_episode(self.envs[k], self.configs[k], self.seeds[k],
+                                  self.next_episode[k], first=not self._seeded[k])
+        self._seeded[k] = True
         self.next_episode[k] += 1
         self._obs[k] = obs
-        self._guide[k] = info[GUIDE]
+        if GUIDE in info:
+            self._guide[k] = info[GUIDE]
 
     def _reset(self, tensordict: TensorDictBase | None = None, **_: Any) -> TensorDictBase:
         k = self.batch_size[0]
@@ -96,9 +97,11 @@ class MemberEnvs(EnvBase):
         stats = np.zeros((k, len(STATS)), dtype=np.float32)
         for i in np.flatnonzero(self.active):
             obs, r, term, trunc, info = self.envs[i].step(actions[i])
-            self._obs[i], self._guide[i] = obs, info[GUIDE]
+            self._obs[i] = obs
+            if GUIDE in info:
+                self._guide[i] = info[GUIDE]
             reward[i, 0], terminated[i, 0], truncated[i, 0] = r, term, trunc
-            stats[i] = [info[name] for name in STATS]
+            stats[i] = outcome_stats(self.configs[i], info, STATS)
         done = terminated | truncated
         return TensorDict({
             "observation": torch.from_numpy(self._obs.copy()),

@@ -3,9 +3,10 @@
 :func:`train_population` is the one entry point: it skips members that already have a
 FINISHED run, resumes from the population's checkpoint when there is one, opens one
 MLflow run per member (``harness.tracking.RunTracker``), runs the
-:class:`~harness.trainer.Trainer` and ends each member's run FINISHED, FAILED (its own
-reason; the others go on) or KILLED (SIGTERM/SIGINT: every running member, resumable
-from the last checkpoint). :func:`train` is the single-run form.
+:class:`~harness.trainer.Trainer` (for stable-baselines3's ``sb3-*``, the
+:class:`~harness.peers.PeerTrainer`, a population of one) and ends each member's run
+FINISHED, FAILED (its own reason; the others go on) or KILLED (SIGTERM/SIGINT: every
+running member, resumable from the last checkpoint). :func:`train` is the single-run form.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from harness import checkpoint
 from harness.algos import SHARED_FIELDS
 from harness.config import RunConfig
 from harness.contract import TRACEBACK_FILE
+from harness.peers import PeerTrainer, is_peer, require_sb3
 from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
 from harness.trainer import Member, Trainer, resolve_device
 
@@ -72,6 +74,10 @@ def check_population(configs: Sequence[RunConfig]) -> None:
     if not configs:
         raise ValueError("a population needs at least one configuration")
     first = configs[0]
+    if is_peer(first.algo):  # stable-baselines3's: one run, and the extra installed
+        require_sb3()
+        if len(configs) > 1:
+            raise ValueError(f"algo: a {first.algo} run is a population of one")
     for c in configs[1:]:
         for name in SHARED_FIELDS:
             if getattr(c, name, None) != getattr(first, name, None):
@@ -85,10 +91,11 @@ def check_population(configs: Sequence[RunConfig]) -> None:
 def summary(rows: list[dict[str, float]]) -> dict[str, float]:
     """The per-run summary metrics of a finished member."""
     returns = np.array([r["return"] for r in rows])
-    return {"success_rate": float(np.mean([r["success"] for r in rows])),
-            "reached_rate": float(np.mean([r["reached"] for r in rows])),
-            "mean_return": float(returns.mean()), "std_return": float(returns.std()),
-            "episodes": float(len(rows))}
+    out = {"success_rate": float(np.mean([r["success"] for r in rows])),
+           "reached_rate": float(np.mean([r["reached"] for r in rows])),
+           "mean_return": float(returns.mean()), "std_return": float(returns.std()),
+           "episodes": float(len(rows))}
+    return {k: v for k, v in out.items() if v == v}  # NaN: the env has no such outcome
 
 
 def train(config: RunConfig, *, experiment: str, grid: str | None = None,
@@ -171,8 +178,9 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     try:
         with _signals_interrupt():
             kwargs = dict(save=save, on_episode=hook, on_member_end=member_end)
-            trainer = (Trainer.from_checkpoint(members, sinks, state, **kwargs) if state
-                       else Trainer.fresh(members, sinks, **kwargs))
+            kind = PeerTrainer if is_peer(members[0].algo) else Trainer
+            trainer = (kind.from_checkpoint(members, sinks, state, **kwargs) if state
+                       else kind.fresh(members, sinks, **kwargs))
             for i in range(len(members)):
                 if i not in trackers and trainer.members[i].status == "running":
                     trainer.skip(i, "its run ended elsewhere")

@@ -37,6 +37,7 @@ from harness.algos import LEARNERS, Learner
 from harness.config import RunConfig
 from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
 from harness.ensemble import MaskedAdam, member_generators, per_member
+from harness.env_adapter import is_ur5
 from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
 from harness.exploration import blend, blend_rate
 from harness.health import HealthMonitor
@@ -354,6 +355,8 @@ class Trainer:
     def _end_episode(self, k: int, row: dict[str, float]) -> None:
         m, cfg = self.members[k], self.configs[k]
         row = {"episode": m.episode, **row}
+        if not is_ur5(cfg):  # the paper's success (return > 0) is the UR5 task's
+            row["success"] = row["reached"]
         m.rows.append(row)
         self.sinks[k].log_metrics(_episode_metrics(row), step=m.episode)
         monitor = self.health[k]
@@ -382,8 +385,9 @@ class Trainer:
         m, cfg, sink = self.members[k], self.configs[k], self.sinks[k]
         sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
         sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), EVAL_TABLE)
-        if cfg.gif:
-            sink.log_bytes(greedy_gif(self._greedy, cfg, k), GREEDY_GIF)
+        gif = greedy_gif(self._greedy, cfg, k) if cfg.gif else None
+        if gif is not None:
+            sink.log_bytes(gif, GREEDY_GIF)
         self._record_health(k)
         m.status = "finished"
         if self.on_member_end is not None:

@@ -1,0 +1,240 @@
+"""stable-baselines3's DDPG, TD3 and SAC under the harness's protocol (``algo: sb3-*``).
+
+A peer run is a population of one, driven by :class:`PeerTrainer`, which gives
+``harness.train.train_population`` the interface of :class:`~harness.trainer.Trainer`
+(so it is recorded by the same MLflow writer, with the same tags, params, per-episode
+metrics, tables and summary). What is the same as ours: the env factory
+(``harness.env_adapter.make_gym_env``) and its per-episode seeding, the seed (SB3's
+``seed``: networks, replay sampling, noise), the greedy evaluation on the same fixed
+scenarios (``harness.evaluation.Evaluator``), and the hyper-parameters, mapped onto
+SB3's arguments as :func:`sb3_kwargs` says (the table is in docs/validation.md).
+
+stable-baselines3 is the optional ``peers`` extra; only this module (and the
+benchmarks) import it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import torch
+
+from harness.algos.base import gaussian_noise_schedule
+from harness.algos.td3 import NOISE_CLIP, POLICY_NOISE
+from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig
+from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
+from harness.env_adapter import is_ur5, make_gym_env, outcome_stats, reset_episode
+from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
+from harness.health import HealthMonitor
+from harness.population_env import OUTCOMES, STATS, TERMS
+from harness.trainer import DIAGNOSTICS, Member, MemberSink, _episode_metrics, resolve_device
+
+INSTALL = "pip install -e '.[peers]'"
+
+
+def is_peer(algo: str) -> bool:
+    """Whether ``algo`` is one of stable-baselines3's (``sb3-*``)."""
+    return algo in PEER_ALGOS
+
+
+def require_sb3() -> Any:
+    """The ``stable_baselines3`` module, or ``ValueError`` naming the install command."""
+    try:
+        return importlib.import_module("stable_baselines3")
+    except ImportError:
+        raise ValueError("algo: the sb3-* algorithms need stable-baselines3, the optional "
+                         f"peers extra: {INSTALL}") from None
+
+
+class EpisodeSeeded(gym.Wrapper):
+    """Resets into the harness's seeded episode stream, whatever seed SB3 passes."""
+
+    def __init__(self, env: gym.Env, config: RunConfig, seed: int) -> None:
+        super().__init__(env)
+        self.config, self.seed_, self.episode = config, seed, 0
+
+    def reset(self, **_: Any) -> tuple[Any, dict[str, Any]]:
+        out = reset_episode(self.env, self.config, self.seed_, self.episode,
+                            first=self.episode == 0)
+        self.episode += 1
+        return out
+
+
+def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
+    """SB3's constructor arguments for ``config`` (docs/validation.md, the mapping table).
+
+    Updates start at the same step as ours (once the buffer holds more than one batch:
+    ``learning_starts = batch_size``); one update per env step times
+    ``updates_per_step``; both actor and critic ``[hidden, hidden]``.
+    """
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    base = config.algo.removeprefix(PEER_PREFIX)
+    kwargs: dict[str, Any] = dict(
+        learning_rate=config.lr, buffer_size=config.buffer_size,
+        learning_starts=config.batch_size, batch_size=config.batch_size, tau=config.tau,
+        gamma=config.gamma, train_freq=1, gradient_steps=config.updates_per_step,
+        policy_kwargs=dict(net_arch=[config.hidden, config.hidden]),
+        device=resolve_device(config.device), seed=config.seed, verbose=0)
+    if base == "sac":
+        alpha = config.alpha_init
+        kwargs["ent_coef"] = f"auto_{alpha}" if config.sac_alpha == "tuned" else alpha
+    else:
+        sigma = gaussian_noise_schedule(config, 1)
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(act_dim), np.full(act_dim, sigma))
+    if base == "td3":
+        kwargs.update(policy_delay=config.policy_delay, target_policy_noise=POLICY_NOISE,
+                      target_noise_clip=NOISE_CLIP)
+    return kwargs
+
+
+class PeerTrainer:
+    """One SB3 run with :class:`~harness.trainer.Trainer`'s interface (fresh, skip, run).
+
+    Not checkpointed: a stopped peer run starts again from its first episode.
+    """
+
+    def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None], *,
+                 save: Callable[[dict[str, Any]], None] | None = None,
+                 on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
+                 on_member_end: Callable[[int, Member], None] | None = None) -> None:
+        if len(configs) != 1:
+            raise ValueError(f"algo: a {configs[0].algo} run is a population of one")
+        self.cfg, self.sink = configs[0], sinks[0]
+        self.on_episode, self.on_member_end = on_episode, on_member_end
+        self.members = [Member()]
+        self.health = HealthMonitor(self.cfg)
+
+    @classmethod
+    def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
+              **kwargs: Any) -> PeerTrainer:
+        """A peer run at its first episode."""
+        return cls(configs, sinks, **kwargs)
+
+    @classmethod
+    def from_checkpoint(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
+                        state: dict[str, Any], **kwargs: Any) -> PeerTrainer:
+        """Peer runs have no checkpoint."""
+        raise ValueError("a peer (sb3-*) run has no checkpoint; move it away")
+
+    def skip(self, member: int, reason: str) -> None:
+        """Leave the run out (it ended elsewhere)."""
+        self.members[member].status, self.members[member].reason = "skipped", reason
+
+    def run(self) -> list[Member]:
+        """Train to the last episode (or stop at a non-finite loss); return the member."""
+        if self.members[0].status != "running":
+            return self.members
+        sb3 = require_sb3()
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        cfg = self.cfg
+        torch.set_num_threads(cfg.threads)
+        env = EpisodeSeeded(make_gym_env(cfg), cfg, cfg.seed)
+        act_dim = int(env.action_space.shape[0])
+        cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[cfg.algo]
+        self.model = cls("MlpPolicy", env, **sb3_kwargs(cfg, act_dim))
+        self.evaluator = Evaluator([cfg])
+        recorder = self
+
+        class _Episodes(BaseCallback):
+            def _on_step(self) -> bool:
+                return recorder._on_step(self.locals)
+
+        self._ret, self._len = 0.0, 0
+        self._terms = np.zeros(len(TERMS))
+        try:
+            self.model.learn(total_timesteps=cfg.episodes * cfg.max_steps,
+                             callback=_Episodes(), log_interval=10**9, progress_bar=False)
+        finally:
+            self.model.get_env().close()
+            self.evaluator.close()
+        m = self.members[0]
+        if m.status == "running":  # fewer steps than episodes × max_steps cannot happen
+            m.status, m.reason = "failed", f"stopped at episode {m.episode}"
+            self._end()
+        return self.members
+
+    # -- per step, per episode ------------------------------------------------------------
+    def _greedy(self, obs: np.ndarray, _members: Sequence[int]) -> np.ndarray:
+        actions, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+        return np.clip(actions, -1.0, 1.0)
+
+    def _explore(self) -> float:
+        model = self.model
+        if self.cfg.algo == "sb3-sac":
+            if getattr(model, "log_ent_coef", None) is not None:
+                return float(model.log_ent_coef.detach().exp().item())
+            return float(model.ent_coef_tensor.item())
+        return float(model.action_noise._sigma[0])
+
+    def _on_step(self, local: dict[str, Any]) -> bool:
+        info = local["infos"][0]
+        self._ret += float(local["rewards"][0])
+        self._len += 1
+        stats = outcome_stats(self.cfg, info, STATS)
+        self._terms += np.asarray(stats[:len(TERMS)], dtype=np.float64)
+        if not local["dones"][0]:
+            return True
+        self._end_episode(dict(zip(OUTCOMES, map(float, stats[len(TERMS):]), strict=True)))
+        return self.members[0].status == "running"
+
+    def _losses(self) -> dict[str, float]:
+        values = self.model.logger.name_to_value
+        out = {"loss_actor": float(values.get("train/actor_loss", math.nan)),
+               "loss_critic": float(values.get("train/critic_loss", math.nan))}
+        out.update({k: math.nan for k in DIAGNOSTICS})
+        out["buffer_fill"] = self.model.replay_buffer.size() / self.model.replay_buffer.buffer_size
+        return out
+
+    def _end_episode(self, outcomes: dict[str, float]) -> None:
+        m, cfg, sink = self.members[0], self.cfg, self.sink
+        assert sink is not None
+        row = {"episode": m.episode, "return": self._ret, "length": float(self._len),
+               "rate": 1.0, "explore": self._explore(), **outcomes}
+        row["success"] = float(succeeded(self._ret)) if is_ur5(cfg) else row["reached"]
+        row.update(self._losses())
+        row.update(dict(zip(TERMS, map(float, self._terms), strict=True)))
+        self._ret, self._len = 0.0, 0
+        self._terms[:] = 0.0
+        m.rows.append(row)
+        sink.log_metrics(_episode_metrics(row), step=m.episode)
+        if self.health.observe(row):
+            sink.set_tags(self.health.tags())
+        if not all(math.isfinite(row[k]) for k in ("return", "explore")):
+            m.status, m.reason = "failed", f"non-finite return or α/σ at episode {m.episode}"
+            self._end()
+            return
+        if m.episode % cfg.eval_every == 0 or m.episode == cfg.episodes:
+            result = self.evaluator.evaluate(self._greedy, [0])[0]
+            m.evals.append({"episode": m.episode, **result})
+            sink.log_metrics({f"eval/{n}": v for n, v in result.items()}, step=m.episode)
+        if self.on_episode is not None:
+            self.on_episode(0, m.episode, row)
+        if m.episode >= cfg.episodes:
+            sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
+            sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), EVAL_TABLE)
+            gif = greedy_gif(self._greedy, cfg, 0) if cfg.gif else None
+            if gif is not None:
+                sink.log_bytes(gif, GREEDY_GIF)
+            m.status = "finished"
+            self._end()
+            return
+        m.episode += 1
+        if cfg.algo != "sb3-sac":  # ours' per-episode σ schedule
+            self.model.action_noise._sigma[:] = gaussian_noise_schedule(cfg, m.episode)
+
+    def _end(self) -> None:
+        tags = self.health.tags()
+        assert self.sink is not None
+        self.sink.set_tags(tags)
+        if tags.get("health") == "unhealthy":
+            self.sink.log_text(self.health.report_md(), HEALTH_REPORT)
+        if self.on_member_end is not None:
+            self.on_member_end(0, self.members[0])

@@ -1,0 +1,112 @@
+"""stable-baselines3's learners in the harness: same protocol, same record, one per population."""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.tracking import MlflowClient
+from pydantic import ValidationError
+
+from harness import peers
+from harness.config import make_config
+from harness.grid import GridError, expand, parse_grid
+from harness.launch import run_grid
+from harness.planning import pack
+from harness.population_env import MemberEnvs
+from harness.train import check_population, train
+
+PENDULUM = dict(env="Pendulum-v1", strategy="random", max_steps=15)
+
+
+@pytest.mark.parametrize("algo", ["sb3-ddpg", "sb3-td3", "sb3-sac"])
+def test_peer_run_leaves_the_same_record_as_ours(store: str, algo: str) -> None:
+    config = make_config(algo, "smoke", seed=2, **PENDULUM)
+    result = train(config, experiment="peer")
+    assert result.status == "FINISHED", result.reason
+    ours = train(make_config(algo[4:], "smoke", seed=2, **PENDULUM), experiment="peer")
+    client = MlflowClient(store)
+    run, own = client.get_run(result.run_id), client.get_run(ours.run_id)
+    assert run.data.tags["algo"] == algo
+    assert run.data.tags["config_hash"] == config.config_hash()
+    assert set(run.data.params) == set(own.data.params)
+    assert set(run.data.metrics) == set(own.data.metrics) - {
+        f"learner/{k}" for k in ("q_batch", "q_policy", "td_error", "grad_actor",
+                                 "grad_critic", "saturation", "entropy")}
+    history = client.get_metric_history(result.run_id, "episode/return")
+    assert [m.step for m in history] == [1, 2, 3]
+    assert [m.step for m in client.get_metric_history(result.run_id, "eval/return")] == [2, 3]
+    tmp = str(Path(store[10:]).parent)
+    rows = pd.read_parquet(client.download_artifacts(result.run_id, "episodes.parquet", tmp))
+    mine = pd.read_parquet(client.download_artifacts(ours.run_id, "episodes.parquet", tmp))
+    assert list(rows.columns) == list(mine.columns)
+    assert rows["length"].tolist() == [15.0] * 3
+
+
+def test_peer_meets_the_same_episodes_as_ours() -> None:
+    config = make_config("sb3-td3", "smoke", seed=4, **PENDULUM)
+    env = peers.EpisodeSeeded(peers.make_gym_env(config), config, config.seed)
+    members = MemberEnvs([config.model_copy(update={"algo": "td3"})], [0])
+    try:
+        for _ in range(3):
+            theirs = env.reset(seed=123)[0]  # SB3's own seed is not used
+            ours = members.reset()["observation"][0].numpy()
+            np.testing.assert_allclose(theirs, ours, rtol=1e-6)
+    finally:
+        env.close()
+        members.close()
+
+
+def test_hyper_parameters_map_onto_sb3() -> None:
+    config = make_config("sb3-sac", "smoke", lr=1e-3, gamma=0.98, hidden=32,
+                         sac_alpha="tuned", alpha_init=0.5, **PENDULUM)
+    kw = peers.sb3_kwargs(config, act_dim=1)
+    assert (kw["learning_rate"], kw["gamma"], kw["policy_kwargs"], kw["ent_coef"],
+            kw["learning_starts"]) == (1e-3, 0.98, {"net_arch": [32, 32]}, "auto_0.5",
+                                       config.batch_size)
+    td3 = make_config("sb3-td3", "smoke", noise_mu=0.1, noise_floor=0.1, **PENDULUM)
+    kw = peers.sb3_kwargs(td3, act_dim=1)
+    assert kw["action_noise"]._sigma.tolist() == [0.1]
+    assert (kw["policy_delay"], kw["target_policy_noise"], kw["target_noise_clip"]) == (2, 0.2, 0.5)
+
+
+def test_a_peer_has_no_guided_strategy() -> None:
+    with pytest.raises(ValidationError, match=r"strategy: sb3-td3 has no guided action"):
+        make_config("sb3-td3", "smoke", strategy="dynamic")
+
+
+def test_missing_extra_is_one_line_naming_the_install(monkeypatch: pytest.MonkeyPatch,
+                                                      store: str) -> None:
+    real = importlib.import_module
+
+    def no_sb3(name: str, *args: Any) -> Any:
+        if name == "stable_baselines3":
+            raise ImportError("No module named 'stable_baselines3'")
+        return real(name, *args)
+
+    monkeypatch.setattr(peers.importlib, "import_module", no_sb3)
+    config = make_config("sb3-td3", "smoke", **PENDULUM)
+    with pytest.raises(ValueError, match=r"^algo: .*pip install -e '\.\[peers\]'$"):
+        check_population([config])
+    grid = {"name": "v", "profile": "smoke", "overrides": {"env": "Pendulum-v1"},
+            "axes": {"algo": ["sb3-td3"], "strategy": ["random"], "reward": ["all"],
+                     "seed": [0]}}
+    with pytest.raises(GridError, match=r"axes\.algo: .*pip install -e '\.\[peers\]'"):
+        parse_grid(grid)
+    assert run_grid(grid, workers=1, progress=False) == 2
+    assert not Path(store[10:]).exists()
+
+
+def test_peers_are_never_stacked_into_a_population() -> None:
+    grid = parse_grid({"name": "v", "profile": "smoke", "overrides": {"env": "Pendulum-v1"},
+                       "axes": {"algo": ["td3", "sb3-td3"], "strategy": ["random"],
+                                "reward": ["all"], "seed": [0, 1, 2]}})
+    pops = pack("v", expand(grid), population=3, workers=1)
+    sizes = sorted((p.specs[0].config.algo, len(p.specs)) for p in pops)
+    assert sizes == [("sb3-td3", 1)] * 3 + [("td3", 3)]
+    with pytest.raises(ValueError, match=r"algo: a sb3-td3 run is a population of one"):
+        check_population([s.config for s in expand(grid) if s.config.algo == "sb3-td3"])

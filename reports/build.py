@@ -14,7 +14,7 @@ import pandas as pd
 import yaml
 from matplotlib.backends.backend_pdf import PdfPages
 
-from reports import aggregates, metrics
+from reports import aggregates, metrics, validation
 from reports.claims import claims_table
 from reports.fetch import GridData, fetch_grid
 from reports.figures import (
@@ -180,8 +180,11 @@ def build_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
         write_table(t, out_dir)
     summary = _summary(data, grid_name, commit, profile, window,
                        _health_line(health, excluded))
+    with matplotlib.rc_context(RC):  # ours vs SB3, only where the grid has sb3-* runs
+        val_md, val_pages = validation.page(data, out_dir, window)
     (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables)
-                                       + "".join("\n" + to_markdown(t) for t in extra))
+                                       + "".join("\n" + to_markdown(t) for t in extra)
+                                       + val_md)
     pdf_path = out_dir / "report.pdf"
     with matplotlib.rc_context(RC):
         figs = _figures(data, per_run, agg, window, health)
@@ -196,7 +199,7 @@ def build_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                          *table_pages(tables[5]), *table_pages(tables[6]),
                          figs["health"]]:
                 pdf.savefig(page)
-            for page in aggregates.pdf_pages(extra):
+            for page in [*aggregates.pdf_pages(extra), *val_pages]:
                 pdf.savefig(page)
     return pdf_path
 

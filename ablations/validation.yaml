@@ -1,0 +1,40 @@
+# The learners validated against a peer library on a task whose results are known:
+# DDPG, TD3 and SAC, ours and stable-baselines3's (sb3-*, the optional peers extra), on
+# Pendulum-v1 with rl-baselines3-zoo's hyper-parameters for it (hyperparams/{ddpg,td3,
+# sac}.yml at zoo commit 22e3ff2; its benchmark.md, 20k steps: DDPG -152 ± 94,
+# TD3 -152 ± 90, SAC -157 ± 89). docs/validation.md has the mapping table and the
+# settings ours cannot take (zoo's net_arch [400, 300], learning_starts 10000).
+#
+#   harness grid ablations/validation.yaml      # then: harness report validation
+name: validation
+profile: paper
+axes:
+  algo: [ddpg, td3, sac, sb3-ddpg, sb3-td3, sb3-sac]
+  strategy: [random]   # Pendulum has no guide; the peers have no guided strategy
+  reward: [all]        # Pendulum's own reward
+  seed: [0, 1, 2, 3, 4]
+  # zoo's DDPG/TD3 and SAC settings differ here; each study takes its own.
+  gamma: [0.98, 0.99]
+  buffer_size: [200000, 1000000]
+studies:
+  ddpg_td3: {algo: [ddpg, td3, sb3-ddpg, sb3-td3], gamma: [0.98], buffer_size: [200000]}
+  sac: {algo: [sac, sb3-sac], gamma: [0.99], buffer_size: [1000000]}
+overrides:
+  env: Pendulum-v1
+  episodes: 100          # x 200 steps = zoo's n_timesteps 20000
+  max_steps: 200         # Pendulum-v1's own time limit
+  lr: 0.001              # zoo: learning_rate 1e-3 (all three)
+  batch_size: 256        # SB3's default (zoo sets none)
+  tau: 0.005             # SB3's default
+  hidden: 256            # both sides [256, 256]; zoo's DDPG/TD3 use [400, 300]
+  updates_per_step: 1    # zoo: train_freq 1, gradient_steps 1
+  policy_delay: 2        # TD3 (SB3's default)
+  noise_mu: 0.1          # zoo: noise_type normal, noise_std 0.1, held constant
+  noise_kappa: 0.0
+  noise_floor: 0.1
+  sac_alpha: tuned       # SB3's ent_coef 'auto' (target entropy -|A|), from alpha 1.0
+  alpha_init: 1.0
+  eval_every: 10         # greedy evaluation every 2000 steps
+  eval_episodes: 10      # on 10 fixed scenarios
+  checkpoint_every: 25
+  gif: false             # classic-control rendering needs pygame

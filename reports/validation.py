@@ -1,0 +1,124 @@
+"""The validation page: each of our learners against stable-baselines3's on the same task.
+
+A grid that holds peer runs (``algo: sb3-*``, ``ablations/validation.yaml``) gets, per
+algorithm that has both sides: the learning curves (training return per episode, mean
+over seeds with its 95 % bootstrap band), the final greedy return (the last greedy
+evaluation, on the run's fixed scenarios) with its interval, the wall time per run, and
+a verdict: ours *within* the peer's interval, *better* (above it) or *worse* (below it).
+A grid without peer runs gets no page.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from reports import metrics
+from reports.fetch import GridData
+from reports.figures import PDF_METADATA, PNG_METADATA, Curve, curves_figure, table_pages
+from reports.tables import Table, fmt, fmt_ci, to_markdown, write_table
+
+ALGOS = ("ddpg", "td3", "sac")
+PEER = "sb3-"
+NAME = "validation"
+
+
+def per_run(data: GridData) -> pd.DataFrame:
+    """One row per aggregated run of ours or a peer: algo (ours' name), side, seed,
+    final greedy return, mean training return of the last 10 % of episodes, wall s."""
+    rows = []
+    for run in data.used.itertuples():
+        base = run.algo.removeprefix(PEER)
+        if base not in ALGOS:
+            continue
+        evals = data.evals.get(run.run_id)
+        greedy = (float(evals["return"].iloc[-1]) if evals is not None and len(evals)
+                  else math.nan)
+        episodes = data.episodes.get(run.run_id)
+        tail = math.nan
+        if episodes is not None and len(episodes):
+            rets = episodes["return"].to_numpy(dtype=float)
+            tail = float(np.mean(rets[-max(1, len(rets) // 10):]))
+        wall = (run.end_time - run.start_time) / 1000 if run.end_time else math.nan
+        rows.append({"run_id": run.run_id, "algo": base,
+                     "side": "sb3" if run.algo.startswith(PEER) else "ours",
+                     "seed": run.seed, "greedy": greedy, "train_tail": tail, "wall_s": wall})
+    return pd.DataFrame(rows, columns=["run_id", "algo", "side", "seed", "greedy",
+                                       "train_tail", "wall_s"])
+
+
+def verdict(ours: float, peer_lo: float, peer_hi: float) -> str:
+    """Ours' mean against the peer's interval: within, better (above) or worse (below)."""
+    if any(math.isnan(x) for x in (ours, peer_lo, peer_hi)):
+        return "n/a"
+    if ours > peer_hi:
+        return "better"
+    if ours < peer_lo:
+        return "worse"
+    return "within the peer's interval"
+
+
+def validation_table(runs: pd.DataFrame) -> Table:
+    """Per algorithm: final greedy return (ours, SB3) with intervals, wall time, verdict."""
+    rows, shown = [], []
+    for algo in ALGOS:
+        mine, peer = (runs[(runs["algo"] == algo) & (runs["side"] == s)] for s in ("ours", "sb3"))
+        if mine.empty or peer.empty:
+            continue
+        o, p = metrics.mean_ci(mine["greedy"]), metrics.mean_ci(peer["greedy"])
+        wo, wp = float(mine["wall_s"].mean()), float(peer["wall_s"].mean())
+        says = verdict(o[0], p[1], p[2])
+        rows.append({"algo": algo, "seeds_ours": len(mine), "seeds_sb3": len(peer),
+                     "greedy_ours": o[0], "greedy_ours_lo": o[1], "greedy_ours_hi": o[2],
+                     "greedy_sb3": p[0], "greedy_sb3_lo": p[1], "greedy_sb3_hi": p[2],
+                     "wall_s_ours": wo, "wall_s_sb3": wp,
+                     "time_ratio": wo / wp if wp else math.nan, "verdict": says})
+        shown.append({"algorithm": algo.upper(), "seeds (ours / SB3)": f"{len(mine)} / {len(peer)}",
+                      "greedy return, ours": fmt_ci(*o), "greedy return, SB3": fmt_ci(*p),
+                      "wall s/run, ours": fmt(wo), "wall s/run, SB3": fmt(wp),
+                      "time ours/SB3": fmt(rows[-1]["time_ratio"], 2), "verdict": says})
+    caption = ("Validation: final greedy return (mean over seeds [95 % bootstrap interval], "
+               "the last greedy evaluation on each run's fixed scenarios), wall time per run, "
+               "and ours' mean against SB3's interval")
+    return Table(NAME, caption, pd.DataFrame(rows), pd.DataFrame(shown))
+
+
+def curves(data: GridData, runs: pd.DataFrame, window: int | None = None) -> Figure | None:
+    """Training return per episode, ours vs SB3, one panel per algorithm with both sides."""
+    panels: dict[str, list[Curve]] = {}
+    for algo in ALGOS:
+        sides = [runs[(runs["algo"] == algo) & (runs["side"] == s)].sort_values("seed")
+                 for s in ("ours", "sb3")]
+        if any(s.empty for s in sides):
+            continue
+        panels[algo] = [Curve(label, [data.episodes[r]["return"].to_numpy(dtype=float)
+                                      for r in side["run_id"]])
+                        for label, side in zip(("ours", "SB3"), sides, strict=True)]
+    if not panels:
+        return None
+    return curves_figure("Validation: learning curves, ours vs stable-baselines3", panels,
+                         window)
+
+
+def page(data: GridData, out_dir: Path, window: int | None = None
+         ) -> tuple[str, list[Figure]]:
+    """Write the validation table and figure into ``out_dir``; return the markdown to
+    append to ``report.md`` and the PDF pages ("" and [] when the grid has no peers)."""
+    runs = per_run(data)
+    if not (runs["side"] == "sb3").any():
+        return "", []
+    table = validation_table(runs)
+    write_table(table, out_dir)
+    fig = curves(data, runs, window)
+    md = "\n" + to_markdown(table)
+    pages = table_pages(table)
+    if fig is not None:
+        fig.savefig(out_dir / f"{NAME}.png", dpi=110, metadata=PNG_METADATA)
+        fig.savefig(out_dir / f"{NAME}.pdf", metadata=PDF_METADATA)
+        md += f"\n![Validation: ours vs SB3]({NAME}.png)\n"
+        pages.append(fig)
+    return md, pages

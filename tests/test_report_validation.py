@@ -1,0 +1,46 @@
+"""The validation page (ours vs stable-baselines3) on a tiny real store."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from harness.config import make_config
+from harness.train import train
+from reports.build import build_report
+from reports.validation import verdict
+
+
+@pytest.mark.parametrize(("ours", "expected"), [
+    (-150.0, "within the peer's interval"), (-100.0, "better"), (-300.0, "worse"),
+    (float("nan"), "n/a")])
+def test_verdict_places_ours_against_the_peers_interval(ours: float, expected: str) -> None:
+    assert verdict(ours, -200.0, -120.0) == expected
+
+
+def test_validation_page_from_ours_and_sb3_runs(store: str, tmp_path: Path) -> None:
+    for algo in ("td3", "sb3-td3"):
+        for seed in (0, 1):
+            config = make_config(algo, "smoke", env="Pendulum-v1", strategy="random",
+                                 max_steps=15, seed=seed)
+            assert train(config, experiment="val").status == "FINISHED"
+    out = tmp_path / "report"
+    build_report("val", store, out)
+    table = pd.read_csv(out / "validation.csv")
+    assert table["algo"].tolist() == ["td3"]
+    row = table.iloc[0]
+    assert (row["seeds_ours"], row["seeds_sb3"]) == (2, 2)
+    assert row["greedy_sb3_lo"] <= row["greedy_sb3"] <= row["greedy_sb3_hi"]
+    assert row["wall_s_ours"] > 0 and row["wall_s_sb3"] > 0
+    assert row["verdict"] in ("within the peer's interval", "better", "worse")
+    assert (out / "validation.png").exists()
+    assert "Validation: final greedy return" in (out / "report.md").read_text()
+
+
+def test_no_page_without_peer_runs(store: str, tmp_path: Path) -> None:
+    config = make_config("td3", "smoke", env="Pendulum-v1", strategy="random", max_steps=15)
+    assert train(config, experiment="solo").status == "FINISHED"
+    build_report("solo", store, tmp_path / "r")
+    assert not (tmp_path / "r" / "validation.csv").exists()

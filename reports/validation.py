@@ -51,8 +51,11 @@ def per_run(data: GridData) -> pd.DataFrame:
                                        "train_tail", "wall_s"])
 
 
-def verdict(ours: float, peer_lo: float, peer_hi: float) -> str:
-    """Ours' mean against the peer's interval: within, better (above) or worse (below)."""
+def verdict(ours: float, peer_lo: float, peer_hi: float, peer_seeds: int = 2) -> str:
+    """Ours' mean against the peer's interval: within, better (above) or worse (below);
+    ``n/a`` without numbers or with fewer than two peer seeds (no interval)."""
+    if peer_seeds < 2:
+        return "n/a (one peer seed: no interval)"
     if any(math.isnan(x) for x in (ours, peer_lo, peer_hi)):
         return "n/a"
     if ours > peer_hi:
@@ -66,18 +69,20 @@ def validation_table(runs: pd.DataFrame) -> Table:
     """Per algorithm: final greedy return (ours, SB3) with intervals, wall time, verdict."""
     rows, shown = [], []
     for algo in ALGOS:
-        mine, peer = (runs[(runs["algo"] == algo) & (runs["side"] == s)] for s in ("ours", "sb3"))
+        mine, peer = (runs[(runs["algo"] == algo) & (runs["side"] == side)]
+                      for side in ("ours", "sb3"))
         if mine.empty or peer.empty:
             continue
         o, p = metrics.mean_ci(mine["greedy"]), metrics.mean_ci(peer["greedy"])
         wo, wp = float(mine["wall_s"].mean()), float(peer["wall_s"].mean())
-        says = verdict(o[0], p[1], p[2])
+        says = verdict(o[0], p[1], p[2], len(peer))
         rows.append({"algo": algo, "seeds_ours": len(mine), "seeds_sb3": len(peer),
                      "greedy_ours": o[0], "greedy_ours_lo": o[1], "greedy_ours_hi": o[2],
                      "greedy_sb3": p[0], "greedy_sb3_lo": p[1], "greedy_sb3_hi": p[2],
                      "wall_s_ours": wo, "wall_s_sb3": wp,
                      "time_ratio": wo / wp if wp else math.nan, "verdict": says})
-        shown.append({"algorithm": algo.upper(), "seeds (ours / SB3)": f"{len(mine)} / {len(peer)}",
+        shown.append({"algorithm": algo.upper(),
+                      "seeds (ours / SB3)": f"{len(mine)} / {len(peer)}",
                       "greedy return, ours": fmt_ci(*o), "greedy return, SB3": fmt_ci(*p),
                       "wall s/run, ours": fmt(wo), "wall s/run, SB3": fmt(wp),
                       "time ours/SB3": fmt(rows[-1]["time_ratio"], 2), "verdict": says})

@@ -18,6 +18,7 @@ from reports.validation import verdict
     (float("nan"), "n/a")])
 def test_verdict_places_ours_against_the_peers_interval(ours: float, expected: str) -> None:
     assert verdict(ours, -200.0, -120.0) == expected
+    assert verdict(ours, -200.0, -120.0, peer_seeds=1).startswith("n/a (one peer seed")
 
 
 def test_validation_page_from_ours_and_sb3_runs(store: str, tmp_path: Path) -> None:

@@ -57,7 +57,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     def progress(episode: int, row: dict[str, float]) -> None:
         bar.n = episode
-        bar.set_postfix(ret=f"{row['return']:.1f}", reached=int(row["reached"]), refresh=False)
+        bar.set_postfix(ret=f"{row['return']:.1f}", reached=f"{row['reached']:.0f}", refresh=False)
         bar.refresh()
 
     try:

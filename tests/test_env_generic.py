@@ -157,3 +157,14 @@ def test_cli_refuses_dynamic_on_a_guideless_env_and_records_nothing(tmp_path: Pa
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "'dynamic' blends in the env's guide" in lines[0], proc.stderr
     assert not (tmp_path / "home").exists()
+
+
+@pytest.mark.slow
+def test_cli_trains_on_another_env(tmp_path: Path) -> None:
+    env = {"HARNESS_HOME": str(tmp_path / "home"), "PATH": "/usr/bin:/bin"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "harness.cli", "run", "--algo", "sac", "--strategy", "random",
+         "--profile", "smoke", "--set", "env=Pendulum-v1"], cwd=REPO, env=env,
+        capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "sac-random-all-s0-env=Pendulum-v1: FINISHED" in proc.stdout

@@ -75,7 +75,8 @@ class HealthMonitor:
         self._stop: str | None = None
         self._episodes = 0
         self._done: set[str] = set()
-        self._static = {r.name: self._threshold(r) for r in self._rules if r.bound != "first"}
+        self._static = {r.name: self._threshold(r) for r in self._rules
+                        if r.bound not in ("first", "rest_return")}
         self._first_columns = tuple({c for r in self._rules if r.bound == "first"
                                      for c in r.columns})
         # (column, the loss column that says whether it must be finite); entropy: SAC only
@@ -83,10 +84,13 @@ class HealthMonitor:
                                  if r.check == "non_finite" for c in r.columns
                                  if c != "entropy" or config.algo == "sac")
 
-    def _threshold(self, rule: Rule) -> float:
+    def _threshold(self, rule: Rule, row: Mapping[str, float] | None = None) -> float:
         if rule.bound == "first":
             base = self._first.get(rule.columns[0], math.nan)
             return rule.factor * base if base > 0 else math.nan
+        if rule.bound == "rest_return":  # the evaluation row's own baseline, less margin
+            rest = _num(row or {}, "rest_return")
+            return rest - rule.factor * abs(rest)
         return rule.factor * self._base[rule.bound]
 
     def _non_finite(self, row: Mapping[str, float]) -> tuple[float, str] | None:
@@ -122,7 +126,9 @@ class HealthMonitor:
             return None
         t = self._static.get(rule.name)
         if t is None:
-            t = self._threshold(rule)
+            t = self._threshold(rule, row)
+        if math.isnan(t) and rule.bound == "rest_return":  # no baseline recorded
+            return None
         breaks = best < t if low else best >= t if rule.check == "at_least" else best > t
         return breaks, best, col
 
@@ -134,8 +140,19 @@ class HealthMonitor:
         for col in self._first_columns:
             if col not in self._first and math.isfinite(v := _num(row, col)):
                 self._first[col] = v
+        return self._apply("episode", row, episode)
+
+    def observe_eval(self, row: dict[str, float]) -> list[Violation]:
+        """Check one greedy evaluation's row (``episode``: the training episode it
+        followed; ``return``, ``rest_return``, …); the rules broken for the first time."""
+        ep = _num(row, "episode")
+        return self._apply("eval", row, int(ep) if math.isfinite(ep) else self._episodes)
+
+    def _apply(self, source: str, row: dict[str, float], episode: int) -> list[Violation]:
         new: list[Violation] = []
         for rule in self._rules:
+            if rule.source != source:
+                continue
             if rule.name in self._done or (got := self._test(rule, row)) is None:
                 continue
             breaks, value, col = got
@@ -150,7 +167,7 @@ class HealthMonitor:
 
     def _violation(self, rule: Rule, row: Mapping[str, float], episode: int, value: float,
                    col: str, since: int) -> Violation:
-        t = self._threshold(rule)
+        t = self._threshold(rule, row)
         op = {"above": ">", "at_least": ">=", "below": "<"}.get(rule.check, "")
         if rule.check == "non_finite":
             t = math.nan
@@ -159,9 +176,13 @@ class HealthMonitor:
             msg = f"{col} = {_fmt(value)} {op} {_fmt(t)}"
             if rule.bound == "first":
                 msg += f" ({rule.factor:g} x the first {col}, {_fmt(self._first[col])})"
+            if rule.bound == "rest_return":
+                msg = f"greedy {msg} (the return at rest)"
+            unit = "evaluations after episodes" if rule.source == "eval" else "episodes"
             if rule.episodes > 1:
-                msg += f" in each of the {rule.episodes} episodes {since}-{episode}"
-        self._values[rule.name] = {c: _num(row, c) for c in SHOWN if c in row}
+                msg += f" in each of the {rule.episodes} {unit} {since}-{episode}"
+        shown = ("return", "rest_return", "reached_rate") if rule.source == "eval" else SHOWN
+        self._values[rule.name] = {c: _num(row, c) for c in shown if c in row}
         if rule.action == "stop" and self._stop is None:
             self._stop = f"health rule {rule.name}: {msg}"
         return Violation(rule.name, episode, value, t, msg)
@@ -200,17 +221,27 @@ class HealthMonitor:
         for r in self._rules:
             t = ("inf, or NaN where computed" if r.check == "non_finite" else
                  f"{r.factor:g} x first value" if r.bound == "first" else
+                 f"return at rest - {r.factor:g} x its size" if r.bound == "rest_return" else
                  _fmt(self._threshold(r)))
             lines.append(f"| {r.name} | {', '.join(r.columns)} | {r.check} | {t} | "
                          f"{r.episodes} | {r.action} |")
         return "\n".join(lines) + "\n"
 
 
-def scan(config: RunConfig, rows: Iterable[Mapping[str, float]]
+def scan(config: RunConfig, rows: Iterable[Mapping[str, float]],
+         evals: Iterable[Mapping[str, float]] = ()
          ) -> tuple[HealthMonitor, list[Violation]]:
-    """Run a :class:`HealthMonitor` over a run's rows; the monitor and every violation."""
+    """Run a :class:`HealthMonitor` over a run's episode rows and its evaluation rows,
+    in training order (an evaluation after the episode it followed); the monitor and
+    every violation."""
     monitor = HealthMonitor(config)
     found: list[Violation] = []
+    pending = sorted((dict(e) for e in evals), key=lambda e: _num(e, "episode"))
     for row in rows:
         found += monitor.observe(dict(row))
+        ep = _num(row, "episode")
+        while pending and _num(pending[0], "episode") <= ep:
+            found += monitor.observe_eval(pending.pop(0))
+    for e in pending:
+        found += monitor.observe_eval(e)
     return monitor, found

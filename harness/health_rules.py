@@ -18,13 +18,16 @@ from dataclasses import dataclass
 from typing import Literal
 
 from envs import rewards
-from harness.config import RunConfig
+from harness.config import DEFAULT_ENV, RunConfig
 
 Check = Literal["above", "at_least", "below", "non_finite"]
-Bound = Literal["const", "alpha_init", "first", "return_cap", "q_floor"]
+Bound = Literal["const", "alpha_init", "first", "return_cap", "q_floor", "rest_return"]
+Source = Literal["episode", "eval"]
 Action = Literal["tag", "stop"]
 CHECKS: tuple[str, ...] = ("above", "at_least", "below", "non_finite")
-BOUNDS: tuple[str, ...] = ("const", "alpha_init", "first", "return_cap", "q_floor")
+BOUNDS: tuple[str, ...] = ("const", "alpha_init", "first", "return_cap", "q_floor",
+                           "rest_return")
+SOURCES: tuple[str, ...] = ("episode", "eval")
 ACTIONS: tuple[str, ...] = ("tag", "stop")
 ALL_ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac")
 
@@ -54,6 +57,13 @@ class Rule:
     ``non_finite`` (see :data:`EXPECTED_WITH`; no threshold). With several ``columns``
     the most extreme finite value counts. The rule breaks when the check holds in
     ``episodes`` consecutive episodes that have a value (NaN neither counts nor resets).
+    ``source``: the rows it reads, the training episodes' (``episode``) or the greedy
+    evaluations' (``eval``: ``episodes`` then counts evaluations). Bound ``rest_return``
+    is not a product: the threshold is ``rest − factor × |rest|`` with ``rest`` the
+    evaluation row's own ``rest_return`` (an arm at rest on the same scenarios,
+    :class:`harness.evaluation.Evaluator`), so with factor 1 a return below it is worse
+    than rest by more than the rest return's own size (twice as negative when it is
+    negative), whatever its sign.
     """
 
     name: str
@@ -65,6 +75,7 @@ class Rule:
     episodes: int = 1
     action: Action = "tag"
     algos: tuple[str, ...] = ALL_ALGOS
+    source: Source = "episode"
 
 
 RULES: tuple[Rule, ...] = (
@@ -84,6 +95,13 @@ RULES: tuple[Rule, ...] = (
          meaning="over 90 % of the greedy policy's action components sit within 1 % of "
          "the bounds for 20 episodes in a row: a bang-bang policy (all joints at full "
          "speed), its tanh saturated and its gradient vanishing"),
+    Rule("worse_than_rest", ("return",), "below", "rest_return", 1.0, episodes=3,
+         source="eval",
+         meaning="at 3 greedy evaluations in a row the learned policy (no guide, no "
+         "noise) does worse than an arm held at rest on the same scenarios, by more than "
+         "the rest return's size: not a policy that has not learned yet (an untrained "
+         "policy's small actions score about the rest return) but one that learned to "
+         "do worse than doing nothing, such as all joints at full speed"),
     Rule("non_finite", tuple(EXPECTED_WITH), "non_finite", "const", 1.0, action="stop",
          meaning="a diagnostic is inf, or NaN where the update computed it: the "
          "networks hold non-finite numbers and nothing after this is meaningful"),
@@ -103,6 +121,9 @@ def check_rules(rules: Iterable[Rule]) -> tuple[Rule, ...]:
                    f"factor must be finite and > 0, got {r.factor}"
                    if not (math.isfinite(r.factor) and r.factor > 0) else
                    f"unknown algo in {r.algos}" if set(r.algos) - set(ALL_ALGOS) else
+                   f"source {r.source!r} is not one of {SOURCES}" if r.source not in SOURCES
+                   else "bound rest_return reads evaluation rows (source eval)"
+                   if (r.bound == "rest_return") != (r.source == "eval") else
                    "name used twice" if names.count(r.name) > 1 else None)
         if problem:
             raise ValueError(f"health rule {r.name!r}: {problem}")
@@ -151,7 +172,9 @@ def q_bounds(config: RunConfig) -> tuple[float, float]:
     so SAC's cap is raised by α_max · |A| · log 2 / (1 − γ) (α_max: ``alpha_max`` if set,
     else ``alpha_init``, or 10 × ``alpha_init`` when α is tuned without a bound); and it
     has no floor, since a near-deterministic policy's log π, hence −α log π, is
-    unbounded below."""
+    unbounded below. Another env than the UR5 one has no known reward bounds: (−inf, inf)."""
+    if config.env != DEFAULT_ENV:
+        return -math.inf, math.inf
     low, high = _reward_q_bounds(config)
     if config.algo == "sac":
         alpha = config.alpha_init

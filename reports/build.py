@@ -15,7 +15,7 @@ from pathlib import Path
 import matplotlib
 import pandas as pd
 
-from reports import EXIT_CODES, aggregates, completeness, metrics, pdf_report
+from reports import EXIT_CODES, aggregates, completeness, metrics, pdf_report, validation
 from reports.claims import claims_table
 from reports.completeness import Completeness, Expected
 from reports.fetch import GridData, fetch_grid
@@ -243,8 +243,11 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     summary = _summary(data, grid_name, commit, profile, window,
                        _health_line(health, excluded),
                        [*completeness.summary(done), *_provenance(data, command)])
+    with matplotlib.rc_context(RC):  # ours vs SB3, only where the grid has sb3-* runs
+        val_md, val_section = validation.page(data, out_dir, window)
     (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables, complete)
-                                       + "".join("\n" + to_markdown(t) for t in extra))
+                                       + "".join("\n" + to_markdown(t) for t in extra)
+                                       + val_md)
     pdf_path = out_dir / "report.pdf"
     with matplotlib.rc_context(RC):
         panels, series = _panels(data, per_run, agg), health_series(data, health)
@@ -254,7 +257,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
             fig.savefig(out_dir / f"{name}.pdf", metadata=PDF_METADATA)
         pdf_report.write(pdf_path, pdf_report.Contents(
             grid_name, summary, tables, complete, extra, panels, series, HEALTH_TITLE,
-            window))
+            window, val_section))
     return Report(pdf_path, done)
 
 

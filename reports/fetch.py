@@ -49,7 +49,7 @@ LEARNER_COLUMNS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic
                    "saturation", "entropy", "buffer_fill")
 EPISODE_COLUMNS = ("episode", "return", "success", "reached", "collided", "d_target",
                    "rate", "explore", "loss_actor", "loss_critic", *LEARNER_COLUMNS)
-EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return")
+EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return", "rest_return")
 #: metric key → column, for the fallback when an artifact is missing
 EPISODE_METRICS = {**{f"{EPISODE_PREFIX}{c}": c for c in EPISODE_COLUMNS[1:8]},
                    f"{LOSS_PREFIX}actor": "loss_actor", f"{LOSS_PREFIX}critic": "loss_critic",
@@ -145,11 +145,11 @@ def list_runs(client: MlflowClient, experiment: str,
     ``params``, when given, receives each run's MLflow params by run id.
 
     ``expected`` (a grid's configurations, :func:`reports.completeness.expected_runs`)
-    makes the grid the authority on what a run is: its ``studies`` and ``axis.<name>``
-    columns come from the grid by config hash (not from the tags written when it ran,
-    so a run that an earlier grid made and this one reuses is counted in this grid's
-    studies), a run whose hash the grid does not expand to is left out, and one run is
-    kept per config hash.
+    makes the grid the authority on what a run is: a run whose config hash the grid
+    expands to takes its ``studies`` and ``axis.<name>`` columns from the grid, not from
+    the tags written when it ran (so a run that an earlier grid made and this one reuses
+    is counted in this grid's studies, with the axes at their values); other runs keep
+    their tags.
 
     Raises ``ValueError`` when the experiment does not exist."""
     exp = client.get_experiment_by_name(experiment)
@@ -174,12 +174,7 @@ def list_runs(client: MlflowClient, experiment: str,
     runs.loc[unfinished, "note"] = "status " + runs.loc[unfinished, "status"]
     alive = unfinished & (runs["status"] == "RUNNING") & (runs["heartbeat"] != "")
     runs.loc[alive, "note"] += ", last heartbeat " + runs.loc[alive, "heartbeat"]
-    if expected is not None:
-        outside = runs["note"].eq("") & ~runs["config_hash"].isin(
-            {e.config_hash for e in expected})
-        runs.loc[outside, "note"] = "not a configuration of the grid"
-    # each value of an extra axis counts; with a grid, its config hash is the identity
-    key = ["config_hash"] if expected is not None else [*CONFIG_KEYS, "seed", *tagged[1:]]
+    key = [*CONFIG_KEYS, "seed", *tagged[1:]]  # each value of an extra axis counts
     ok = runs[runs["note"] == ""].sort_values(["end_time", "start_time", "run_id"],
                                               kind="mergesort")
     dup = ok.duplicated(key, keep="last")
@@ -192,12 +187,12 @@ def _label_from_grid(rows: list[dict], expected: Sequence[Expected]) -> None:
     by_hash = {e.config_hash: e for e in expected}
     axes = {AXIS_PREFIX + name for e in expected for name, _ in e.axis_values}
     for row in rows:
-        for col in [c for c in row if c.startswith(AXIS_PREFIX)]:
-            del row[col]
-        row.update(dict.fromkeys(axes, ""))
         spec = by_hash.get(row["config_hash"])
         if spec is None:
             continue
+        for col in [c for c in row if c.startswith(AXIS_PREFIX)]:
+            del row[col]
+        row.update(dict.fromkeys(axes, ""))
         row["studies"] = ",".join(spec.studies)
         row.update({AXIS_PREFIX + name: value for name, value in spec.axis_values})
 

@@ -67,7 +67,8 @@ def run_config(params: dict[str, str], run: pd.Series) -> RunConfig:
 
 
 #: the columns the monitor reads (rule columns, the values shown in its messages)
-READ = tuple(dict.fromkeys(("episode", *SHOWN, *(c for r in RULES for c in r.columns))))
+READ = tuple(dict.fromkeys(("episode", "rest_return", *SHOWN,
+                            *(c for r in RULES for c in r.columns))))
 
 
 def _rows(episodes: pd.DataFrame) -> list[dict[str, float]]:
@@ -87,7 +88,9 @@ def grid_health(data: GridData) -> dict[str, RunHealth]:
             out[rid] = RunHealth(HEALTHY, (), "tag")
             continue
         config = run_config(data.params.get(rid, {}), run)
-        _, found = scan(config, _rows(data.episodes[rid]))
+        evals = data.evals.get(rid)
+        _, found = scan(config, _rows(data.episodes[rid]),
+                        [] if evals is None else _rows(evals))
         first = {v.rule: v for v in found}
         if run["health"] == UNHEALTHY:
             rules = tuple(r for r in str(run["health_rules"]).split(",") if r)

@@ -15,6 +15,7 @@ from pathlib import Path
 from reports.figures import PDF_METADATA, Curve, SeedSeries, curves_figure, health_figure
 from reports.pdf import Document
 from reports.tables import Table
+from reports.validation import CAPTION as VALIDATION_CAPTION
 
 HEALTH_ROWS = 3  # configurations per page of the health figure
 CURVES_HEIGHT, HEALTH_ROW_HEIGHT = 2.75, 1.85  # inches
@@ -37,6 +38,8 @@ class Contents:
     health: list[tuple[str, list[SeedSeries]]]
     health_title: str
     window: int | None = None
+    #: ours vs SB3 (:func:`reports.validation.page`), only for a grid with peer runs
+    validation: tuple[Table, dict[str, list[Curve]]] | None = None
 
 
 def verdicts(claims: Table) -> list[tuple[str, str]]:
@@ -80,6 +83,13 @@ def write(path: Path, c: Contents) -> None:
     doc.heading("Greedy evaluation and aggregates")
     for t in (greedy, *c.extra):
         doc.table(t)
+    if c.validation is not None:
+        table, panels = c.validation
+        doc.heading("Validation: ours against stable-baselines3")
+        doc.table(table)
+        if panels:
+            doc.figure(lambda fig, rect: curves_figure("", panels, c.window, fig, rect),
+                       CURVES_HEIGHT, VALIDATION_CAPTION)
     chunks = [c.health[i:i + HEALTH_ROWS] for i in range(0, len(c.health), HEALTH_ROWS)]
     doc.heading("Learner health")
     for k, chunk in enumerate(chunks or [[]], 1):

@@ -144,6 +144,54 @@ def test_saturation_needs_twenty_episodes_in_a_row() -> None:
     assert "20 episodes 21-41" in v.message
 
 
+def evaluation(episode: int, ret: float, rest: float = -88.0) -> dict[str, float]:
+    """An eval.parquet row: the greedy return and the at-rest baseline's."""
+    return {"episode": episode, "reached_rate": 0.0, "success_rate": 0.0, "return": ret,
+            "rest_return": rest}
+
+
+def test_worse_than_rest_needs_three_evaluations_below_the_margin() -> None:
+    rows = [updated(e) for e in range(1, 351)]
+    # Threshold -88 - |-88| = -176: -150 is worse than rest but within the margin (an
+    # untrained policy), -450 beyond it; evaluations after 250, 300, 350 break the rule.
+    evals = [evaluation(50, -450.0), evaluation(100, -450.0), evaluation(150, -150.0),
+             evaluation(200, NAN, NAN),  # no baseline (an older run): neither counts
+             evaluation(250, -470.0), evaluation(300, -460.0), evaluation(350, -500.0)]
+    monitor, found = scan(make_config("td3", "smoke"), rows, evals)
+    v = only(found)
+    assert (v.rule, v.episode, v.value, v.threshold) == ("worse_than_rest", 350, -500.0,
+                                                         -176.0)
+    assert "evaluations after episodes 250-350" in v.message
+    assert monitor.tags() == {"health": "unhealthy", "health_rules": "worse_than_rest"}
+    # A positive rest return (energy_time: resting earns +150): the threshold is 0.
+    _, found = scan(make_config("td3", "smoke"), rows[:3],
+                    [evaluation(e, -1.0, 150.0) for e in (1, 2, 3)])
+    assert only(found).threshold == 0.0
+    _, found = scan(make_config("td3", "smoke"), rows[:3],
+                    [evaluation(e, 10.0, 150.0) for e in (1, 2, 3)])
+    assert found == []
+
+
+def test_the_rest_baseline_is_the_action_zero_and_leaves_evaluations_alone() -> None:
+    import numpy as np
+
+    from harness.evaluation import Evaluator, at_rest
+
+    cfg = make_config("td3", "smoke", seed=3)
+    def swing(obs, members):
+        return np.full((len(obs), 6), 0.7, dtype=np.float32)
+
+    first = Evaluator([cfg])
+    before = first.evaluate(swing, [0])[0]  # computes the baseline after the greedy play
+    fresh = Evaluator([cfg])
+    rest = fresh._play(lambda o, m: at_rest(o, m, 6), [0], {0: fresh._env(0)})[0]["return"]
+    assert before["rest_return"] == rest and math.isfinite(rest)
+    again = first.evaluate(swing, [0])[0]
+    assert again == before  # the baseline's own env: evaluations are unchanged
+    first.close()
+    fresh.close()
+
+
 def test_non_finite_stops_and_nan_before_updates_is_absent() -> None:
     m = HealthMonitor(make_config("td3", "smoke"))
     assert m.observe(row(1)) == []  # before the first update: every diagnostic NaN

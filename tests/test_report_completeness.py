@@ -58,7 +58,7 @@ def test_expected_runs_are_the_grids_expansion() -> None:
 def test_the_grid_labels_runs_that_an_earlier_grid_made(store: str, tmp_path) -> None:
     """A run made by a grid without an extra axis is counted, by its config hash, in the
     study of a later grid that adds the axis at its default value; a run the later grid
-    does not expand to is left out of the aggregate."""
+    does not expand to keeps its tags."""
     import yaml
     from mlflow.tracking import MlflowClient
 
@@ -81,7 +81,9 @@ def test_the_grid_labels_runs_that_an_earlier_grid_made(store: str, tmp_path) ->
     kept = runs.loc["ddpg-dynamic-all-s0"]
     assert (kept["note"], kept["studies"], kept["axis.r_time_far"]) == (
         "", "readings,table4", "equation")
-    assert runs.loc["ddpg-dynamic-all-s1", "note"] == "not a configuration of the grid"
+    outside = runs.loc["ddpg-dynamic-all-s1"]
+    assert (outside["note"], outside["studies"], outside["axis.r_time_far"]) == (
+        "", "full", "")
     # Without the grid the tags written at run time are all there is.
     bare = list_runs(client, "relabel").set_index("run_name")
     assert bare.loc["ddpg-dynamic-all-s0", "studies"] == "full"

@@ -19,7 +19,7 @@ from typing import Any
 import torch
 
 from harness.config import RunConfig
-from harness.contract import harness_home
+from harness.contract import experiment_dir, harness_home
 
 FORMAT = 2
 MANIFEST = "members.txt"
@@ -37,12 +37,13 @@ def population_key(configs: RunConfig | Sequence[RunConfig]) -> str:
 
 def checkpoint_path(experiment: str, configs: RunConfig | Sequence[RunConfig]) -> Path:
     """Where the population of ``configs`` (in any order) keeps its checkpoint."""
-    return harness_home() / "checkpoints" / experiment / population_key(configs) / "checkpoint.pt"
+    root = experiment_dir(harness_home() / "checkpoints", experiment)
+    return root / population_key(configs) / "checkpoint.pt"
 
 
 def populations(experiment: str) -> dict[str, list[str]]:
     """Existing checkpoints of ``experiment``: population key → member config hashes."""
-    root = harness_home() / "checkpoints" / experiment
+    root = experiment_dir(harness_home() / "checkpoints", experiment)
     out = {}
     for manifest in sorted(root.glob(f"*/{MANIFEST}")):
         if (manifest.parent / "checkpoint.pt").exists():

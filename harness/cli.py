@@ -9,14 +9,27 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import ValidationError
 
-from harness.config import ALGOS, PROFILES, REWARD_SUBSETS, STRATEGIES, make_config
+from harness import strict_yaml
+from harness.config import (
+    ALGOS,
+    PROFILES,
+    REWARD_SUBSETS,
+    STRATEGIES,
+    check_device,
+    make_config,
+)
+from harness.contract import check_experiment_name, short
+
+_MESSAGE_MAX = 300  # an error line is never longer (hostile input is quoted short)
 
 
 def _fail(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+    line = " ".join(message.split())
+    if len(line) > _MESSAGE_MAX:
+        line = line[:_MESSAGE_MAX - 1] + "…"
+    print(f"error: {line}", file=sys.stderr)
     return 2
 
 
@@ -26,17 +39,18 @@ def _overrides(pairs: list[str]) -> dict[str, Any]:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
-            raise ValueError(f"--set {pair!r}: expected FIELD=VALUE")
-        out[key.strip()] = yaml.safe_load(value)
+            raise ValueError(f"--set {short(pair)}: expected FIELD=VALUE")
+        try:
+            out[key.strip()] = strict_yaml.loads(value)
+        except strict_yaml.YamlInputError as exc:
+            raise ValueError(f"--set {short(key.strip())}: {exc}") from None
     return out
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from harness.train import train
-
+    # Everything is validated before torch, MLflow or the store are touched (exit 2).
     try:
+        check_experiment_name(args.experiment)
         overrides = _overrides(args.set)
         own = sorted(set(overrides) & {"algo", "profile", "strategy", "reward", "seed"})
         if own:
@@ -46,12 +60,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 overrides[name] = getattr(args, name)
         config = make_config(args.algo, args.profile, strategy=args.strategy,
                              reward=args.reward, seed=args.seed, **overrides)
+        check_device(config.device)
     except ValidationError as exc:
         err = exc.errors()[0]
         where = ".".join(str(p) for p in err["loc"]) or "config"
+        if err["type"] == "value_error":  # a validator's own message
+            message = str(err["ctx"]["error"])
+            return _fail(f"{where}: {message}" if err["loc"] else message)
         return _fail(f"{where}: {err['msg']}")
     except ValueError as exc:
         return _fail(str(exc))
+    from tqdm import tqdm
+
+    from harness.train import train
+
     command = shlex.join(["harness", *sys.argv[1:]]) if args.command is None else args.command
     bar = tqdm(total=config.episodes, desc=config.run_name, unit="ep", disable=args.quiet)
 

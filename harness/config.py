@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from typing import Any, Literal
 
 from pydantic import (
@@ -19,6 +20,8 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+
+from harness.contract import short
 
 Algo = Literal["ddpg", "td3", "sac"]
 Strategy = Literal["random", "dynamic"]
@@ -137,7 +140,7 @@ class RunConfig(BaseModel):
     eval_episodes: PositiveInt = Field(5, description="episodes per greedy evaluation")
     checkpoint_every: PositiveInt = Field(50, description="checkpoint every N episodes")
     gif: bool = Field(True, description="render one greedy episode to a GIF at the end")
-    device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]+)?)$",
+    device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]{1,3})?)$",
                         description="torch device: cpu, cuda, cuda:N or auto")
     threads: PositiveInt = Field(1, description="torch intra-op threads of this run")
     env_options: dict[str, float | int | bool | str] = Field(
@@ -230,6 +233,32 @@ def check_env_options(options: dict[str, Any]) -> None:
         from envs.env import check_options  # PyBullet is imported, not started
 
         check_options(**options)
+
+
+def check_device(name: str) -> str:
+    """The torch device ``name`` resolves to here, or ``ValueError`` if it does not exist.
+
+    ``auto`` → cuda when available, else cpu; ``cuda``/``cuda:N`` needs that GPU. torch is
+    imported only for a cuda or auto name, so a grid or ``harness run`` on the CPU
+    validates without it.
+    """
+    if name == "cpu":
+        return name
+    if name != "auto" and not _DEVICE.fullmatch(name):
+        raise ValueError(f"device: {short(name)} is not cpu, cuda, cuda:N or auto")
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if not torch.cuda.is_available():
+        raise ValueError(f"device: {name!r} requested but CUDA is not available")
+    index = torch.device(name).index
+    if index is not None and index >= torch.cuda.device_count():
+        raise ValueError(f"device: {name!r} but only {torch.cuda.device_count()} GPU(s)")
+    return name
+
+
+_DEVICE = re.compile(r"cuda(:[0-9]{1,3})?")
 
 
 # Budgets per profile; everything not named keeps the paper's default above.

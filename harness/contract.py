@@ -8,11 +8,15 @@ their names from here, so the two cannot drift apart.
 from __future__ import annotations
 
 import os
+import re
+import reprlib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from mlflow.entities import Run
-from mlflow.tracking import MlflowClient
+if TYPE_CHECKING:  # mlflow is not imported to validate input (harness run, grid files)
+    from mlflow.entities import Run
+    from mlflow.tracking import MlflowClient
 
 # Artifacts of a run.
 EPISODES_TABLE = "episodes.parquet"
@@ -45,6 +49,53 @@ EVAL_PREFIX, SUMMARY_PREFIX = "eval/", "summary/"
 def harness_home() -> Path:
     """Folder of the local state: ``$HARNESS_HOME``, else ``./runs``."""
     return Path(os.environ.get("HARNESS_HOME", "runs")).resolve()
+
+
+EXPERIMENT_NAME_MAX = 64
+"""Longest experiment name (it names folders and shows in the MLflow UI's headers)."""
+_EXPERIMENT_NAME = re.compile(rf"[A-Za-z0-9_-]{{1,{EXPERIMENT_NAME_MAX}}}")
+ECHO_MAX = 80
+"""Longest repr of an input value that an error message quotes (docs/grids.md)."""
+
+
+def short(value: object, limit: int = ECHO_MAX) -> str:
+    """``repr(value)`` cut to ``limit`` characters (an ellipsis marks the cut).
+
+    Error messages quote input through this, so a hostile input (a 50 MB string, an
+    expanded alias bomb) never becomes a 50 MB message; :mod:`reprlib` bounds the work
+    too (a huge list is never formatted in full).
+    """
+    try:
+        text = _REPR.repr(value)
+    except Exception:  # e.g. an int too long for repr (sys.get_int_max_str_digits)
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxdict, _REPR.maxtuple = 3, 8, 6, 8
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = ECHO_MAX
+
+
+def check_experiment_name(name: object, field: str = "experiment") -> str:
+    """``name`` if MLflow and the file system take it as an experiment name, else ValueError.
+
+    1 to :data:`EXPERIMENT_NAME_MAX` characters of ``A-Z a-z 0-9 _ -``, matched in full
+    (no trailing newline), so it can never name a path outside ``HARNESS_HOME``.
+    """
+    if not isinstance(name, str) or not _EXPERIMENT_NAME.fullmatch(name):
+        raise ValueError(f"{field}: {short(name)} must be 1 to {EXPERIMENT_NAME_MAX} "
+                         "characters of A-Z a-z 0-9 _ -")
+    return name
+
+
+def experiment_dir(root: Path, name: str) -> Path:
+    """``root/name`` for a checked experiment name; never a path outside ``root``."""
+    base = root.resolve()
+    path = (base / check_experiment_name(name)).resolve()
+    if not path.is_relative_to(base):  # unreachable with a checked name; kept as a guard
+        raise ValueError(f"experiment: {short(name)} leads outside {base}")
+    return path
 
 
 def resolve_tracking_uri() -> str:

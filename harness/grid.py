@@ -29,13 +29,13 @@ line) before anything is run or recorded.
 from __future__ import annotations
 
 import itertools
+import math
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -48,6 +48,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from harness import strict_yaml
 from harness.config import (
     ALGOS,
     ENV_PREFIX,
@@ -57,8 +58,10 @@ from harness.config import (
     REWARD_SUBSETS,
     STRATEGIES,
     RunConfig,
+    check_device,
     make_config,
 )
+from harness.contract import ECHO_MAX, EXPERIMENT_NAME_MAX, check_experiment_name, short
 
 AXES: tuple[str, ...] = ("algo", "strategy", "reward", "seed")
 """The axes of every grid, in expansion order; a grid's extra axes (any other hashed
@@ -77,15 +80,24 @@ _NOT_EXTRA_AXES: dict[str, str] = {
     **{f: "does not change what a run computes (not in the config hash); set it in overrides"
        for f in NOT_HASHED},
 }
-_NAME_RE = re.compile(r"^[a-z0-9_-]+$")
-_STUDY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+# Matched in full (re.fullmatch): "$" would let a trailing newline through.
+_NAME_RE = re.compile(rf"[a-z0-9_-]{{1,{EXPERIMENT_NAME_MAX}}}")
+_STUDY_RE = re.compile(rf"[A-Za-z0-9_-]{{1,{EXPERIMENT_NAME_MAX}}}")
+MAX_RUNS = 10_000
+"""Most runs a grid may expand to, counted over its studies before any is built."""
+MAX_MESSAGE = 300
+"""Longest error message (:class:`GridError`); each word is cut at ``ECHO_MAX`` too."""
 
 
 class GridError(ValueError):
     """A grid that cannot be run. ``str()`` is one line naming the file and the field."""
 
     def __init__(self, message: str, source: str | None = None) -> None:
-        self.message = " ".join(message.split())
+        # Values are quoted through contract.short where the message is made; cutting
+        # every word and the whole line here also bounds what no site foresaw (a key).
+        words = [w if len(w) <= ECHO_MAX + 2 else w[:ECHO_MAX] + "…" for w in message.split()]
+        line = " ".join(words)
+        self.message = line if len(line) <= MAX_MESSAGE else line[:MAX_MESSAGE - 1] + "…"
         self.source = source
         super().__init__(f"{source}: {self.message}" if source else self.message)
 
@@ -101,10 +113,10 @@ def _check_values(axis: str, values: list[Any], prefix: str) -> None:
     allowed = _ALLOWED.get(axis)
     for i, value in enumerate(values):
         if allowed is not None and value not in allowed:
-            raise _error(f"{prefix}[{i}]", f"{value!r} is not one of {', '.join(allowed)}")
+            raise _error(f"{prefix}[{i}]", f"{short(value)} is not one of {', '.join(allowed)}")
         if value in seen:
             first = seen[value]
-            raise _error(f"{prefix}[{i}]", f"duplicate value {value!r} (already at [{first}])")
+            raise _error(f"{prefix}[{i}]", f"duplicate value {short(value)} (already at [{first}])")
         seen[value] = i
 
 
@@ -135,7 +147,7 @@ def _env_key_problem(name: str) -> str | None:
 def _check_list(values: Any, where: str) -> list[Any]:
     """An extra axis's (or study's) values must be a non-empty list."""
     if not isinstance(values, list):
-        raise _error(where, f"Input should be a valid list (got {values!r})")
+        raise _error(where, f"Input should be a valid list (got {short(values)})")
     if not values:
         raise _error(where, "must not be empty")
     return values
@@ -146,7 +158,7 @@ def _extra(model: BaseModel) -> dict[str, list[Any]]:
     return dict(model.model_extra or {})
 
 
-Seed = Annotated[StrictInt, Field(ge=0)]
+Seed = Annotated[StrictInt, Field(ge=0, lt=2**32)]
 
 
 class Axes(BaseModel):
@@ -161,7 +173,7 @@ class Axes(BaseModel):
     algo: list[StrictStr] = Field(min_length=1, description="algorithms: ddpg, td3, sac")
     strategy: list[StrictStr] = Field(min_length=1, description="action selection strategies")
     reward: list[StrictStr] = Field(min_length=1, description="reward subsets of Eq. 6")
-    seed: list[Seed] = Field(min_length=1, description="seeds (non-negative integers)")
+    seed: list[Seed] = Field(min_length=1, description="seeds (integers in [0, 2**32 - 1])")
 
     @model_validator(mode="after")
     def _values(self) -> Axes:
@@ -207,7 +219,7 @@ class Grid(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: StrictStr = Field(description="MLflow experiment name, [a-z0-9_-]+")
+    name: StrictStr = Field(description="MLflow experiment name, [a-z0-9_-]{1,64}")
     profile: StrictStr = Field(description="budget profile: smoke, quick or paper")
     axes: Axes
     studies: dict[StrictStr, Study] = Field(
@@ -221,21 +233,22 @@ class Grid(BaseModel):
     @field_validator("name")
     @classmethod
     def _name(cls, value: str) -> str:
-        if not _NAME_RE.match(value):
-            raise _error("name", f"{value!r} must match [a-z0-9_-]+")
-        return value
+        if not _NAME_RE.fullmatch(value):
+            raise _error("name", f"{short(value)} must match [a-z0-9_-]{{1,{EXPERIMENT_NAME_MAX}}}")
+        return check_experiment_name(value, "name")  # the rule of every experiment name
 
     @field_validator("profile")
     @classmethod
     def _profile(cls, value: str) -> str:
         if value not in PROFILES:
-            raise _error("profile", f"{value!r} is not one of {', '.join(PROFILES)}")
+            raise _error("profile", f"{short(value)} is not one of {', '.join(PROFILES)}")
         return value
 
     @model_validator(mode="after")
     def _semantics(self) -> Grid:
         if not self.studies:
             raise _error("studies", "at least one study is needed")
+        self._check_size()
         self._check_overrides()
         on_axes = {key: self._checked_values(key, values, f"axes.{key}")
                    for key, values in _extra(self.axes).items()}
@@ -243,6 +256,17 @@ class Grid(BaseModel):
             self._check_study(study_name, study, on_axes)
         self._check_combinations()
         return self
+
+    def _check_size(self) -> None:
+        """At most :data:`MAX_RUNS` runs, counted from the list lengths (nothing is built)."""
+        sizes = {a: len(self.axes.values_of(a)) for a in self.axes.names}
+        total = 0
+        for study_name, study in self.studies.items():
+            total += math.prod(len(v) if isinstance(v := study.values_of(a), list) else n
+                               for a, n in sizes.items())
+            if total > MAX_RUNS:
+                raise _error(f"studies.{study_name}", f"the grid expands to more than "
+                             f"{MAX_RUNS:,} runs (counted up to this study)")
 
     def _check_overrides(self) -> None:
         """No override of an axis or the profile; the overrides make a RunConfig per algo."""
@@ -257,9 +281,13 @@ class Grid(BaseModel):
             if f"{ENV_PREFIX}{name}" in extra:
                 raise _error(f"overrides.env_options.{name}",
                              f"is on axes.{ENV_PREFIX}{name}; give it in one place")
+        for name in env if isinstance(env, dict) else ():
+            problem = _env_key_problem(name) if isinstance(name, str) else "unknown key"
+            if problem:
+                raise _error(f"overrides.env_options.{name}", problem)
         for algo in self.axes.algo:
             try:
-                make_config(algo, self.profile, **self.overrides)
+                config = make_config(algo, self.profile, **self.overrides)
             except ValidationError as exc:
                 err = exc.errors()[0]
                 field = ".".join(str(p) for p in err["loc"])
@@ -267,6 +295,10 @@ class Grid(BaseModel):
                 if err["type"] == "extra_forbidden":
                     raise _error(where, "unknown RunConfig field") from None
                 raise _error(where, _config_message(err)) from None
+        try:  # the device must exist here (cuda without CUDA fails every run otherwise)
+            check_device(config.device)
+        except ValueError as exc:
+            raise _error("overrides.device", str(exc).removeprefix("device: ")) from None
 
     def _checked_values(self, key: str, values: list[Any], where: str) -> list[Any]:
         """An extra axis's (or a study's slice of it) values as RunConfig holds them.
@@ -328,7 +360,7 @@ class Grid(BaseModel):
             try:
                 _build(self, assignment)
             except ValidationError as exc:
-                combo = ", ".join(f"{k}={v}" for k, v in assignment.items())
+                combo = ", ".join(f"{k}={str(v)[:ECHO_MAX]}" for k, v in assignment.items())
                 raise _error("axes", f"the combination {combo} is invalid: "
                              f"{_config_message(exc.errors()[0])}") from None
 
@@ -337,15 +369,21 @@ def _check_on_axis(values: list[Any], on_axis: list[Any], axis: str, where: str)
     for i, value in enumerate(values):
         if value not in on_axis:
             raise _error(
-                f"{where}[{i}]", f"{value!r} is not on axes.{axis} ({', '.join(map(str, on_axis))})"
+                f"{where}[{i}]", f"{short(value)} is not on axes.{axis} ({_listing(on_axis)})"
             )
+
+
+def _listing(values: list[Any], most: int = 8) -> str:
+    """The first ``most`` values, as text, for a message."""
+    text = ", ".join(str(v)[:ECHO_MAX] for v in values[:most])
+    return text + (f", … ({len(values)} in all)" if len(values) > most else "")
 
 
 def _config_message(err: Mapping[str, Any]) -> str:
     """One RunConfig validation error as a message (a ValueError's own text as it is)."""
     if err["type"] == "value_error":
         return str(err["ctx"]["error"])
-    return f"{err['msg']} (got {err.get('input')!r})"
+    return f"{err['msg']} (got {short(err.get('input'))})"
 
 
 def _contexts(axes: Mapping[str, list[Any]]) -> Iterator[dict[str, Any]]:
@@ -457,7 +495,7 @@ def _message(err: Mapping[str, Any]) -> str:
         return "required key is missing"
     if kind == "too_short":
         return "must not be empty"
-    return f"{err['msg']} (got {err.get('input')!r})"
+    return f"{err['msg']} (got {short(err.get('input'))})"
 
 
 def parse_grid(data: Any, source: str | None = None) -> Grid:
@@ -473,21 +511,17 @@ def parse_grid(data: Any, source: str | None = None) -> Grid:
 
 
 def load_grid(path: str | Path) -> Grid:
-    """Read a grid YAML file (``yaml.safe_load``) and validate it fully."""
+    """Read a grid YAML file within the input limits (:mod:`harness.strict_yaml`: size,
+    no anchors/aliases, no duplicate keys) and validate it fully."""
     source = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        data = strict_yaml.load_file(path)
     except FileNotFoundError:
         raise GridError("no such file", source) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise GridError(f"cannot read: {exc}", source) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        problem = getattr(exc, "problem", None) or str(exc)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "YAML"
-        raise GridError(f"{where}: invalid YAML: {problem}", source) from None
+    except strict_yaml.YamlInputError as exc:
+        raise GridError(str(exc), source) from None
+    except OSError as exc:
+        raise GridError(f"cannot read: {exc.strerror or type(exc).__name__}", source) from None
     return parse_grid(data, source)
 
 

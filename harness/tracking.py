@@ -27,6 +27,7 @@ from harness.config import RunConfig
 from harness.contract import (
     COMMAND_FILE,
     CONFIG_FILE,
+    experiment_dir,
     iter_runs,
     resolve_tracking_uri,
 )
@@ -60,7 +61,7 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
         return exp.experiment_id
     location = None
     if db is not None:
-        location = (db.parent / "artifacts" / name).as_uri()
+        location = experiment_dir(db.parent / "artifacts", name).as_uri()
     try:
         return client.create_experiment(name, artifact_location=location)
     except MlflowException:  # created meanwhile by another process

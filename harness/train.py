@@ -24,7 +24,7 @@ import numpy as np
 from harness import checkpoint
 from harness.algos import SHARED_FIELDS
 from harness.config import RunConfig
-from harness.contract import TRACEBACK_FILE
+from harness.contract import TRACEBACK_FILE, check_experiment_name
 from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
 from harness.trainer import Member, Trainer, resolve_device
 
@@ -116,6 +116,7 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     ``run_names`` and ``tags`` (per config) name new MLflow runs and add tags to them.
     """
     configs = list(configs)
+    check_experiment_name(experiment)  # it names folders: never one outside HARNESS_HOME
     check_population(configs)
     resolve_device(configs[0].device)
     uri = tracking_uri or resolve_tracking_uri()

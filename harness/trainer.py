@@ -34,7 +34,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
 from harness.algos import LEARNERS, Learner
-from harness.config import RunConfig
+from harness.config import RunConfig, check_device
 from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
 from harness.ensemble import MaskedAdam, member_generators, per_member
 from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
@@ -83,17 +83,7 @@ class Member:
 
 def resolve_device(name: str) -> str:
     """``auto`` → cuda when available, else cpu; anything else is checked and returned."""
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ValueError(f"device: {name!r} requested but CUDA is not available")
-        index = torch.device(name).index
-        if index is not None and index >= torch.cuda.device_count():
-            raise ValueError(f"device: {name!r} but only {torch.cuda.device_count()} GPU(s)")
-    elif name != "cpu":
-        raise ValueError(f"device: {name!r} is not cpu, cuda, cuda:N or auto")
-    return name
+    return check_device(name)
 
 
 def _episode_metrics(row: dict[str, float]) -> dict[str, float]:

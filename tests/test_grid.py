@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import collections
+import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -12,6 +14,12 @@ from harness.cli import main as _cli_main
 from harness.cli import main as cli_main
 from harness.config import PROFILES, RunConfig
 from harness.grid import Grid, GridError, expand, load_grid, parse_grid
+
+
+def torch_cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
 
 
 def main_grid(argv: list[str]) -> int:
@@ -123,6 +131,17 @@ def _with(path: str, value: object) -> dict:
     return data
 
 
+def _bomb(levels: int = 9) -> str:
+    """The billion-laughs YAML: ``levels`` anchors, each nine aliases of the one before."""
+    lines = ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    names = "abcdefghijklmnop"
+    for prev, cur in zip(names[:levels - 1], names[1:levels], strict=True):
+        lines.append(f"{cur}: &{cur} [" + ", ".join([f"*{prev}"] * 9) + "]")
+    return "\n".join(lines) + f"\nname: *{names[levels - 1]}\n"
+
+
+BOMB = "profile: smoke\n" + _bomb()
+
 BAD: list[tuple[str, object, str]] = [
     # (id, grid data or raw text, fragment that the one error line must contain)
     ("unknown-algo", _with("axes.algo", ["ddpg", "ppo"]),
@@ -147,7 +166,7 @@ BAD: list[tuple[str, object, str]] = [
     ("missing-axes", _with("axes", ...), "axes: required key is missing"),
     ("unknown-profile", _with("profile", "huge"),
      "profile: 'huge' is not one of smoke, quick, standard, paper"),
-    ("bad-name", _with("name", "My Grid"), "name: 'My Grid' must match [a-z0-9_-]+"),
+    ("bad-name", _with("name", "My Grid"), "name: 'My Grid' must match [a-z0-9_-]{1,64}"),
     ("study-off-axis", _with("studies.table5", {"strategy": ["random"], "seed": [0, 9]}),
      "studies.table5.seed[1]: 9 is not on axes.seed (0)"),
     ("study-unknown-value", _with("studies.table4", {"reward": ["al"]}),
@@ -158,8 +177,47 @@ BAD: list[tuple[str, object, str]] = [
     ("top-level-list", "- name: smoke\n- profile: smoke\n", "top level: expected a mapping"),
     ("empty-file", "", "top level: expected a mapping of grid keys, got an empty file"),
     ("yaml-syntax", "name: smoke\naxes:\n  algo: [ddpg, td3\n  seed: [0]\n",
-     "line 4, column 7: invalid YAML: expected ',' or ']'"),
+     "line 4, column 7: invalid YAML: "),  # libyaml's or PyYAML's wording
     ("yaml-python-tag", "name: !!python/object/apply:os.system [ls]\n", "line 1, column 7"),
+    # Input limits (docs/grids.md): every value checked before any run, nothing echoed long.
+    ("name-too-long", _with("name", "a" * 600), "name: 'aaaaaaaaa"),
+    ("name-trailing-newline", _with("name", "smoke\n"), r"name: 'smoke\n' must match"),
+    ("seed-2**32", _with("axes.seed", [0, 2**32]),
+     "axes.seed[1]: Input should be less than 4294967296"),
+    ("study-seed-2**32", _with("studies.table4", {"seed": [2**32]}),
+     "studies.table4.seed[0]: Input should be less than 4294967296"),
+    ("device-banana", _with("overrides", {"device": "banana"}),
+     "overrides.device: String should match pattern"),
+    ("lr-inf", _with("overrides", {"lr": float("inf")}),
+     "overrides.lr: Input should be a finite number"),
+    ("lr-nan", _with("overrides", {"lr": float("nan")}),
+     "overrides.lr: Input should be a finite number"),
+    ("env-option-bogus", _with("overrides", {"env_options": {"bogus_kw": 1}}),
+     "overrides.env_options.bogus_kw: unknown env option 'bogus_kw'"),
+    ("odd-sac-batch-second-algo",
+     _with("overrides", {"batch_size": 7}) | {"axes": _base()["axes"] | {"algo": ["ddpg", "sac"]}},
+     "overrides: batch_size: SAC needs an even batch, got 7"),
+    ("episodes-absurd", _with("overrides", {"episodes": 10**12}),
+     "overrides.episodes: Input should be less than or equal to 1000000"),
+    ("max-steps-absurd", _with("overrides", {"max_steps": 10**12}),
+     "overrides.max_steps: Input should be less than or equal to 100000"),
+    ("too-many-runs", _with("axes.seed", list(range(2000))),
+     "studies.table4: the grid expands to more than 10,000 runs"),
+    ("long-value-not-echoed", _with("profile", "x" * 100_000), "profile: 'xxxxxxxx"),
+    ("long-key-not-echoed", _with("x" * 100_000, 1), "xxxxxxxx"),
+    ("yaml-alias-bomb", BOMB, "line 2, column 4: invalid YAML: anchors and aliases"),
+    ("yaml-anchor", "name: &n smoke\n", "line 1, column 7: invalid YAML: anchors and aliases"),
+    ("yaml-duplicate-key", "name: smoke\nprofile: smoke\nname: quick\n",
+     "line 3, column 1: invalid YAML: duplicate key 'name' (first on line 1)"),
+    ("yaml-duplicate-nested-key", "axes: {algo: [ddpg], seed: [0], algo: [td3]}\n",
+     "line 1, column 33: invalid YAML: duplicate key 'algo' (first on line 1)"),
+    ("yaml-huge-int", "name: smoke\naxes: {seed: [" + "9" * 100_000 + "]}\n",
+     "line 2, column 15: invalid YAML: integer literal of 100000 characters"),
+    ("yaml-deep", "name: " + "[" * 40 + "]" * 40 + "\n",
+     "invalid YAML: nested deeper than 32 levels"),
+    ("yaml-very-deep", "name: " + "[" * 5000 + "]" * 5000 + "\n", "invalid YAML: "),
+    ("yaml-many-values", "name: [" + "1," * 30_000 + "1]\n",
+     "invalid YAML: more than 20,000 values"),
 ]
 
 
@@ -178,6 +236,7 @@ def test_malformed_grid_is_refused_before_mlflow(
         assert len(lines) == 1, err
         assert lines[0].startswith(f"error: {path}: "), lines[0]
         assert fragment in lines[0], lines[0]
+        assert len(lines[0]) <= len(f"error: {path}: ") + 300  # input is never echoed long
         assert out == ""
     assert not _store.exists()  # no sqlite db, no artifacts, no checkpoints
 
@@ -197,3 +256,47 @@ def test_bad_arguments(argv: list[str], _store: Path, capsys: pytest.CaptureFixt
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
     assert any(word in err for word in ("workers", "backend", "stale-after"))
     assert not _store.exists()
+
+
+# --------------------------------------------------------------------------- input limits
+
+
+@pytest.mark.parametrize("kind", ["50MB-comment", "50MB-list-under-unknown-key"])
+def test_a_file_over_the_size_limit_is_refused_before_it_is_read(
+        kind: str, tmp_path: Path, _store: Path, capsys: pytest.CaptureFixture) -> None:
+    path = tmp_path / "big.yaml"
+    with path.open("w") as fh:
+        fh.write((GRIDS / "smoke.yaml").read_text())
+        fh.write("# " + "x" * 50_000_000 if kind == "50MB-comment"
+                 else "junk: [" + "1, " * 16_700_000 + "1]")
+    t0 = time.perf_counter()
+    assert main_grid([str(path)]) == 2
+    assert time.perf_counter() - t0 < 1.0
+    assert capsys.readouterr().err == (f"error: {path}: file of {path.stat().st_size:,} bytes; "
+                                       "a grid file may hold at most 1,000,000\n")
+    assert not _store.exists()
+
+
+def test_a_stream_is_read_no_further_than_the_limit() -> None:
+    # /dev/zero reports size 0 and never ends: only MAX_BYTES + 1 bytes are read.
+    with pytest.raises(GridError, match=r"^/dev/zero: more than 1,000,000 bytes"):
+        load_grid("/dev/zero")
+
+
+def test_the_alias_bomb_is_refused_at_its_first_anchor_in_well_under_a_second() -> None:
+    for text in (BOMB, _bomb() + "profile: smoke\n"):
+        path = Path(tempfile.mkdtemp()) / "bomb.yaml"
+        path.write_text(text)
+        t0 = time.perf_counter()
+        with pytest.raises(GridError, match=r"line 1, column 4: invalid YAML: anchors and "
+                           r"aliases|line 2, column 4: invalid YAML: anchors and aliases"):
+            load_grid(path)
+        assert time.perf_counter() - t0 < 1.0
+
+
+@pytest.mark.skipif(torch_cuda_available(), reason="this machine has CUDA")
+def test_a_cuda_device_is_refused_where_there_is_none() -> None:
+    with pytest.raises(GridError, match=r"^<x>: overrides.device: 'cuda' requested but CUDA is "
+                       "not available$"):
+        parse_grid(_with("overrides", {"device": "cuda"}), "<x>")
+    assert parse_grid(_with("overrides", {"device": "auto"}), "<x>")  # auto falls back to cpu

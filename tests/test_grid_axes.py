@@ -173,7 +173,7 @@ BAD: list[tuple[str, dict, str]] = [
      _grid({"env.guide_gain": [0.3]}, overrides={"env_options": {"guide_gain": 0.4}}),
      "overrides.env_options.guide_gain: is on axes.env.guide_gain; give it in one place"),
     ("bogus-env-override", _grid(overrides={"env_options": {"guide_gian": 0.4}}),
-     "overrides.env_options: unknown env option 'guide_gian'"),
+     "overrides.env_options.guide_gian: unknown env option 'guide_gian'"),
     ("sac-odd-batch-override", _grid(overrides={"batch_size": 9}),
      "overrides: batch_size: SAC needs an even batch, got 9"),
     ("study-off-extra-axis", _grid({"lr": [4e-4, 1e-3]}, studies={"a": {"lr": [2e-3]}}),

@@ -20,7 +20,7 @@ from harness.config import (
     check_device,
     make_config,
 )
-from harness.contract import check_experiment_name, short
+from harness.contract import ECHO_MAX, check_experiment_name, short
 
 _MESSAGE_MAX = 300  # an error line is never longer (hostile input is quoted short)
 
@@ -43,7 +43,7 @@ def _overrides(pairs: list[str]) -> dict[str, Any]:
         try:
             out[key.strip()] = strict_yaml.loads(value)
         except strict_yaml.YamlInputError as exc:
-            raise ValueError(f"--set {short(key.strip())}: {exc}") from None
+            raise ValueError(f"--set {key.strip()[:ECHO_MAX]}: {exc}") from None
     return out
 
 
@@ -108,6 +108,12 @@ def _population(text: str) -> int | str:
 
 
 def _cmd_grid(args: argparse.Namespace) -> int:
+    from harness.grid import GridError, load_grid
+
+    try:  # a bad grid is refused before the launcher (torch, MLflow, Ray) is imported
+        load_grid(args.file)
+    except GridError as exc:
+        return _fail(str(exc))
     from harness.launch import run_grid
 
     command = args.command or shlex.join(["harness", *sys.argv[1:]])

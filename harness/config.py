@@ -7,8 +7,12 @@ names it stably across processes and machines, so a grid can tell which runs are
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
+import os
 import re
+import sys
+from types import ModuleType
 from typing import Any, Literal
 
 from pydantic import (
@@ -230,9 +234,26 @@ def check_env_options(options: dict[str, Any]) -> None:
             owner = f"the RunConfig field {field!r}" if field else "the harness"
             raise ValueError(f"{name}: set by {owner}, not by env_options")
     if options:
-        from envs.env import check_options  # PyBullet is imported, not started
+        env_module().check_options(**options)
 
-        check_options(**options)
+
+def env_module() -> ModuleType:
+    """``envs.env``, imported without the banner PyBullet prints on stderr at import.
+
+    Validation imports the env's module for its constructor's checks (no PyBullet world
+    is built); the banner would make a one-line error two lines.
+    """
+    if "envs.env" not in sys.modules:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 2)
+                importlib.import_module("envs.env")
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+    return sys.modules["envs.env"]
 
 
 def check_device(name: str) -> str:

@@ -59,6 +59,7 @@ from harness.config import (
     STRATEGIES,
     RunConfig,
     check_device,
+    env_module,
     make_config,
 )
 from harness.contract import ECHO_MAX, EXPERIMENT_NAME_MAX, check_experiment_name, short
@@ -137,9 +138,7 @@ def _env_key_problem(name: str) -> str | None:
         field = ENV_RESERVED[name]
         return (f"is set by the RunConfig field {field!r}; use axes.{field}" if field
                 else "is set by the harness, not an axis")
-    from envs.env import option_defaults  # imports PyBullet; starts nothing
-
-    if name not in option_defaults():
+    if name not in env_module().option_defaults():  # imports PyBullet; starts nothing
         return f"unknown env option {name!r} (see docs/environment.md)"
     return None
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +81,63 @@ def load(path: Path) -> dict[str, Any] | None:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"{path}: checkpoint format {found} is not {FORMAT}")
     return payload
+
+
+class CheckpointMismatch(ValueError):
+    """A readable checkpoint that is not one of this population (wrong structure).
+
+    Raised before anything is restored, so the caller can refuse it and keep it.
+    """
+
+
+def mismatch(expected: Any, found: Any, where: str = "",
+             free_dims: Callable[[str], Sequence[int]] = lambda _where: ()) -> str | None:
+    """The first place where ``found`` differs in structure from ``expected``, or None.
+
+    Dicts must have the same keys, lists the same length, tensors the same dtype and
+    shape (except the dims ``free_dims(where)`` names), other values the same type.
+    ``where`` is the dotted path of the value, for the message.
+    """
+    at = where or "top level"
+    if isinstance(expected, dict):
+        if not isinstance(found, dict):
+            return f"{at}: expected a mapping, found {type(found).__name__}"
+        for key in expected:
+            if key not in found:
+                return f"{at}: key {key!r} is missing"
+        for key in found:
+            if key not in expected:
+                return f"{at}: unexpected key {str(key)[:40]!r}"
+        for key, value in expected.items():
+            problem = mismatch(value, found[key], f"{where}.{key}" if where else str(key),
+                               free_dims)
+            if problem:
+                return problem
+        return None
+    if isinstance(expected, list | tuple):
+        if not isinstance(found, list | tuple):
+            return f"{at}: expected a list, found {type(found).__name__}"
+        if len(found) != len(expected):
+            return f"{at}: expected {len(expected)} entries, found {len(found)}"
+        for i, (a, b) in enumerate(zip(expected, found, strict=True)):
+            problem = mismatch(a, b, f"{where}[{i}]", free_dims)
+            if problem:
+                return problem
+        return None
+    if isinstance(expected, torch.Tensor):
+        if not isinstance(found, torch.Tensor):
+            return f"{at}: expected a tensor, found {type(found).__name__}"
+        free = set(free_dims(where))
+        if found.dtype != expected.dtype or found.dim() != expected.dim() or any(
+                a != b for i, (a, b) in enumerate(zip(expected.shape, found.shape, strict=True))
+                if i not in free):
+            return (f"{at}: expected a {expected.dtype} tensor of shape "
+                    f"{tuple(expected.shape)}, found {found.dtype} {tuple(found.shape)}")
+        return None
+    if type(found) is not type(expected) and not (
+            isinstance(expected, float) and type(found) is int):
+        return f"{at}: expected {type(expected).__name__}, found {type(found).__name__}"
+    return None
 
 
 def remove(path: Path) -> None:

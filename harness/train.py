@@ -23,6 +23,7 @@ import numpy as np
 
 from harness import checkpoint
 from harness.algos import SHARED_FIELDS
+from harness.checkpoint import CheckpointMismatch
 from harness.config import RunConfig
 from harness.contract import TRACEBACK_FILE, check_experiment_name
 from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
@@ -141,16 +142,6 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     studies = list(studies) if studies is not None else [[] for _ in configs]
     run_ids = state["run_ids"] if state else [None] * len(members)
     trackers: dict[int, RunTracker] = {}
-    for i, k in enumerate(todo):
-        if k in done or (state and run_status(run_ids[i], uri) not in ("RUNNING", "KILLED")):
-            continue
-        trackers[i] = RunTracker.start(
-            members[i], experiment, tracking_uri=uri, grid=grid, studies=list(studies[k]),
-            command=command, resume_run_id=run_ids[i],
-            run_name=run_names[k] if run_names else None,
-            extra_tags={**(tags[k] if tags else {}),
-                        "population": checkpoint.population_key(members),
-                        "population_size": str(len(members))})
     results: dict[int, TrainResult] = {}
 
     def save(payload: dict[str, Any]) -> None:
@@ -168,12 +159,27 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
                                  m.reason or None, tracking_s=tracker.log_seconds)
 
     hook = None if on_episode is None else (lambda i, ep, row: on_episode(todo[i], ep, row))
+    kwargs: dict[str, Any] = dict(save=save, on_episode=hook, on_member_end=member_end)
+    # A checkpoint is checked against this population before any run is touched: one
+    # that does not fit is refused and kept, like one that cannot be read.
+    trainer = _restore(path, members, state, kwargs) if state else None
+    for i, k in enumerate(todo):
+        if k in done or (state and run_status(run_ids[i], uri) not in ("RUNNING", "KILLED")):
+            continue
+        trackers[i] = RunTracker.start(
+            members[i], experiment, tracking_uri=uri, grid=grid, studies=list(studies[k]),
+            command=command, resume_run_id=run_ids[i],
+            run_name=run_names[k] if run_names else None,
+            extra_tags={**(tags[k] if tags else {}),
+                        "population": checkpoint.population_key(members),
+                        "population_size": str(len(members))})
     sinks = [trackers.get(i) for i in range(len(members))]
     try:
         with _signals_interrupt():
-            kwargs = dict(save=save, on_episode=hook, on_member_end=member_end)
-            trainer = (Trainer.from_checkpoint(members, sinks, state, **kwargs) if state
-                       else Trainer.fresh(members, sinks, **kwargs))
+            if trainer is None:
+                trainer = (Trainer.from_checkpoint(members, sinks, state, **kwargs) if state
+                           else Trainer.fresh(members, sinks, **kwargs))
+            trainer.sinks = sinks
             for i in range(len(members)):
                 if i not in trackers and trainer.members[i].status == "running":
                     trainer.skip(i, "its run ended elsewhere")
@@ -212,6 +218,27 @@ def _end_open(trackers: dict[int, RunTracker], results: dict[int, TrainResult], 
                                      tracking_s=tracker.log_seconds)
 
 
+def _restore(path: Any, members: list[RunConfig], state: dict[str, Any],
+             kwargs: dict[str, Any]) -> Trainer | None:
+    """The population restored from ``state``, or ValueError if the checkpoint does not
+    fit it (nothing is changed: the checkpoint stays, the runs are not touched).
+
+    Any other fault returns None: the population is then built again where its failure
+    is recorded on its runs.
+    """
+    if len(state["run_ids"]) != len(members):
+        raise ValueError(f"checkpoint {path} holds {len(state['run_ids'])} MLflow run ids "
+                         f"for {len(members)} members; it is kept: move it away to start "
+                         "afresh")
+    try:
+        return Trainer.from_checkpoint(members, [None] * len(members), state, **kwargs)
+    except CheckpointMismatch as exc:
+        raise ValueError(f"checkpoint {path} does not fit this population ({exc}); it is "
+                         "kept: move it away to start afresh") from None
+    except Exception:
+        return None
+
+
 def _load_checkpoint(path: Any, uri: str) -> dict[str, Any] | None:
     try:
         state = checkpoint.load(path)
@@ -220,7 +247,7 @@ def _load_checkpoint(path: Any, uri: str) -> dict[str, Any] | None:
                          "move it away to start this run afresh") from exc
     if state:
         ids = state.get("run_ids")
-        if not isinstance(ids, list) or not ids:
+        if not isinstance(ids, list) or not ids or not all(isinstance(i, str) for i in ids):
             raise ValueError(f"checkpoint {path} has no MLflow run ids; move it away to "
                              "start afresh")
         for run_id in ids:

@@ -33,7 +33,9 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
+from harness import checkpoint
 from harness.algos import LEARNERS, Learner
+from harness.checkpoint import CheckpointMismatch
 from harness.config import RunConfig, check_device
 from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
 from harness.ensemble import MaskedAdam, member_generators, per_member
@@ -84,6 +86,26 @@ class Member:
 def resolve_device(name: str) -> str:
     """``auto`` → cuda when available, else cpu; anything else is checked and returned."""
     return check_device(name)
+
+
+def _member_problem(m: Any, cfg: RunConfig) -> str | None:
+    """Why a checkpoint's member entry cannot be this config's :class:`Member`, or None."""
+    names = set(Member.__dataclass_fields__)
+    if not isinstance(m, dict) or set(m) != names:
+        return f"expected the fields {', '.join(sorted(names))}"
+    episode = m["episode"]
+    if type(episode) is not int or not 1 <= episode <= cfg.episodes:
+        return f"episode must be an int in [1, {cfg.episodes}]"
+    if m["status"] not in ("running", "finished", "failed", "skipped") or \
+            not isinstance(m["reason"], str):
+        return "status or reason is not one a member has"
+    for name in ("rows", "evals"):
+        rows = m[name]
+        if not isinstance(rows, list) or len(rows) > episode or not all(
+                isinstance(r, dict) and all(isinstance(k, str) and isinstance(v, int | float)
+                                            for k, v in r.items()) for r in rows):
+            return f"{name} must be at most {episode} mappings of names to numbers"
+    return None
 
 
 def _episode_metrics(row: dict[str, float]) -> dict[str, float]:
@@ -193,11 +215,43 @@ class Trainer:
             "generators": [g.get_state() for g in self.gens],
         }
 
+    def check_state(self, state: Any) -> None:
+        """Raise :class:`~harness.checkpoint.CheckpointMismatch` unless ``state`` is a
+        :meth:`state_dict` of this population; nothing is changed.
+
+        Checked against this population's own state: the same members, keys, list lengths,
+        tensor dtypes and shapes (a replay buffer's fill may be anything up to its
+        capacity), and each member's bookkeeping. A tensor of the wrong shape is refused
+        here rather than broadcast into place by ``copy_``.
+        """
+        if not isinstance(state, dict):
+            raise CheckpointMismatch(f"expected a mapping, found {type(state).__name__}")
+        if state.get("config_hashes") != [c.config_hash() for c in self.configs]:
+            raise CheckpointMismatch("it is not of this population (its members differ)")
+        members = state.get("members")
+        if not isinstance(members, list) or len(members) != self.k:
+            raise CheckpointMismatch(f"members: expected a list of {self.k}")
+        for k, (m, cfg) in enumerate(zip(members, self.configs, strict=True)):
+            if problem := _member_problem(m, cfg):
+                raise CheckpointMismatch(f"members[{k}]: {problem}")
+        expected = {**self.state_dict(), "members": members}  # the members: checked above
+        found = {k: v for k, v in state.items() if k in expected}
+        problem = checkpoint.mismatch(
+            expected, found, free_dims=lambda at: (1,) if at.startswith("replay.data.") else ())
+        if problem:
+            raise CheckpointMismatch(problem)
+        replay = state["replay"]
+        fills = {int(t.shape[1]) for t in replay["data"].values()}
+        capacity = self.replay.capacity
+        if len(fills) != 1 or fills.pop() > capacity or bool((replay["size"] < 0).any()) or \
+                bool((replay["size"] > capacity).any()) or \
+                bool((replay["cursor"] < 0).any()) or bool((replay["cursor"] >= capacity).any()):
+            raise CheckpointMismatch(f"replay: fills, sizes or cursors outside the capacity "
+                                     f"{capacity}")
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`; the members must be the same configurations."""
-        hashes = [c.config_hash() for c in self.configs]
-        if state.get("config_hashes") != hashes:
-            raise ValueError("checkpoint is not of this population (its members differ)")
+        """Restore :meth:`state_dict` (checked first by :meth:`check_state`)."""
+        self.check_state(state)
         self.members = [Member(**m) for m in state["members"]]
         self.health = [HealthMonitor(c) for c in self.configs]
         for monitor, member in zip(self.health, self.members, strict=True):

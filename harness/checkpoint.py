@@ -4,7 +4,10 @@ One file per population (a single run is a population of one):
 ``$HARNESS_HOME/checkpoints/<experiment>/<population key>/checkpoint.pt`` with the
 members' config hashes beside it in ``members.txt`` (so the launcher can find which
 population a stopped configuration belongs to without loading tensors). Written
-atomically, read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors).
+atomically, read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors),
+and checked against the population's own structure (:func:`mismatch`,
+``Trainer.check_state``) before anything is restored: a checkpoint that does not fit is
+refused and kept, like one that cannot be read.
 """
 
 from __future__ import annotations

@@ -4,7 +4,10 @@ One file per population (a single run is a population of one):
 ``$HARNESS_HOME/checkpoints/<experiment>/<population key>/checkpoint.pt`` with the
 members' config hashes beside it in ``members.txt`` (so the launcher can find which
 population a stopped configuration belongs to without loading tensors). Written
-atomically, read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors).
+atomically, read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors),
+and checked against the population's own structure (:func:`mismatch`,
+``Trainer.check_state``) before anything is restored: a checkpoint that does not fit is
+refused and kept, like one that cannot be read.
 """
 
 from __future__ import annotations
@@ -12,14 +15,14 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from harness.config import RunConfig
-from harness.contract import harness_home
+from harness.contract import experiment_dir, harness_home
 
 FORMAT = 2
 MANIFEST = "members.txt"
@@ -37,12 +40,13 @@ def population_key(configs: RunConfig | Sequence[RunConfig]) -> str:
 
 def checkpoint_path(experiment: str, configs: RunConfig | Sequence[RunConfig]) -> Path:
     """Where the population of ``configs`` (in any order) keeps its checkpoint."""
-    return harness_home() / "checkpoints" / experiment / population_key(configs) / "checkpoint.pt"
+    root = experiment_dir(harness_home() / "checkpoints", experiment)
+    return root / population_key(configs) / "checkpoint.pt"
 
 
 def populations(experiment: str) -> dict[str, list[str]]:
     """Existing checkpoints of ``experiment``: population key → member config hashes."""
-    root = harness_home() / "checkpoints" / experiment
+    root = experiment_dir(harness_home() / "checkpoints", experiment)
     out = {}
     for manifest in sorted(root.glob(f"*/{MANIFEST}")):
         if (manifest.parent / "checkpoint.pt").exists():
@@ -80,6 +84,63 @@ def load(path: Path) -> dict[str, Any] | None:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"{path}: checkpoint format {found} is not {FORMAT}")
     return payload
+
+
+class CheckpointMismatch(ValueError):
+    """A readable checkpoint that is not one of this population (wrong structure).
+
+    Raised before anything is restored, so the caller can refuse it and keep it.
+    """
+
+
+def mismatch(expected: Any, found: Any, where: str = "",
+             free_dims: Callable[[str], Sequence[int]] = lambda _where: ()) -> str | None:
+    """The first place where ``found`` differs in structure from ``expected``, or None.
+
+    Dicts must have the same keys, lists the same length, tensors the same dtype and
+    shape (except the dims ``free_dims(where)`` names), other values the same type.
+    ``where`` is the dotted path of the value, for the message.
+    """
+    at = where or "top level"
+    if isinstance(expected, dict):
+        if not isinstance(found, dict):
+            return f"{at}: expected a mapping, found {type(found).__name__}"
+        for key in expected:
+            if key not in found:
+                return f"{at}: key {key!r} is missing"
+        for key in found:
+            if key not in expected:
+                return f"{at}: unexpected key {str(key)[:40]!r}"
+        for key, value in expected.items():
+            problem = mismatch(value, found[key], f"{where}.{key}" if where else str(key),
+                               free_dims)
+            if problem:
+                return problem
+        return None
+    if isinstance(expected, list | tuple):
+        if not isinstance(found, list | tuple):
+            return f"{at}: expected a list, found {type(found).__name__}"
+        if len(found) != len(expected):
+            return f"{at}: expected {len(expected)} entries, found {len(found)}"
+        for i, (a, b) in enumerate(zip(expected, found, strict=True)):
+            problem = mismatch(a, b, f"{where}[{i}]", free_dims)
+            if problem:
+                return problem
+        return None
+    if isinstance(expected, torch.Tensor):
+        if not isinstance(found, torch.Tensor):
+            return f"{at}: expected a tensor, found {type(found).__name__}"
+        free = set(free_dims(where))
+        if found.dtype != expected.dtype or found.dim() != expected.dim() or any(
+                a != b for i, (a, b) in enumerate(zip(expected.shape, found.shape, strict=True))
+                if i not in free):
+            return (f"{at}: expected a {expected.dtype} tensor of shape "
+                    f"{tuple(expected.shape)}, found {found.dtype} {tuple(found.shape)}")
+        return None
+    if type(found) is not type(expected) and not (
+            isinstance(expected, float) and type(found) is int):
+        return f"{at}: expected {type(expected).__name__}, found {type(found).__name__}"
+    return None
 
 
 def remove(path: Path) -> None:

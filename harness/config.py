@@ -7,7 +7,12 @@ names it stably across processes and machines, so a grid can tell which runs are
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
+import os
+import re
+import sys
+from types import ModuleType
 from typing import Any, Literal
 
 from pydantic import (
@@ -20,6 +25,8 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+
+from harness.contract import short
 
 Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac"]
 Strategy = Literal["random", "dynamic"]
@@ -145,7 +152,7 @@ class RunConfig(BaseModel):
     eval_episodes: PositiveInt = Field(5, description="episodes per greedy evaluation")
     checkpoint_every: PositiveInt = Field(50, description="checkpoint every N episodes")
     gif: bool = Field(True, description="render one greedy episode to a GIF at the end")
-    device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]+)?)$",
+    device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]{1,3})?)$",
                         description="torch device: cpu, cuda, cuda:N or auto")
     threads: PositiveInt = Field(1, description="torch intra-op threads of this run")
     env: str = Field(DEFAULT_ENV, min_length=1, description="gymnasium env id (any "
@@ -254,9 +261,52 @@ def check_env_options(options: dict[str, Any]) -> None:
             owner = f"the RunConfig field {field!r}" if field else "the harness"
             raise ValueError(f"{name}: set by {owner}, not by env_options")
     if options:
-        from envs.env import check_options  # PyBullet is imported, not started
+        env_module().check_options(**options)
 
-        check_options(**options)
+
+def env_module() -> ModuleType:
+    """``envs.env``, imported without the banner PyBullet prints on stderr at import.
+
+    Validation imports the env's module for its constructor's checks (no PyBullet world
+    is built); the banner would make a one-line error two lines.
+    """
+    if "envs.env" not in sys.modules:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 2)
+                importlib.import_module("envs.env")
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+    return sys.modules["envs.env"]
+
+
+def check_device(name: str) -> str:
+    """The torch device ``name`` resolves to here, or ``ValueError`` if it does not exist.
+
+    ``auto`` → cuda when available, else cpu; ``cuda``/``cuda:N`` needs that GPU. torch is
+    imported only for a cuda or auto name, so a grid or ``harness run`` on the CPU
+    validates without it.
+    """
+    if name == "cpu":
+        return name
+    if name != "auto" and not _DEVICE.fullmatch(name):
+        raise ValueError(f"device: {short(name)} is not cpu, cuda, cuda:N or auto")
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if not torch.cuda.is_available():
+        raise ValueError(f"device: {name!r} requested but CUDA is not available")
+    index = torch.device(name).index
+    if index is not None and index >= torch.cuda.device_count():
+        raise ValueError(f"device: {name!r} but only {torch.cuda.device_count()} GPU(s)")
+    return name
+
+
+_DEVICE = re.compile(r"cuda(:[0-9]{1,3})?")
 
 
 # Budgets per profile; everything not named keeps the paper's default above.

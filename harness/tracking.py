@@ -32,6 +32,7 @@ from harness.contract import (
     TAG_EXPERIMENT_KIND,
     TAG_PARENT_RUN,
     TAG_RUN_KIND,
+    experiment_dir,
     iter_runs,
     resolve_tracking_uri,
 )
@@ -86,7 +87,7 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
         return exp.experiment_id
     location = None
     if db is not None:
-        location = (db.parent / "artifacts" / name).as_uri()
+        location = experiment_dir(db.parent / "artifacts", name).as_uri()
     try:
         return mlflow_client.create_experiment(
             name, artifact_location=location, tags={TAG_EXPERIMENT_KIND: EXPERIMENT_KIND})

@@ -24,8 +24,9 @@ import numpy as np
 
 from harness import checkpoint
 from harness.algos import SHARED_FIELDS
+from harness.checkpoint import CheckpointMismatch
 from harness.config import RunConfig
-from harness.contract import TRACEBACK_FILE
+from harness.contract import TRACEBACK_FILE, check_experiment_name
 from harness.peers import PeerTrainer, is_peer, require_sb3
 from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
 from harness.trainer import Member, Trainer, resolve_device
@@ -126,6 +127,7 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     afresh trains in that run again instead of a new one beside it.
     """
     configs = list(configs)
+    check_experiment_name(experiment)  # it names folders: never one outside HARNESS_HOME
     check_population(configs)
     resolve_device(configs[0].device)
     uri = tracking_uri or resolve_tracking_uri()
@@ -154,16 +156,6 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
         run_ids = [reopen[k] if reopen and run_status(reopen[k], uri) in ("RUNNING", "KILLED")
                    else None for k in todo]
     trackers: dict[int, RunTracker] = {}
-    for i, k in enumerate(todo):
-        if k in done or (state and run_status(run_ids[i], uri) not in ("RUNNING", "KILLED")):
-            continue
-        trackers[i] = RunTracker.start(
-            members[i], experiment, tracking_uri=uri, grid=grid, studies=list(studies[k]),
-            command=command, resume_run_id=run_ids[i],
-            run_name=run_names[k] if run_names else None,
-            extra_tags={**(tags[k] if tags else {}),
-                        "population": checkpoint.population_key(members),
-                        "population_size": str(len(members))})
     results: dict[int, TrainResult] = {}
 
     def save(payload: dict[str, Any]) -> None:
@@ -181,13 +173,29 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
                                  m.reason or None, tracking_s=tracker.log_seconds)
 
     hook = None if on_episode is None else (lambda i, ep, row: on_episode(todo[i], ep, row))
+    kwargs: dict[str, Any] = dict(save=save, on_episode=hook, on_member_end=member_end)
+    # A checkpoint is checked against this population before any run is touched: one
+    # that does not fit is refused and kept, like one that cannot be read.
+    trainer = _restore(path, members, state, kwargs) if state else None
+    for i, k in enumerate(todo):
+        if k in done or (state and run_status(run_ids[i], uri) not in ("RUNNING", "KILLED")):
+            continue
+        trackers[i] = RunTracker.start(
+            members[i], experiment, tracking_uri=uri, grid=grid, studies=list(studies[k]),
+            command=command, resume_run_id=run_ids[i],
+            run_name=run_names[k] if run_names else None,
+            extra_tags={**(tags[k] if tags else {}),
+                        "population": checkpoint.population_key(members),
+                        "population_size": str(len(members))})
     sinks = [trackers.get(i) for i in range(len(members))]
     try:
         with _signals_interrupt():
-            kwargs = dict(save=save, on_episode=hook, on_member_end=member_end)
-            kind = PeerTrainer if is_peer(members[0].algo) else Trainer
-            trainer = (kind.from_checkpoint(members, sinks, state, **kwargs) if state
-                       else kind.fresh(members, sinks, **kwargs))
+            if trainer is None:  # a fresh population (peers never have a checkpoint)
+                kind = PeerTrainer if is_peer(members[0].algo) else Trainer
+                trainer = (kind.from_checkpoint(members, sinks, state, **kwargs) if state
+                           else kind.fresh(members, sinks, **kwargs))
+            else:  # restored before the trackers started: give it their sinks
+                trainer.sinks = sinks
             for i in range(len(members)):
                 if i not in trackers and trainer.members[i].status == "running":
                     trainer.skip(i, "its run ended elsewhere")
@@ -226,6 +234,27 @@ def _end_open(trackers: dict[int, RunTracker], results: dict[int, TrainResult], 
                                      tracking_s=tracker.log_seconds)
 
 
+def _restore(path: Any, members: list[RunConfig], state: dict[str, Any],
+             kwargs: dict[str, Any]) -> Trainer | None:
+    """The population restored from ``state``, or ValueError if the checkpoint does not
+    fit it (nothing is changed: the checkpoint stays, the runs are not touched).
+
+    Any other fault returns None: the population is then built again where its failure
+    is recorded on its runs.
+    """
+    if len(state["run_ids"]) != len(members):
+        raise ValueError(f"checkpoint {path} holds {len(state['run_ids'])} MLflow run ids "
+                         f"for {len(members)} members; it is kept: move it away to start "
+                         "afresh")
+    try:
+        return Trainer.from_checkpoint(members, [None] * len(members), state, **kwargs)
+    except CheckpointMismatch as exc:
+        raise ValueError(f"checkpoint {path} does not fit this population ({exc}); it is "
+                         "kept: move it away to start afresh") from None
+    except Exception:
+        return None
+
+
 def _load_checkpoint(path: Any, uri: str) -> dict[str, Any] | None:
     try:
         state = checkpoint.load(path)
@@ -234,7 +263,7 @@ def _load_checkpoint(path: Any, uri: str) -> dict[str, Any] | None:
                          "move it away to start this run afresh") from exc
     if state:
         ids = state.get("run_ids")
-        if not isinstance(ids, list) or not ids:
+        if not isinstance(ids, list) or not ids or not all(isinstance(i, str) for i in ids):
             raise ValueError(f"checkpoint {path} has no MLflow run ids; move it away to "
                              "start afresh")
         for run_id in ids:

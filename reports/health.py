@@ -41,6 +41,8 @@ class RunHealth:
 
 
 def _scalar(text: str) -> object:
+    if text == "None":  # how MLflow params hold an unset optional field (alpha_max)
+        return None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError:
@@ -59,7 +61,8 @@ def run_config(params: dict[str, str], run: pd.Series) -> RunConfig:
     try:
         return RunConfig(**fields, env_options=env)
     except (ValidationError, ValueError):
-        keep = {k: fields[k] for k in ("gamma", "alpha_init", "r_time_far") if k in fields}
+        keep = {k: fields[k] for k in ("gamma", "alpha_init", "r_time_far", "sac_alpha",
+                                       "alpha_max") if k in fields}
         try:
             return RunConfig(algo=run["algo"], reward=run["reward"], **keep)
         except (ValidationError, ValueError):

@@ -138,7 +138,9 @@ def _wait_running(uri: str, experiment: str, proc: subprocess.Popen, timeout: fl
         time.sleep(0.5)
         if not (harness_home() / "mlflow.db").exists():
             continue
-        running = [r for r in _runs(uri, experiment) if r.status == "RUNNING"]
+        # the pid tag follows the run's creation: wait for it (a loaded machine is slow)
+        running = [r for r in _runs(uri, experiment)
+                   if r.status == "RUNNING" and "pid" in r.tags]
         if running:
             return running[0]
     raise AssertionError("no run started")

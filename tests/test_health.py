@@ -324,3 +324,18 @@ def test_diverging_run_is_flagged_and_the_report_lists_it(
     assert len(pd.read_csv(out2 / "health_runs.csv")["run_id"].unique()) == 2
     title = PdfReader(out2 / "report.pdf").pages[0].extract_text()
     assert "1 left out of tables and claims (--exclude-unhealthy)" in title
+
+
+def test_the_report_rebuilds_a_tuned_sac_config_from_its_params() -> None:
+    """MLflow holds an unset alpha_max as the text 'None': it once made the rebuilt
+    config fall back to the defaults (α fixed), and the report recomputed SAC's Q cap as
+    574 where the run's own monitor had used 3943."""
+    from reports.health import run_config
+
+    cfg = make_config("sac", "standard", sac_alpha="tuned", episodes=300)
+    params = {k: str(v) for k, v in cfg.flat_params().items()}
+    assert params["alpha_max"] == "None"
+    rebuilt = run_config(params, pd.Series({"algo": "sac", "reward": "all"}))
+    assert rebuilt.config_hash() == cfg.config_hash()
+    assert q_bounds(rebuilt)[1] == pytest.approx(q_bounds(cfg)[1]) and \
+        q_bounds(cfg)[1] > 3900

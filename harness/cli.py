@@ -128,7 +128,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.grid import GridError, load_grid
-    from harness.tracking import git_commit, resolve_tracking_uri, store_exists
+    from harness.tracking import attach_report, git_commit, resolve_tracking_uri, store_exists
     from reports.build import make_report
     from reports.completeness import expected_runs, stderr_lines
 
@@ -149,6 +149,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     print("\n".join(stderr_lines(report.completeness)), file=sys.stderr)
     print(f"report written: {report.pdf}")
+    try:  # best effort: the report is written whatever MLflow says
+        parent = attach_report(grid.name, report.pdf, uri)
+    except Exception as exc:  # noqa: BLE001 (any store error: say it, keep the exit code)
+        print(f"warning: report not attached to the grid run: {type(exc).__name__}: "
+              f"{exc}".splitlines()[0][:300], file=sys.stderr)
+    else:
+        if parent:
+            print(f"report attached to grid run {parent} (report/report.pdf)")
     return report.exit_code  # 3: written but incomplete (docs/report.md)
 
 

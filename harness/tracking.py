@@ -242,6 +242,24 @@ def start_grid_run(experiment: str, run_name: str, command: str,
     return mlflow_client.create_run(exp_id, run_name=run_name, tags=tags).info.run_id
 
 
+def attach_report(experiment: str, pdf: Path, tracking_uri: str | None = None) -> str | None:
+    """Log ``pdf`` as ``report/report.pdf`` on the experiment's latest grid run (the parent
+    run of the last ``harness grid``), so the UI shows the report beside the runs; its id,
+    or None when the experiment has no grid run (runs made by ``harness run`` alone)."""
+    mlflow_client = client(tracking_uri or resolve_tracking_uri())
+    exp = mlflow_client.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    latest = mlflow_client.search_runs([exp.experiment_id],
+                                       filter_string=f"tags.`{TAG_RUN_KIND}` = 'grid'",
+                                       order_by=["attributes.start_time DESC"], max_results=1)
+    if not latest:
+        return None
+    run_id = latest[0].info.run_id
+    mlflow_client.log_artifact(run_id, str(pdf), artifact_path="report")
+    return run_id
+
+
 class RunTracker:
     """One MLflow run: params and tags at start, batched per-episode metrics, artifacts.
 

@@ -38,6 +38,14 @@ def test_grid_then_report_writes_tables_figures_and_pdf(store: str, tmp_path: Pa
     assert (out / "fig9.png").stat().st_size > 0
     text = "".join(page.extract_text() for page in PdfReader(out / "report.pdf").pages)
     assert "clireport" in text and "Table 4" in text
+    # The PDF is on the grid run too, where the UI shows the grid's runs nested.
+    client = MlflowClient(tracking_uri=store)
+    exp_id = client.get_experiment_by_name("clireport").experiment_id
+    parents = client.search_runs([exp_id], filter_string="tags.`harness.kind` = 'grid'")
+    assert len(parents) == 1
+    assert f"report attached to grid run {parents[0].info.run_id}" in got.out
+    assert [a.path for a in client.list_artifacts(parents[0].info.run_id, "report")] == [
+        "report/report.pdf"]
 
     # Half the grid gone (one run deleted, one FAILED): exit 3, the two named.
     client = MlflowClient(tracking_uri=store)

@@ -161,12 +161,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_ui(args: argparse.Namespace) -> int:
-    from harness.tracking import resolve_tracking_uri
+    from harness.tracking import resolve_tracking_uri, store_exists, ui_links
 
     uri = resolve_tracking_uri()
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
            "--host", "127.0.0.1", "--port", str(args.port), "--workers", "1"]
-    print(f"MLflow UI on http://127.0.0.1:{args.port} for {uri}", file=sys.stderr)
+    base = f"http://127.0.0.1:{args.port}"
+    print(f"MLflow UI on {base} for {uri}", file=sys.stderr)
+    if store_exists(uri):  # each experiment's runs table (not MLflow 3's GenAI overview)
+        for name, url in ui_links(base, uri):
+            print(f"  {name}: {url}", file=sys.stderr)
     # The server (and its workers) in a process group of their own, stopped as a group on
     # SIGTERM/SIGINT: nothing is left listening when `harness ui` ends.
     server = subprocess.Popen(cmd, start_new_session=True)

@@ -242,6 +242,23 @@ def start_grid_run(experiment: str, run_name: str, command: str,
     return mlflow_client.create_run(exp_id, run_name=run_name, tags=tags).info.run_id
 
 
+#: MLflow 3's UI opens an experiment on its GenAI overview ("Send your first trace")
+#: unless the URL asks for the model-training views; this query does (checked in
+#: headless Chromium against MLflow 3.18, docs/mlflow_schema.md).
+UI_QUERY = "workflowType=machine_learning"
+
+
+def ui_links(base: str, tracking_uri: str | None = None) -> list[tuple[str, str]]:
+    """(experiment name, URL of its runs table) for every experiment of the store that
+    has a run, ``base`` the UI's address (``http://127.0.0.1:5000``)."""
+    mlflow_client = client(tracking_uri or resolve_tracking_uri())
+    out = []
+    for exp in mlflow_client.search_experiments():
+        if mlflow_client.search_runs([exp.experiment_id], max_results=1):
+            out.append((exp.name, f"{base}/#/experiments/{exp.experiment_id}/runs?{UI_QUERY}"))
+    return sorted(out)
+
+
 def attach_report(experiment: str, pdf: Path, tracking_uri: str | None = None) -> str | None:
     """Log ``pdf`` as ``report/report.pdf`` on the experiment's latest grid run (the parent
     run of the last ``harness grid``), so the UI shows the report beside the runs; its id,

@@ -284,3 +284,14 @@ def test_ui_stops_its_mlflow_server_on_sigterm(store: str) -> None:
     finally:
         if ui.poll() is None:
             ui.kill()
+
+
+def test_ui_links_open_each_experiment_on_its_runs_table(store: str) -> None:
+    """MLflow 3 opens an experiment on its GenAI overview unless the URL asks for the
+    model-training views; `harness ui` prints a runs-table link per experiment with runs."""
+    tracking.ensure_experiment("empty", store)
+    run_id = tracking.start_grid_run("withruns", "grid-withruns", "harness grid g.yaml", store)
+    exp_id = MlflowClient(store).get_run(run_id).info.experiment_id
+    assert tracking.ui_links("http://127.0.0.1:5000", store) == [
+        ("withruns", f"http://127.0.0.1:5000/#/experiments/{exp_id}/runs"
+                     "?workflowType=machine_learning")]

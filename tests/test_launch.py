@@ -224,7 +224,15 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
     statuses = {r.run_id: r for r in _runs(store, grid.name)}
     assert statuses[victim.run_id].status == "KILLED"
     assert "killed_reason" in statuses[victim.run_id].tags
-    assert all(r.status != "RUNNING" for r in statuses.values())
+    # The pool's other worker, terminated when the pool broke, ends its run KILLED on
+    # its way out; on a loaded machine that can land just after the launcher's exit.
+    deadline = time.time() + 30
+    while any(r.status == "RUNNING" for r in statuses.values()) and time.time() < deadline:
+        time.sleep(0.5)
+        statuses = {r.run_id: r for r in _runs(store, grid.name)}
+    assert all(r.status != "RUNNING" for r in statuses.values()), [
+        (r.run_id, r.tags.get("pid")) for r in statuses.values()
+        if r.status == "RUNNING"]
 
     assert run_grid(path, workers=2, progress=False) == 0
     finished = _finished_by_hash(store, grid.name)

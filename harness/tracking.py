@@ -338,11 +338,14 @@ class RunTracker:
                 tags["grid"] = grid
             if studies:
                 tags["studies"] = ",".join(studies)
+            # Who runs it is written with the run itself: a process killed right after the
+            # run exists (a pool torn down) leaves a run that mark_orphans can judge, not a
+            # RUNNING run with no pid that nothing would ever end.
+            tags |= {t.key: t.value for t in live}
             run = mlflow_client.create_run(exp_id, run_name=run_name or config.run_name, tags=tags)
             params = [Param(k, v) for k, v in config.flat_params().items()]
             for i in range(0, len(params), 90):
                 mlflow_client.log_batch(run.info.run_id, params=params[i : i + 90])
-            mlflow_client.log_batch(run.info.run_id, tags=live)
             tracker = cls(mlflow_client, run.info.run_id)
             tracker.log_text(yaml.safe_dump(config.model_dump(), sort_keys=True), CONFIG_FILE)
             tracker.log_text((command or "") + "\n", COMMAND_FILE)

@@ -295,3 +295,24 @@ def test_ui_links_open_each_experiment_on_its_runs_table(store: str) -> None:
     assert tracking.ui_links("http://127.0.0.1:5000", store) == [
         ("withruns", f"http://127.0.0.1:5000/#/experiments/{exp_id}/runs"
                      "?workflowType=machine_learning")]
+
+
+def test_a_new_run_names_its_owner_from_its_creation(store: str,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """A worker torn down right after creating its run (the pool broke under it) once left
+    a RUNNING run with no pid: mark_orphans could not judge it and it stayed RUNNING."""
+    from harness.config import make_config
+
+    created: dict[str, str] = {}
+    create = MlflowClient.create_run
+
+    def spy(self: MlflowClient, experiment_id: str, *args: object, **kw: object):
+        created.update(kw.get("tags") or {})
+        return create(self, experiment_id, *args, **kw)
+
+    monkeypatch.setattr(MlflowClient, "create_run", spy)
+    tracker = tracking.RunTracker.start(make_config("ddpg", "smoke"), "owner",
+                                        tracking_uri=store)
+    assert (created["pid"], created["host"]) == (str(os.getpid()), socket.gethostname())
+    assert "heartbeat" in created
+    tracker.finish("FINISHED")

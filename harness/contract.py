@@ -10,7 +10,10 @@ from __future__ import annotations
 import os
 import re
 import reprlib
-from collections.abc import Iterator
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -121,3 +124,18 @@ def iter_runs(client: MlflowClient, experiment_id: str, page: int = 1000,
         token = batch.token
         if not token:
             return
+
+
+@contextmanager
+def stop_signals(handler: Callable[[int, object], object]) -> Iterator[None]:
+    """``handler`` for SIGTERM and SIGINT inside the block, the previous ones restored
+    after; a no-op off the main thread (Python only installs handlers there)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, previous in old.items():
+            signal.signal(sig, previous)

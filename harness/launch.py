@@ -22,11 +22,10 @@ import os
 import shlex
 import signal
 import sys
-import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager, suppress
+from collections.abc import Callable, Mapping
+from contextlib import suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -35,7 +34,7 @@ import yaml
 from mlflow.exceptions import MlflowException
 
 from harness.claims import Claims
-from harness.contract import TAG_GRID_RUN, TAG_PARENT_RUN, harness_home
+from harness.contract import TAG_GRID_RUN, TAG_PARENT_RUN, harness_home, stop_signals
 from harness.grid import Grid, GridError, RunSpec, load
 from harness.planning import Planned, Population, pack, plan
 from harness.pools import Job, JobResult, LocalPool, Pool, RayPool
@@ -120,17 +119,8 @@ class _Stop:
             self.pool.interrupt()
 
 
-@contextmanager
-def _handle_signals(stop: _Stop) -> Iterator[None]:
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for sig, previous in old.items():
-            signal.signal(sig, previous)
+def _handle_signals(stop: _Stop):  # noqa: ANN202 (a context manager)
+    return stop_signals(stop)
 
 
 def _schedule(pool: Pool, jobs: list[Job], workers: int, on_done: Callable[[int, JobResult],

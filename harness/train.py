@@ -12,11 +12,9 @@ running member, resumable from the last checkpoint). :func:`train` is the single
 from __future__ import annotations
 
 import signal
-import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,7 +24,7 @@ from harness import checkpoint
 from harness.algos import SHARED_FIELDS
 from harness.checkpoint import CheckpointMismatch
 from harness.config import RunConfig
-from harness.contract import TRACEBACK_FILE, check_experiment_name
+from harness.contract import TRACEBACK_FILE, check_experiment_name, stop_signals
 from harness.peers import PeerTrainer, is_peer, require_sb3
 from harness.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
 from harness.trainer import Member, Trainer, resolve_device
@@ -52,22 +50,13 @@ class Interrupted(BaseException):
     """
 
 
-@contextmanager
-def _signals_interrupt() -> Iterator[None]:
+def _interrupt(signum: int, _frame: Any) -> None:
+    raise Interrupted(signal.Signals(signum).name)
+
+
+def _signals_interrupt():  # noqa: ANN202 (a context manager)
     """Turn SIGTERM and SIGINT into :class:`Interrupted` while training (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, _frame: Any) -> None:
-        raise Interrupted(signal.Signals(signum).name)
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for sig, previous in old.items():
-            signal.signal(sig, previous)
+    return stop_signals(_interrupt)
 
 
 def check_population(configs: Sequence[RunConfig]) -> None:

@@ -258,9 +258,12 @@ def axis_tables(data: GridData, per_run: pd.DataFrame) -> list[Table]:
     return [axis_table(tagged, s, a) for s, a in study_axes(tagged)]
 
 
-def report_tables(data: GridData, per_run: pd.DataFrame) -> list[Table]:
-    """The tables this module adds to a report: IQM, P(dynamic > random), axis tables."""
-    tagged = with_tags(per_run, data.runs)
+def report_tables(data: GridData, paper: pd.DataFrame, per_run: pd.DataFrame
+                  ) -> list[Table]:
+    """The tables this module adds to a report: IQM and P(dynamic > random) of the runs
+    of Tables 4-5 (``paper``, :func:`reports.readings.paper_runs`), and the axis tables
+    of all the runs (``per_run``)."""
+    tagged = with_tags(paper, data.runs)
     pooled = [a.removeprefix(AXIS_PREFIX) for a in axis_columns(tagged) if _varies(tagged, a)]
-    return [few_seeds_table(per_run, pooled), improvement_table(per_run, pooled),
+    return [few_seeds_table(paper, pooled), improvement_table(paper, pooled),
             *axis_tables(data, per_run)]

@@ -15,7 +15,15 @@ from pathlib import Path
 import matplotlib
 import pandas as pd
 
-from reports import EXIT_CODES, aggregates, completeness, metrics, pdf_report, validation
+from reports import (
+    EXIT_CODES,
+    aggregates,
+    completeness,
+    metrics,
+    pdf_report,
+    readings,
+    validation,
+)
 from reports.claims import claims_table
 from reports.completeness import Completeness, Expected
 from reports.fetch import GridData, fetch_grid
@@ -231,13 +239,18 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                          "aggregate with --exclude-unhealthy")
     out_dir.mkdir(parents=True, exist_ok=True)
     per_run = run_metrics(data, window)
-    agg = aggregate(per_run)
-    claims = claims_table(per_run)
-    add_run_counts(claims, per_run, data, health, exclude_unhealthy)
+    paper = readings.paper_runs(per_run, data.runs)  # the runs of studies table4/table5
+    agg = aggregate(paper)
+    claims = claims_table(paper)
+    add_run_counts(claims, paper, data, health, exclude_unhealthy,
+                   among=readings.paper_ids(data.runs))
     tables = [table4(agg), table5(agg), claims, eval_table(agg),
               runs_table(data, per_run), excluded_table(data), htable]
     complete = completeness.table(done)
-    extra = aggregates.report_tables(data, per_run)  # few-seeds aggregates, axis tables
+    # few-seeds aggregates (of the paper's runs), axis tables, claims under each reading
+    extra = aggregates.report_tables(data, paper, per_run)
+    by_reading = readings.claims_by_reading(data, per_run, health, exclude_unhealthy)
+    extra += [by_reading] if by_reading is not None else []
     for t in [*tables, complete, *extra]:
         write_table(t, out_dir)
     summary = _summary(data, grid_name, commit, profile, window,
@@ -250,7 +263,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                                        + val_md)
     pdf_path = out_dir / "report.pdf"
     with matplotlib.rc_context(RC):
-        panels, series = _panels(data, per_run, agg), health_series(data, health)
+        panels, series = _panels(data, paper, agg), health_series(data, health)
         figs = _figures(panels, window, series)
         for name, fig in figs.items():
             fig.savefig(out_dir / f"{name}.png", dpi=110, metadata=PNG_METADATA)

@@ -31,6 +31,7 @@ from reports.tables import ALGOS, LABELS, Table, fmt, fmt_ci, load_paper
 
 HOLDS, FAILS, NOT_MEASURABLE = "holds", "does not hold", "not measurable"
 OTHERS = ("target_obstacle", "energy_time")
+MISSING = "configuration missing"
 
 
 def claim_configs(claim: str, scope: str) -> list[tuple[str, str, str]]:
@@ -101,7 +102,7 @@ def _convergence(per_run: pd.DataFrame, algo: str) -> dict:
     dyn = _seeds(per_run, algo, "dynamic", "all", "conv_episode")
     c = "convergence_speedup"
     if rand.size == 0 or dyn.size == 0:
-        return _row(c, algo, math.nan, note="configuration missing")
+        return _row(c, algo, math.nan, note=MISSING)
     n_r, n_d = int(np.sum(~np.isnan(rand))), int(np.sum(~np.isnan(dyn)))
     if n_d < dyn.size:
         return _row(c, algo, math.nan,
@@ -119,7 +120,7 @@ def _gain(per_run: pd.DataFrame, algo: str, claim: str, paper: float) -> dict:
     rand = _seeds(per_run, algo, "random", "all", col)
     dyn = _seeds(per_run, algo, "dynamic", "all", col)
     if rand.size == 0 or dyn.size == 0:
-        return _row(claim, algo, paper, note="configuration missing")
+        return _row(claim, algo, paper, note=MISSING)
     if claim == "success_gain":
         return _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: d - r))
     _, r_lo, r_hi = metrics.mean_ci(rand)
@@ -134,7 +135,7 @@ def _std(per_run: pd.DataFrame, algo: str, other: str, paper: float) -> dict:
     s_all = _seeds(per_run, algo, "dynamic", "all", "std_after")
     s_oth = _seeds(per_run, algo, "dynamic", other, "std_after")
     if s_all.size == 0 or s_oth.size == 0:
-        return _row(c, scope, paper, note="configuration missing")
+        return _row(c, scope, paper, note=MISSING)
     s_all, s_oth = s_all[~np.isnan(s_all)], s_oth[~np.isnan(s_oth)]
     if s_all.size == 0 or s_oth.size == 0 or np.mean(s_oth) == 0:
         return _row(c, scope, paper, note="no converged seed (std after convergence "
@@ -159,8 +160,10 @@ def _overall(rows: list[dict], claim: str) -> dict:
                     f"rows hold ({len(mine) - len(meas)} not measurable)"}
 
 
-def claims_table(per_run: pd.DataFrame) -> Table:
-    """The claims table: one row per claim and scope, then one overall row per claim."""
+def claims_table(per_run: pd.DataFrame, skip_missing: bool = False) -> Table:
+    """The claims table: one row per claim and scope, then one overall row per claim.
+    ``skip_missing`` leaves out the rows whose configurations ``per_run`` lacks (and a
+    claim left with none), for a study built for some claims only."""
     pv = paper_values()
     rows: list[dict] = []
     for a in ALGOS:
@@ -169,10 +172,13 @@ def claims_table(per_run: pd.DataFrame) -> Table:
         rows += [_gain(per_run, a, claim, pv[claim][a]) for a in ALGOS]
     rows += [_std(per_run, a, o, pv["std_reduction"][f"{a} vs {o}"])
              for a in ALGOS for o in OTHERS]
+    if skip_missing:
+        rows = [r for r in rows if r["note"] != MISSING]
     claims = load_paper()["claims"]
     ordered: list[dict] = []
     for claim in claims:
-        ordered += [r for r in rows if r["claim"] == claim] + [_overall(rows, claim)]
+        mine = [r for r in rows if r["claim"] == claim]
+        ordered += mine + [_overall(rows, claim)] if mine or not skip_missing else []
     data = pd.DataFrame(ordered)
     disp = []
     for i, r in enumerate(ordered):

@@ -156,12 +156,16 @@ def _g(x: float) -> str:
 
 
 def add_run_counts(claims: Table, per_run: pd.DataFrame, data: GridData,
-                   health: dict[str, RunHealth], excluded: bool) -> None:
+                   health: dict[str, RunHealth], excluded: bool,
+                   among: set[str] | None = None) -> None:
     """Add to each claim row how many runs it rests on (``n_runs``: the runs of the
     configurations it compares that were aggregated) and how many were unhealthy
-    (``n_unhealthy``: among them, or, with ``excluded``, left out for it)."""
+    (``n_unhealthy``: among them, or, with ``excluded``, left out for it). ``among``
+    limits the runs counted to those ids (the runs of the studies the claims read)."""
     bad = unhealthy_ids(health)
     runs = data.runs[data.runs["run_id"].isin(health)]
+    if among is not None:
+        runs = runs[runs["run_id"].isin(among)]
     used = set(per_run["run_id"])
     n_runs, n_bad, text = [], [], []
     for claim, scope in zip(claims.data["claim"], claims.data["scope"], strict=True):

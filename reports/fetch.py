@@ -58,7 +58,7 @@ EVAL_METRICS = {f"{EVAL_PREFIX}{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
                "heartbeat", "artifact_uri", "health", "health_rules", "config_hash", "host",
-               "source", "note")
+               "population_size", "source", "note")
 
 
 @dataclass
@@ -107,6 +107,11 @@ def tag_columns(tags: dict[str, str]) -> dict[str, str]:
             **{k: v for k, v in sorted(tags.items()) if k.startswith(AXIS_PREFIX)}}
 
 
+def _count(text: str) -> int:
+    """A positive count tag (``population_size``); 1 when absent or not a number."""
+    return int(text) if text.isdigit() and int(text) > 0 else 1
+
+
 def _run_row(run) -> dict:
     tags = run.data.tags
     info = run.info
@@ -131,6 +136,7 @@ def _run_row(run) -> dict:
         "health_rules": tags.get("health_rules", ""),
         "config_hash": tags.get(TAG_CONFIG_HASH, ""),
         "host": tags.get(TAG_HOST, ""),
+        "population_size": _count(tags.get("population_size", "")),
         "source": "",
         "note": "",
         **tag_columns(tags),

@@ -28,7 +28,8 @@ NAME = "validation"
 
 def per_run(data: GridData) -> pd.DataFrame:
     """One row per aggregated run of ours or a peer: algo (ours' name), side, seed,
-    final greedy return, mean training return of the last 10 % of episodes, wall s."""
+    final greedy return, mean training return of the last 10 % of episodes, wall s (a
+    population member's: its population's wall time over its number of members)."""
     rows = []
     for run in data.used.itertuples():
         base = run.algo.removeprefix(PEER)
@@ -42,7 +43,9 @@ def per_run(data: GridData) -> pd.DataFrame:
         if episodes is not None and len(episodes):
             rets = episodes["return"].to_numpy(dtype=float)
             tail = float(np.mean(rets[-max(1, len(rets) // 10):]))
-        wall = (run.end_time - run.start_time) / 1000 if run.end_time else math.nan
+        # a population's members share one process and its wall time: a member's share
+        wall = ((run.end_time - run.start_time) / 1000 / run.population_size
+                if run.end_time else math.nan)
         rows.append({"run_id": run.run_id, "algo": base,
                      "side": "sb3" if run.algo.startswith(PEER) else "ours",
                      "seed": run.seed, "greedy": greedy, "train_tail": tail, "wall_s": wall})
@@ -86,8 +89,9 @@ def validation_table(runs: pd.DataFrame) -> Table:
                       "wall s/run, ours": fmt(wo), "wall s/run, SB3": fmt(wp),
                       "time ours/SB3": fmt(rows[-1]["time_ratio"], 2), "verdict": says})
     caption = ("Validation: final greedy return (mean over seeds [95 % bootstrap interval], "
-               "the last greedy evaluation on each run's fixed scenarios), wall time per run, "
-               "and ours' mean against SB3's interval")
+               "the last greedy evaluation on each run's fixed scenarios), wall time per run "
+               "(ours: a population's wall time over its members), and ours' mean against "
+               "SB3's interval")
     return Table(NAME, caption, pd.DataFrame(rows), pd.DataFrame(shown))
 
 

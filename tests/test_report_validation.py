@@ -45,3 +45,17 @@ def test_no_page_without_peer_runs(store: str, tmp_path: Path) -> None:
     assert train(config, experiment="solo").status == "FINISHED"
     build_report("solo", store, tmp_path / "r")
     assert not (tmp_path / "r" / "validation.csv").exists()
+
+
+def test_a_population_members_wall_time_is_its_share_of_the_population() -> None:
+    from reports.fetch import GridData
+    from reports.validation import per_run
+
+    runs = pd.DataFrame([
+        {"run_id": "a", "algo": "td3", "seed": 0, "start_time": 0, "end_time": 600_000,
+         "population_size": 5, "note": ""},
+        {"run_id": "b", "algo": "sb3-td3", "seed": 0, "start_time": 0,
+         "end_time": 200_000, "population_size": 1, "note": ""}])
+    rows = per_run(GridData("val", runs)).set_index("run_id")
+    assert rows.loc["a", "wall_s"] == 120.0  # 600 s shared by 5 members
+    assert rows.loc["b", "wall_s"] == 200.0

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from reports.figures import PDF_METADATA, Curve, SeedSeries, curves_figure, health_figure
 from reports.pdf import Document
+from reports.readings import TABLE_NAME as BY_READING
 from reports.tables import Table
 from reports.validation import CAPTION as VALIDATION_CAPTION
 
@@ -79,9 +80,11 @@ def write(path: Path, c: Contents) -> None:
                    CURVES_HEIGHT, caption + ": smoothed return, mean over seeds with its "
                    "95 % bootstrap band; dashed: mean convergence episode")
     doc.heading("Claims and their verdicts")
-    doc.table(claims)
+    by_reading = [t for t in c.extra if t.name == BY_READING]  # beside the claims
+    for t in (claims, *by_reading):
+        doc.table(t)
     doc.heading("Greedy evaluation and aggregates")
-    for t in (greedy, *c.extra):
+    for t in (greedy, *(t for t in c.extra if t.name != BY_READING)):
         doc.table(t)
     if c.validation is not None:
         table, panels = c.validation

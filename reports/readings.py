@@ -21,6 +21,7 @@ from reports.tables import Table
 
 #: the studies whose runs make the paper's tables, when a grid names them
 PAPER_STUDIES = ("table4", "table5")
+TABLE_NAME = "claims_by_reading"
 
 
 def paper_ids(runs: pd.DataFrame) -> set[str] | None:
@@ -68,7 +69,7 @@ def claims_by_reading(data: GridData, per_run: pd.DataFrame,
             disp_parts.append(shown)
     if not data_parts:
         return None
-    return Table("claims_by_reading", "Headline claims under each reading: the runs of "
+    return Table(TABLE_NAME, "Headline claims under each reading: the runs of "
                  "each readings study, one value of its axis at a time",
                  pd.concat(data_parts, ignore_index=True),
                  pd.concat(disp_parts, ignore_index=True))

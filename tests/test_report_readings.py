@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import yaml
+from pypdf import PdfReader
 
 from reports import readings
 from reports.fetch import GridData
@@ -87,7 +88,7 @@ def test_a_grid_with_a_readings_study_keeps_table4_to_the_default_reading(
         "overrides": {"episodes": 2}}))
     assert cli_main(["grid", str(grid), "--workers", "1", "--no-progress"]) == 0
     out = tmp_path / "report"
-    build_report("readgrid", store, out)
+    pdf = build_report("readgrid", store, out)
     agg = pd.read_csv(out / "aggregates.csv").set_index(["algo", "strategy", "reward"])
     assert agg.loc[("td3", "dynamic", "all"), "n_runs"] == 1  # not pooled with prose
     runs = pd.read_csv(out / "runs.csv")
@@ -101,6 +102,10 @@ def test_a_grid_with_a_readings_study_keeps_table4_to_the_default_reading(
     assert sorted(set(by["reading"])) == ["r_time_far = equation", "r_time_far = prose"]
     assert set(by["scope"]) == {"td3", "overall"}
     assert "Headline claims under each reading" in (out / "report.md").read_text()
+    pages = [p.extract_text() for p in PdfReader(pdf).pages]
+    claims_at = next(i for i, t in enumerate(pages) if "Claims and their verdicts" in t)
+    assert any("Headline claims under each reading" in t and "prose" in t
+               for t in pages[claims_at:claims_at + 3])  # beside the claims
 
 
 def test_a_readings_study_that_no_claim_compares_gives_no_table() -> None:

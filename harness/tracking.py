@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pandas as pd
 import yaml
@@ -36,6 +36,7 @@ from harness.contract import (
     iter_runs,
     resolve_tracking_uri,
 )
+from harness.patient import patient
 
 _BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
 
@@ -48,17 +49,24 @@ _OPENED: set[str] = set()  # URIs whose store this process has opened (and so mi
 
 
 def client(tracking_uri: str | None = None) -> MlflowClient:
-    """An MLflow client; the first open of a local sqlite store in this process is made
-    under ``claims.store_lock``, so two processes never race in MLflow's schema migration
-    of a fresh database (``duplicate column name``)."""
+    """An MLflow client whose calls wait out a locked sqlite store
+    (:func:`harness.patient.retry_locked`); the first open of a local sqlite store in this
+    process is made under ``claims.store_lock``, so two processes never race in MLflow's
+    schema migration of a fresh database (``duplicate column name``)."""
     uri = tracking_uri or resolve_tracking_uri()
     db = _sqlite_path(uri)
     if db is None or uri in _OPENED:
-        return MlflowClient(uri)
+        return _patient(MlflowClient(uri))
     with store_lock(db):
         out = MlflowClient(uri)  # builds (and if need be migrates) the store, cached per URI
     _OPENED.add(uri)
-    return out
+    return _patient(out)
+
+
+def _patient(mlflow_client: MlflowClient) -> MlflowClient:
+    # Every call waits out a locked sqlite store (harness/patient.py); the wrapper has
+    # the client's methods, so callers keep treating it as one.
+    return cast(MlflowClient, patient(mlflow_client))
 
 
 def store_exists(tracking_uri: str | None = None) -> bool:
@@ -286,7 +294,7 @@ class RunTracker:
 
     def __init__(self, client: MlflowClient, run_id: str, logged_until: int = 0,
                  flush_every_s: float = 10.0, heartbeat_every_s: float = 30.0) -> None:
-        self.client = client
+        self.client = _patient(client)
         self.run_id = run_id
         self.logged_until = logged_until
         self._pending: list[Metric] = []

@@ -39,6 +39,7 @@ from harness.contract import (  # noqa: E402  (the names the writer uses)
     TAG_HOST,
     iter_runs,
 )
+from harness.patient import patient  # noqa: E402
 
 if TYPE_CHECKING:
     from reports.completeness import Expected
@@ -286,7 +287,7 @@ def fetch_grid(experiment: str, tracking_uri: str, cache_dir: Path | None = None
     ``cache_dir`` (None: no cache) holds one parquet set per FINISHED run. A FINISHED
     run with no episodes at all is left out with a note. ``expected``: see
     :func:`list_runs`."""
-    client = MlflowClient(tracking_uri=tracking_uri)
+    client = patient(MlflowClient(tracking_uri=tracking_uri))  # waits out a locked store
     params: dict[str, dict[str, str]] = {}
     runs = list_runs(client, experiment, params, expected)
     data = GridData(experiment=experiment, runs=runs, params=params)

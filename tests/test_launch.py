@@ -198,7 +198,7 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
         # kill -9 the worker that runs it.
         victim = None
         ckpts = harness_home() / "checkpoints" / grid.name
-        deadline = time.time() + 45
+        deadline = time.time() + 120  # generous: cores shared with a study are slow
         while victim is None and time.time() < deadline and launcher.poll() is None:
             time.sleep(0.3)
             hashes = {p.parent.name for p in ckpts.glob("*/checkpoint.pt")}

@@ -37,7 +37,9 @@ POI_METRICS = IQM_METRICS[:3]
 #: (per-run metric, label, digits) of an axis table
 AXIS_METRICS: tuple[tuple[str, str, int], ...] = (
     *IQM_METRICS[:3], ("std_after", "Std after conv.", 1), ("std_all", "Std whole run", 1),
-    ("conv_episode", "Conv. episode", 0))
+    ("conv_episode", "Conv. episode", 0),
+    # what the policy does without the guide or the noise (the last greedy evaluation)
+    ("eval_reached_last_pct", "Greedy reached %", 1), ("eval_return_last", "Greedy return", 1))
 FEW_SEEDS_TITLE = "Aggregates for few seeds"
 _KNOWN = {"algo": ALGOS, "strategy": STRATEGIES, "reward": REWARDS}
 NAN = math.nan
@@ -228,7 +230,8 @@ def axis_table(tagged: pd.DataFrame, study: str, axis: str) -> Table:
     """Effect of extra axis ``axis`` (a column ``axis.<name>``) in ``study``: one row per
     algorithm × any other key that varies in the study (strategy, reward, other extra
     axes) × value of the axis, with mean [95 % CI] over runs of success, reached, mean
-    return, std (after convergence and whole run) and convergence episode. A value
+    return, std (after convergence and whole run), convergence episode, and the last
+    greedy evaluation's reached rate and return. A value
     ``-`` means the axis does not apply (no tag, e.g. ``sac_alpha`` for DDPG)."""
     runs = in_study(tagged, study)
     other = [c for c in ("strategy", "reward", *axis_columns(runs))

@@ -56,7 +56,8 @@ def test_bootstrap_is_deterministic_and_contains_the_estimate() -> None:
 def per_run(rows: list[dict]) -> pd.DataFrame:
     """A per-run frame as ``tables.run_metrics`` makes it (only the columns used)."""
     base = {"std_after": 1.0, "std_all": 2.0, "conv_episode": np.nan,
-            "conv_status": "flat", "reached_pct": 0.0, "mean_return": 0.0}
+            "conv_status": "flat", "reached_pct": 0.0, "mean_return": 0.0,
+            "eval_reached_last_pct": 0.0, "eval_return_last": -50.0}
     df = pd.DataFrame([{**base, **r} for r in rows])
     df["run_id"] = [f"r{i}" for i in range(len(df))]
     return df
@@ -139,7 +140,8 @@ def test_axis_detection_and_table() -> None:
     assert t.data.loc[1, "success_pct_lo"] == 50.0 and t.data.loc[1, "success_pct_hi"] == 60.0
     assert list(t.display.columns[:4]) == ["Algorithm", "sac_alpha", "r_time_far", "Runs"]
     assert t.display.loc[0, "sac_alpha"] == "-"  # the axis does not apply to TD3
-    assert {"Std after conv.", "Std whole run", "Conv. episode"} <= set(t.display.columns)
+    assert {"Std after conv.", "Std whole run", "Conv. episode", "Greedy reached %",
+            "Greedy return"} <= set(t.display.columns)
 
 
 def test_tiny_grid_with_an_extra_axis(store: str, tmp_path: Path) -> None:
@@ -160,7 +162,8 @@ def test_tiny_grid_with_an_extra_axis(store: str, tmp_path: Path) -> None:
     assert list(ax["r_time_far"]) == ["equation", "prose"]
     assert list(ax["algo"]) == ["td3", "td3"] and list(ax["n_runs"]) == [1, 1]
     assert {"success_pct", "reached_pct", "mean_return", "std_after", "std_all",
-            "conv_episode", "mean_return_lo", "mean_return_hi"} <= set(ax.columns)
+            "conv_episode", "mean_return_lo", "mean_return_hi", "eval_return_last",
+            "eval_reached_last_pct"} <= set(ax.columns)
     for name in ("aggregates", "improvement", "axis_readings_r_time_far"):
         assert all((out / f"{name}.{ext}").stat().st_size for ext in ("md", "tex", "csv"))
     agg = pd.read_csv(out / "aggregates.csv").set_index(["algo", "strategy", "reward"])

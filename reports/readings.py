@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from reports.aggregates import in_study, study_axes, with_tags
+from reports.aggregates import _studies, in_study, study_axes, with_tags
 from reports.claims import claims_table
 from reports.fetch import AXIS_PREFIX, GridData
 from reports.health import RunHealth, add_run_counts
@@ -27,8 +27,7 @@ TABLE_NAME = "claims_by_reading"
 def paper_ids(runs: pd.DataFrame) -> set[str] | None:
     """Run ids (of ``runs``, every status) in a study of :data:`PAPER_STUDIES`; ``None``
     when no run belongs to one (the grid does not name them: every run is the paper's)."""
-    member = runs["studies"].map(
-        lambda v: any(s in PAPER_STUDIES for s in str(v).split(",")))
+    member = runs["studies"].map(lambda v: any(s in PAPER_STUDIES for s in _studies(v)))
     return set(runs.loc[member, "run_id"]) if member.any() else None
 
 
@@ -57,9 +56,8 @@ def claims_by_reading(data: GridData, per_run: pd.DataFrame,
             table = claims_table(subset, skip_missing=True)
             if table.data.empty:  # the study has no configurations a claim compares
                 continue
-            mask = every["studies"].map(lambda v, s=study: s in str(v).split(",")) \
-                & (every[axis] == value)
-            among = set(every.loc[mask, "run_id"])
+            mine = in_study(every, study)  # every status: the unhealthy left out count
+            among = set(mine.loc[mine[axis] == value, "run_id"])
             add_run_counts(table, subset, data, health, excluded, among=among)
             reading = f"{axis.removeprefix(AXIS_PREFIX)} = {value}"
             data_parts.append(table.data.assign(study=study, reading=reading))

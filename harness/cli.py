@@ -23,7 +23,7 @@ from harness.config import (
     check_device,
     make_config,
 )
-from harness.contract import ECHO_MAX, check_experiment_name, short
+from harness.contract import ECHO_MAX, GREEDY_GIF, check_experiment_name, short
 
 _MESSAGE_MAX = 300  # an error line is never longer (hostile input is quoted short)
 
@@ -160,6 +160,52 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return report.exit_code  # 3: written but incomplete (docs/report.md)
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from harness.grid import GridError, expand, load_grid
+
+    try:
+        grid = load_grid(args.file)
+    except GridError as exc:
+        return _fail(str(exc))
+    from harness.archive import ArchiveError, export_runs
+    from harness.tracking import git_commit, resolve_tracking_uri, store_exists
+
+    uri = resolve_tracking_uri()
+    if not store_exists(uri):
+        return _fail(f"no MLflow store at {uri}: nothing to export")
+    from tqdm import tqdm
+
+    specs = expand(grid)
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    bar = tqdm(desc=f"export {grid.name}", unit="run", file=sys.stderr, disable=args.no_progress)
+    try:
+        outcome = export_runs(grid.name, Path(args.out), [s.config_hash for s in specs], uri,
+                              source=f"exported {stamp} from {uri} at commit {git_commit()}",
+                              on_run=lambda _name: bar.update(),
+                              left_out=[GREEDY_GIF] if args.no_gif else [])
+    except ArchiveError as exc:
+        return _fail(str(exc))
+    finally:
+        bar.close()
+    held = len({s.config_hash for s in specs} & {*outcome.done, *outcome.kept})
+    print(f"export {args.out}: {len(outcome.done)} run(s) written, {len(outcome.kept)} "
+          f"there already; {held} of the grid's {len(specs)} configurations")
+    return 0
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from harness.archive import ArchiveError, import_runs
+    from harness.tracking import resolve_tracking_uri
+
+    try:
+        outcome = import_runs(Path(args.folder), resolve_tracking_uri())
+    except ArchiveError as exc:
+        return _fail(str(exc))
+    print(f"import {args.folder}: {len(outcome.done)} run(s) created, {len(outcome.kept)} "
+          "left as they were (FINISHED in the store already)")
+    return 0
+
+
 def _cmd_ui(args: argparse.Namespace) -> int:
     from harness.tracking import resolve_tracking_uri, store_exists, ui_links
 
@@ -258,6 +304,24 @@ def _parser() -> argparse.ArgumentParser:
                         help="rebuild tables and claims without the unhealthy runs "
                         "(docs/health.md)")
     report.set_defaults(func=_cmd_report)
+
+    export = sub.add_parser("export", help="copy a grid's FINISHED runs into a folder",
+                            description="Write the newest FINISHED run of each of the "
+                            "grid's configurations to FOLDER (docs/sharing.md); runs "
+                            "FOLDER holds already are kept.")
+    export.add_argument("file", metavar="FILE", help="grid YAML (its name is the experiment)")
+    export.add_argument("--out", required=True, metavar="FOLDER", help="export folder")
+    export.add_argument("--no-gif", action="store_true",
+                        help=f"leave each run's {GREEDY_GIF} out (the report does not read it)")
+    export.add_argument("--no-progress", action="store_true", help="no progress bar")
+    export.set_defaults(func=_cmd_export)
+
+    imp = sub.add_parser("import", help="add an export's runs to the store",
+                         description="Verify an export (checksums, config hashes) and "
+                         "create its runs in the store, skipping configurations FINISHED "
+                         "there already (docs/sharing.md).")
+    imp.add_argument("folder", metavar="FOLDER", help="a folder written by harness export")
+    imp.set_defaults(func=_cmd_import)
 
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store (127.0.0.1)")
     ui.add_argument("--port", type=int, default=5000)

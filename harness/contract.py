@@ -21,6 +21,10 @@ if TYPE_CHECKING:  # mlflow is not imported to validate input (harness run, grid
     from mlflow.entities import Run
     from mlflow.tracking import MlflowClient
 
+# MLflow's per-download progress bars would flood the report's and the export's output
+# (MLflow reads the variable at each download).
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
 # Artifacts of a run.
 EPISODES_TABLE = "episodes.parquet"
 EVAL_TABLE = "eval.parquet"

@@ -444,3 +444,32 @@ def read_artifact_text(client: MlflowClient, run_id: str, name: str) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         path = client.download_artifacts(run_id, name, tmp)
         return Path(path).read_text(encoding="utf-8")
+
+
+def restore_run(experiment_id: str, tracking_uri: str, *, run_name: str,
+                tags: dict[str, str], params: dict[str, str],
+                metrics: list[tuple[str, float, int, int]], artifacts: Path, status: str,
+                start_time: int, end_time: int | None) -> str:
+    """Recreate a run carried from another store (``harness import``, harness/archive.py).
+
+    ``metrics`` are ``(key, value, timestamp, step)`` points. The run stays RUNNING until
+    everything is written, and ends KILLED if writing fails, so a half-written copy is
+    never taken for a finished run. Returns the new run's id.
+    """
+    mlflow_client = client(tracking_uri)
+    run_id = mlflow_client.create_run(experiment_id, start_time=start_time, tags=tags,
+                                      run_name=run_name).info.run_id
+    try:
+        pairs = [Param(k, v) for k, v in params.items()]
+        for i in range(0, len(pairs), 90):
+            mlflow_client.log_batch(run_id, params=pairs[i : i + 90])
+        points = [Metric(k, v, ts, step) for k, v, ts, step in metrics]
+        for i in range(0, len(points), _BATCH_LIMIT):
+            mlflow_client.log_batch(run_id, metrics=points[i : i + _BATCH_LIMIT])
+        mlflow_client.log_artifacts(run_id, str(artifacts))
+    except BaseException:
+        mlflow_client.set_tag(run_id, "killed_reason", "import interrupted")
+        mlflow_client.set_terminated(run_id, status="KILLED")
+        raise
+    mlflow_client.set_terminated(run_id, status=status, end_time=end_time)
+    return run_id

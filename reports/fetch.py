@@ -11,7 +11,6 @@ second report of a grid is fast.
 
 from __future__ import annotations
 
-import os
 import tempfile
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -21,14 +20,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pandas as pd
+from mlflow.artifacts import download_artifacts
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
 
-os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
-
-from mlflow.artifacts import download_artifacts  # noqa: E402
-from mlflow.exceptions import MlflowException  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
-
-from harness.contract import (  # noqa: E402  (the names the writer uses)
+from harness.contract import (  # the names the writer uses
     EPISODE_PREFIX,
     EPISODES_TABLE,
     EVAL_PREFIX,
@@ -39,7 +35,7 @@ from harness.contract import (  # noqa: E402  (the names the writer uses)
     TAG_HOST,
     iter_runs,
 )
-from harness.patient import patient  # noqa: E402
+from harness.patient import patient
 
 if TYPE_CHECKING:
     from reports.completeness import Expected

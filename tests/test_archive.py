@@ -1,0 +1,173 @@
+"""`harness export` / `harness import`: a grid's runs carried to a fresh store, intact."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+from mlflow.tracking import MlflowClient
+
+from harness.archive import (
+    MANIFEST,
+    TAG_IMPORTED_FROM,
+    TAG_IMPORTED_RUN_ID,
+    ArchiveError,
+    import_runs,
+)
+from harness.cli import main as cli_main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A tiny grid trained in one store (all three algorithms) and exported."""
+    base = tmp_path_factory.mktemp("archive")
+    grid = base / "g.yaml"
+    grid.write_text(yaml.safe_dump({
+        "name": "carried", "profile": "smoke",
+        "axes": {"algo": ["ddpg", "td3", "sac"], "strategy": ["dynamic"], "reward": ["all"],
+                 "seed": [0]},
+        "overrides": {"episodes": 3, "max_steps": 6}}))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HARNESS_HOME", str(base / "source"))
+        mp.delenv("MLFLOW_TRACKING_URI", raising=False)
+        assert cli_main(["grid", str(grid), "--workers", "1", "--no-progress"]) == 0
+        assert cli_main(["export", str(grid), "--out", str(base / "export"),
+                         "--no-progress"]) == 0
+    return {"grid": grid, "export": base / "export",
+            "source": base / "source" / "mlflow.db"}
+
+
+def _runs(uri: str) -> dict[str, object]:
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name("carried")
+    runs = client.search_runs([exp.experiment_id])
+    return {r.data.tags["config_hash"]: r for r in runs
+            if r.data.tags.get("harness.kind") != "grid"}
+
+
+def _history(uri: str, run) -> dict[str, list[tuple[int, float, int]]]:
+    client = MlflowClient(tracking_uri=uri)
+    return {k: sorted((m.step, m.value, m.timestamp)
+                      for m in client.get_metric_history(run.info.run_id, k))
+            for k in run.data.metrics}
+
+
+def test_round_trip_keeps_every_run_and_a_resumed_grid_redoes_nothing(
+        exported: dict[str, Path], store: str, tmp_path: Path,
+        capsys: pytest.CaptureFixture) -> None:
+    assert cli_main(["import", str(exported["export"])]) == 0
+    assert "3 run(s) created, 0 left" in capsys.readouterr().out
+    source, copy = _runs(f"sqlite:///{exported['source']}"), _runs(store)
+    assert sorted(copy) == sorted(source) and len(copy) == 3
+    for key, old in source.items():
+        new = copy[key]
+        assert new.info.status == "FINISHED" and new.info.run_name == old.info.run_name
+        assert (new.info.start_time, new.info.end_time) == (old.info.start_time,
+                                                            old.info.end_time)
+        assert new.data.params == old.data.params
+        assert _history(store, new) == _history(f"sqlite:///{exported['source']}", old)
+        assert new.data.tags[TAG_IMPORTED_RUN_ID] == old.info.run_id
+        assert "exported" in new.data.tags[TAG_IMPORTED_FROM]
+        assert "mlflow.parentRunId" not in new.data.tags  # a run of the source store
+        kept = {k: v for k, v in old.data.tags.items()
+                if k not in ("mlflow.parentRunId", "grid_run")}
+        assert {k: new.data.tags[k] for k in kept} == kept
+    # A second import adds nothing; the grid on the new store has nothing left to run.
+    assert cli_main(["import", str(exported["export"])]) == 0
+    assert "0 run(s) created, 3 left as they were" in capsys.readouterr().out
+    assert cli_main(["grid", str(exported["grid"]), "--dry-run"]) == 0
+    assert "3 done, 0 to run" in capsys.readouterr().out
+    # The report reads the imported runs as it read the originals.
+    assert cli_main(["report", str(exported["grid"]), "--out", str(tmp_path / "rep")]) == 0
+    ours = pd.read_csv(tmp_path / "rep" / "runs.csv").drop(columns="run_id")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HARNESS_HOME", str(exported["source"].parent))
+        assert cli_main(["report", str(exported["grid"]), "--out",
+                         str(tmp_path / "orig")]) == 0
+    theirs = pd.read_csv(tmp_path / "orig" / "runs.csv").drop(columns="run_id")
+    pd.testing.assert_frame_equal(ours, theirs)
+    assert (tmp_path / "rep" / "table4.csv").read_text() == (
+        tmp_path / "orig" / "table4.csv").read_text()
+
+
+def _damaged_copy(exported: dict[str, Path], tmp_path: Path) -> tuple[Path, Path]:
+    copy = tmp_path / "export"
+    shutil.copytree(exported["export"], copy)
+    run_dir = next(p for p in sorted(copy.iterdir()) if p.is_dir())
+    return copy, run_dir
+
+
+def test_import_of_a_damaged_export_creates_nothing(exported: dict[str, Path], store: str,
+                                                    tmp_path: Path) -> None:
+    copy, run_dir = _damaged_copy(exported, tmp_path)
+    table = run_dir / "artifacts" / "episodes.parquet"
+    table.write_bytes(table.read_bytes()[:-1] + b"\0")
+    with pytest.raises(ArchiveError, match=r"episodes\.parquet: sha256 differs"):
+        import_runs(copy, store)
+    assert not Path(store.removeprefix("sqlite:///")).exists()  # nothing created
+
+
+def test_import_refuses_a_run_whose_config_is_not_its_hash(exported: dict[str, Path],
+                                                           store: str, tmp_path: Path) -> None:
+    copy, run_dir = _damaged_copy(exported, tmp_path)
+    config = run_dir / "artifacts" / "config.yaml"
+    data = yaml.safe_load(config.read_text())
+    config.write_text(yaml.safe_dump(data | {"seed": 7}))  # checksum fixed up to match
+    manifest = json.loads((copy / MANIFEST).read_text())
+    entry = next(e for e in manifest["runs"] if e["config_hash"] == run_dir.name)
+    entry["files"]["artifacts/config.yaml"] = hashlib.sha256(config.read_bytes()).hexdigest()
+    (copy / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(ArchiveError, match=rf"config hash {run_dir.name} is not its config's"):
+        import_runs(copy, store)
+    assert not Path(store.removeprefix("sqlite:///")).exists()
+
+
+def test_export_adds_what_the_folder_lacks_and_refuses_other_folders(
+        exported: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setenv("HARNESS_HOME", str(exported["source"].parent))
+    copy, run_dir = _damaged_copy(exported, tmp_path)
+    manifest = json.loads((copy / MANIFEST).read_text())
+    manifest["runs"] = [e for e in manifest["runs"] if e["config_hash"] != run_dir.name]
+    (copy / MANIFEST).write_text(json.dumps(manifest))
+    shutil.rmtree(run_dir)
+    (copy / f".partial-{run_dir.name}").mkdir()  # what a killed export leaves
+    capsys.readouterr()
+    assert cli_main(["export", str(exported["grid"]), "--out", str(copy),
+                     "--no-progress"]) == 0
+    assert "1 run(s) written, 2 there already; 3 of the grid's 3" in capsys.readouterr().out
+    assert (run_dir / "run.json").is_file() and not list(copy.glob(".partial-*"))
+    assert len(json.loads((copy / MANIFEST).read_text())["runs"]) == 3
+    # Adding runs without their GIFs to an export that has them would mix two kinds.
+    assert cli_main(["export", str(exported["grid"]), "--out", str(copy), "--no-gif",
+                     "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: {copy}: its runs leave out nothing, not ['greedy_episode.gif']")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    assert cli_main(["export", str(exported["grid"]), "--out", str(other),
+                     "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: {other}: exists and is not an export (no manifest.json)")
+    assert (other / "notes.txt").read_text() == "mine" and len(list(other.iterdir())) == 1
+
+
+def test_import_command_in_a_fresh_process_names_the_problem(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    done = subprocess.run([sys.executable, "-m", "harness.cli", "import",
+                           str(tmp_path / "empty")], capture_output=True, text=True,
+                          cwd=ROOT, env={"HARNESS_HOME": str(tmp_path / "home"),
+                                         "PATH": "/usr/bin:/bin"}, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip() == f"error: {tmp_path / 'empty'}: not an export (no manifest.json)"
+    assert not (tmp_path / "home").exists()

@@ -111,10 +111,10 @@ def _population(text: str) -> int | str:
 
 
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from harness.grid import GridError, load_grid
+    from harness.grid import GridError, check_studies, load_grid
 
     try:  # a bad grid is refused before the launcher (torch, MLflow, Ray) is imported
-        load_grid(args.file)
+        check_studies(load_grid(args.file), args.study)
     except GridError as exc:
         return _fail(str(exc))
     from harness.launch import run_grid
@@ -123,7 +123,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     return run_grid(args.file, workers=args.workers, backend=args.backend,
                     dry_run=args.dry_run, ray_address=args.ray_address,
                     stale_after_s=args.stale_after, command=command,
-                    progress=not args.no_progress, population=args.population)
+                    progress=not args.no_progress, population=args.population,
+                    studies=args.study or None)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -281,6 +282,9 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--population", type=_population, default="auto", metavar="K|auto",
                       help="runs trained together per process (default auto: chosen for "
                       "the workers by the cost model in docs/populations.md)")
+    grid.add_argument("--study", action="append", default=[], metavar="NAME",
+                      help="run only the runs of this study of the grid (repeatable; the "
+                      "same runs and hashes as in the whole grid)")
     grid.add_argument("--backend", choices=("local", "ray"), default="local")
     grid.add_argument("--ray-address", default=None,
                       help="Ray cluster address (e.g. auto, ray://host:10001); default local Ray")

@@ -31,7 +31,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
-from collections.abc import Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -479,12 +479,14 @@ def grid_axis_fields(grid: Grid) -> list[str]:
     return list(_extra(grid.axes))
 
 
-def expand(grid: Grid) -> list[RunSpec]:
+def expand(grid: Grid, only: Collection[str] | None = None) -> list[RunSpec]:
     """Every study's cartesian product, de-duplicated by config hash.
 
     Order is deterministic: studies in file order, then algo, strategy, reward, seed and
     the extra axes in axis order (the last varies fastest); a run shared by several
-    studies appears once, where it first appears.
+    studies appears once, where it first appears. With ``only`` (study names, checked
+    by :func:`check_studies`), just the runs of those studies, each still naming every
+    study it belongs to.
     """
     by_hash: dict[str, tuple[RunConfig, list[str]]] = {}
     for study_name, assignment in _assignments(grid):
@@ -493,7 +495,16 @@ def expand(grid: Grid) -> list[RunSpec]:
         if study_name not in entry[1]:
             entry[1].append(study_name)
     axes = tuple(grid_axis_fields(grid))
-    return [RunSpec(config, tuple(studies), axes) for config, studies in by_hash.values()]
+    return [RunSpec(config, tuple(studies), axes) for config, studies in by_hash.values()
+            if only is None or set(studies) & set(only)]
+
+
+def check_studies(grid: Grid, names: Collection[str]) -> None:
+    """GridError naming the first of ``names`` that is not a study of ``grid``."""
+    for name in names:
+        if name not in grid.studies:
+            raise GridError(f"--study {short(name)}: not a study of grid {grid.name} "
+                            f"({', '.join(grid.studies)})")
 
 
 def _where(err: Mapping[str, Any]) -> str:

@@ -16,6 +16,7 @@ cost model below.
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -53,8 +54,10 @@ class Population:
 
 
 def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
-         claims: Claims | None = None) -> tuple[list[Planned], list[str]]:
-    """What to do with each run of the grid, and the orphans (marked unless ``dry_run``).
+         claims: Claims | None = None, studies: Collection[str] | None = None
+         ) -> tuple[list[Planned], list[str]]:
+    """What to do with each run of the grid (of ``studies`` only, when given), and the
+    orphans (marked unless ``dry_run``).
 
     With ``claims``, every run to do is claimed (or found claimed elsewhere: busy) and
     the store read again; without, claims are only looked at. Read-only when
@@ -62,10 +65,10 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
     """
     orphans = tracking.mark_orphans(grid.name, tracking_uri, stale_after_s=stale_after_s,
                                     dry_run=dry_run)
-    planned = _classify(grid, tracking_uri, orphans)
+    planned = _classify(grid, tracking_uri, orphans, studies)
     if claims is not None:
         _claim(grid.name, planned, claims)
-        planned = _classify(grid, tracking_uri, orphans)  # what finished while we claimed
+        planned = _classify(grid, tracking_uri, orphans, studies)  # finished meanwhile
     for p in planned:
         key = p.spec.config_hash
         if p.action in ("start", "resume") and (
@@ -76,10 +79,11 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
     return planned, orphans
 
 
-def _classify(grid: Grid, tracking_uri: str, orphans: list[str]) -> list[Planned]:
+def _classify(grid: Grid, tracking_uri: str, orphans: list[str],
+              studies: Collection[str] | None) -> list[Planned]:
     runs = tracking.existing_runs(grid.name, tracking_uri)
     planned = []
-    for spec in expand(grid):
+    for spec in expand(grid, studies):
         found = sorted(runs.get(spec.config_hash, []), key=lambda r: -r.start_time)
         finished = [r for r in found if r.status == "FINISHED"]
         live = [r for r in found if r.status == "RUNNING" and r.run_id not in orphans]

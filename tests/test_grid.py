@@ -76,6 +76,22 @@ def test_study_membership_is_recorded() -> None:
                   for w in ("all", "target_obstacle", "energy_time")}
 
 
+def test_a_study_alone_is_its_runs_with_their_hashes_and_all_their_studies(
+        _store: Path, capsys: pytest.CaptureFixture) -> None:
+    grid = load_grid(GRIDS / "standard.yaml")
+    whole = {r.config_hash: r for r in expand(grid)}
+    table5 = expand(grid, only=["table5"])
+    assert len(table5) == 45 and all("table5" in r.studies for r in table5)
+    assert all(whole[r.config_hash].studies == r.studies for r in table5)  # nothing renamed
+    assert len(expand(grid, only=["table5", "sac_alpha"])) == 45 + 9  # 3 of 12 in table5
+    assert main_grid([str(GRIDS / "standard.yaml"), "--study", "table5", "--dry-run"]) == 0
+    assert "grid standard: 45 runs: 0 done, 45 to run" in capsys.readouterr().out
+    assert main_grid([str(GRIDS / "standard.yaml"), "--study", "table6"]) == 2
+    assert capsys.readouterr().err == ("error: --study 'table6': not a study of grid "
+                                       "standard (table4, table5, r_time_far, sac_alpha)\n")
+    assert not _store.exists()
+
+
 def test_overrides_reach_every_run_and_change_the_hash() -> None:
     data = _base()
     plain = expand(parse_grid(data))

@@ -5,6 +5,9 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 GRID   ?= ablations/quick.yaml
 ARGS   ?=
+# A grid's committed runs (harness export, docs/sharing.md): imported before the grid
+# runs or the report is built, so a fresh clone redoes none of them.
+EXPORT ?= exports/$(basename $(notdir $(GRID)))
 # Local state (MLflow sqlite store, artifacts, checkpoints, caches) lives here unless
 # MLFLOW_TRACKING_URI names a tracking server.
 export HARNESS_HOME ?= $(CURDIR)/runs
@@ -30,11 +33,13 @@ lint: $(STAMP)
 # The report is written even when some run failed (it lists them); the exit code is the
 # grid's.
 ablations: $(STAMP)
+	@if [ -f $(EXPORT)/manifest.json ]; then $(VENV)/bin/harness import $(EXPORT) || exit 2; fi
 	$(VENV)/bin/harness grid $(GRID) $(ARGS); status=$$?; \
 	$(VENV)/bin/harness report $(GRID); report=$$?; \
 	if [ $$status -ne 0 ]; then exit $$status; fi; exit $$report
 
 report: $(STAMP)
+	@if [ -f $(EXPORT)/manifest.json ]; then $(VENV)/bin/harness import $(EXPORT) || exit 2; fi
 	$(VENV)/bin/harness report $(GRID)
 
 ui: $(STAMP)

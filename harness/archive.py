@@ -231,11 +231,13 @@ def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord]]
     return runs
 
 
-def import_runs(folder: Path, tracking_uri: str) -> Outcome:
+def import_runs(folder: Path, tracking_uri: str,
+                on_run: Callable[[str], object] | None = None) -> Outcome:
     """Create in the store every run of the export in ``folder`` that it lacks.
 
     All files are verified first: a damaged or edited export creates nothing. A
     configuration with a FINISHED run in the store already is left as it is.
+    ``on_run(run_name)`` is called as each run is created (a progress bar).
     """
     from harness.tracking import ensure_experiment, existing_runs, restore_run
 
@@ -261,4 +263,6 @@ def import_runs(folder: Path, tracking_uri: str) -> Outcome:
                     status=record.status, start_time=record.start_time,
                     end_time=record.end_time)
         done.append(entry.config_hash)
+        if on_run is not None:
+            on_run(record.run_name)
     return Outcome(done=done, kept=kept)

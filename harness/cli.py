@@ -161,6 +161,25 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return report.exit_code  # 3: written but incomplete (docs/report.md)
 
 
+class _RunBar:
+    """A progress bar of runs that appears with the first run (an error prints alone)."""
+
+    def __init__(self, desc: str, disabled: bool) -> None:
+        self.desc, self.disabled, self.bar = desc, disabled, None
+
+    def tick(self, _name: str) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(desc=self.desc, unit="run", file=sys.stderr,
+                            disable=self.disabled)
+        self.bar.update()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from harness.grid import GridError, expand, load_grid
 
@@ -174,15 +193,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
     uri = resolve_tracking_uri()
     if not store_exists(uri):
         return _fail(f"no MLflow store at {uri}: nothing to export")
-    from tqdm import tqdm
-
     specs = expand(grid)
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    bar = tqdm(desc=f"export {grid.name}", unit="run", file=sys.stderr, disable=args.no_progress)
+    bar = _RunBar(f"export {grid.name}", args.no_progress)
     try:
         outcome = export_runs(grid.name, Path(args.out), [s.config_hash for s in specs], uri,
                               source=f"exported {stamp} from {uri} at commit {git_commit()}",
-                              on_run=lambda _name: bar.update(),
+                              on_run=bar.tick,
                               left_out=[GREEDY_GIF] if args.no_gif else [])
     except ArchiveError as exc:
         return _fail(str(exc))
@@ -198,10 +215,13 @@ def _cmd_import(args: argparse.Namespace) -> int:
     from harness.archive import ArchiveError, import_runs
     from harness.tracking import resolve_tracking_uri
 
+    bar = _RunBar(f"import {args.folder}", args.no_progress)
     try:
-        outcome = import_runs(Path(args.folder), resolve_tracking_uri())
+        outcome = import_runs(Path(args.folder), resolve_tracking_uri(), on_run=bar.tick)
     except ArchiveError as exc:
         return _fail(str(exc))
+    finally:
+        bar.close()
     print(f"import {args.folder}: {len(outcome.done)} run(s) created, {len(outcome.kept)} "
           "left as they were (FINISHED in the store already)")
     return 0
@@ -325,6 +345,7 @@ def _parser() -> argparse.ArgumentParser:
                          "create its runs in the store, skipping configurations FINISHED "
                          "there already (docs/sharing.md).")
     imp.add_argument("folder", metavar="FOLDER", help="a folder written by harness export")
+    imp.add_argument("--no-progress", action="store_true", help="no progress bar")
     imp.set_defaults(func=_cmd_import)
 
     ui = sub.add_parser("ui", help="open the MLflow UI on the project's store (127.0.0.1)")

@@ -33,13 +33,13 @@ lint: $(STAMP)
 # The report is written even when some run failed (it lists them); the exit code is the
 # grid's.
 ablations: $(STAMP)
-	@if [ -f $(EXPORT)/manifest.json ]; then $(VENV)/bin/harness import $(EXPORT) || exit 2; fi
+	@if [ -f "$(EXPORT)/manifest.json" ]; then $(VENV)/bin/harness import "$(EXPORT)" || exit $$?; fi
 	$(VENV)/bin/harness grid $(GRID) $(ARGS); status=$$?; \
 	$(VENV)/bin/harness report $(GRID); report=$$?; \
 	if [ $$status -ne 0 ]; then exit $$status; fi; exit $$report
 
 report: $(STAMP)
-	@if [ -f $(EXPORT)/manifest.json ]; then $(VENV)/bin/harness import $(EXPORT) || exit 2; fi
+	@if [ -f "$(EXPORT)/manifest.json" ]; then $(VENV)/bin/harness import "$(EXPORT)" || exit $$?; fi
 	$(VENV)/bin/harness report $(GRID)
 
 ui: $(STAMP)

@@ -29,18 +29,26 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pandas as pd
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from harness.config import RunConfig
-from harness.contract import CONFIG_FILE, TAG_CONFIG_HASH, TAG_GRID_RUN, TAG_PARENT_RUN
+from harness.contract import (
+    CONFIG_FILE,
+    TAG_CONFIG_HASH,
+    TAG_GRID_RUN,
+    TAG_PARENT_RUN,
+    check_experiment_name,
+    short,
+)
 
 FORMAT = "harness-export/1"
 MANIFEST = "manifest.json"
 RUN_FILE, METRICS_FILE, ARTIFACTS_DIR = "run.json", "metrics.parquet", "artifacts"
+METRIC_COLUMNS = ("key", "step", "value", "timestamp")
 TAG_IMPORTED_FROM = "imported_from"  # the export's source line and when it was imported
 TAG_IMPORTED_RUN_ID = "imported_run_id"  # the run's id in the store it was exported from
 # Tags naming runs of the source store (the grid run that created or trained a run).
@@ -56,18 +64,40 @@ class _Entry(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
     config_hash: str
     run_name: str
+    source: str  # a line a person reads: which store, which commit, when
     files: dict[str, str]  # path relative to the run's folder → sha256
+
+    @field_validator("config_hash")
+    @classmethod
+    def _hash(cls, value: str) -> str:
+        if not _HASH.fullmatch(value):
+            raise ValueError(f"{short(value)} is not a config hash (12 hex digits)")
+        return value
 
 
 class Manifest(BaseModel):
-    """``manifest.json``: what an export holds and where it came from."""
+    """``manifest.json``: what an export holds and where each run came from."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
     format: str
     experiment: str
-    source: str  # a line a person reads: which store, which commit, when
     left_out: list[str] = []  # artifact names not exported (e.g. greedy_episode.gif)
     runs: list[_Entry]
+
+    @field_validator("experiment")
+    @classmethod
+    def _experiment(cls, value: str) -> str:
+        return check_experiment_name(value, "experiment")
+
+    @field_validator("runs")
+    @classmethod
+    def _unique(cls, runs: list[_Entry]) -> list[_Entry]:
+        seen: set[str] = set()
+        for entry in runs:
+            if entry.config_hash in seen:
+                raise ValueError(f"{entry.config_hash} is listed twice")
+            seen.add(entry.config_hash)
+        return runs
 
 
 class RunRecord(BaseModel):
@@ -75,7 +105,7 @@ class RunRecord(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True)
     run_name: str
-    status: str
+    status: Literal["FINISHED"]  # only finished runs are exported
     start_time: int
     end_time: int | None
     tags: dict[str, str]
@@ -109,26 +139,43 @@ def _write_json(path: Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
+def _first_error(exc: ValidationError, where: Path) -> ArchiveError:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"]) or "value"
+    message = str(err["ctx"]["error"]) if err["type"] == "value_error" else err["msg"]
+    return ArchiveError(f"{where}: {loc}: {message}")
+
+
 def read_manifest(folder: Path) -> Manifest:
     """The manifest of the export in ``folder``, checked against the schema."""
     path = folder / MANIFEST
     if not path.is_file():
         raise ArchiveError(f"{folder}: not an export (no {MANIFEST})")
     try:
-        manifest = Manifest.model_validate_json(path.read_bytes())
+        data = json.loads(path.read_bytes())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ArchiveError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        found = data.get("format") if isinstance(data, dict) else data
+        raise ArchiveError(f"{path}: format: {short(found)} is not {FORMAT!r}")
+    try:
+        return Manifest.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"]) or "manifest"
-        raise ArchiveError(f"{path}: {where}: {err['msg']}") from None
-    if manifest.format != FORMAT:
-        raise ArchiveError(f"{path}: format: {manifest.format!r} is not {FORMAT!r}")
-    return manifest
+        raise _first_error(exc, path) from None
+
+
+def _chosen(runs: list[Any], mlflow_client: Any) -> Any:
+    """The FINISHED run the report would read of one configuration: the latest to end
+    (``reports.fetch``: end time, then start time, then run id)."""
+    done = [mlflow_client.get_run(r.run_id) for r in runs if r.status == "FINISHED"]
+    return max(done, key=lambda r: (r.info.end_time or 0, r.info.start_time or 0,
+                                    r.info.run_id))
 
 
 def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri: str,
                 source: str, on_run: Callable[[str], object] | None = None,
                 left_out: Iterable[str] = ()) -> Outcome:
-    """Write the newest FINISHED run of each of ``hashes`` in ``experiment`` to ``out``.
+    """Write the FINISHED run of each of ``hashes`` in ``experiment`` to ``out``.
 
     Runs ``out`` already holds are kept as they are; ``on_run(run_name)`` is called as
     each one is written (a progress bar). Artifacts named in ``left_out`` are not
@@ -139,33 +186,34 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
     from harness.tracking import client, existing_runs
 
     wanted = set(hashes)
-    finished = {h: max((r for r in runs if r.status == "FINISHED"), key=lambda r: r.start_time)
-                for h, runs in existing_runs(experiment, tracking_uri).items()
-                if h in wanted and any(r.status == "FINISHED" for r in runs)}
+    candidates = {h: runs for h, runs in existing_runs(experiment, tracking_uri).items()
+                  if h in wanted and any(r.status == "FINISHED" for r in runs)}
+    left = sorted(set(left_out))
     if (out / MANIFEST).is_file():
         manifest = read_manifest(out)
         if manifest.experiment != experiment:
             raise ArchiveError(f"{out}: holds an export of experiment "
                                f"{manifest.experiment!r}, not {experiment!r}")
-        if manifest.left_out != sorted(set(left_out)):
+        if manifest.left_out != left:
             raise ArchiveError(f"{out}: its runs leave out {manifest.left_out or 'nothing'}, "
-                               f"not {sorted(set(left_out)) or 'nothing'}")
+                               f"not {left or 'nothing'}")
     elif out.exists() and any(out.iterdir()):
         raise ArchiveError(f"{out}: exists and is not an export (no {MANIFEST})")
     else:
-        manifest = Manifest(format=FORMAT, experiment=experiment, source=source,
-                            left_out=sorted(set(left_out)), runs=[])
-    if not finished and not manifest.runs:
+        manifest = Manifest(format=FORMAT, experiment=experiment, left_out=left, runs=[])
+    if not candidates and not manifest.runs:
         raise ArchiveError(f"experiment {experiment!r}: no FINISHED run of the grid in "
                            f"{tracking_uri}")
     out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob(".partial-*"):  # a killed export's unfinished run
-        shutil.rmtree(stale)
     have = {e.config_hash for e in manifest.runs}
+    for stale in out.iterdir():  # what a killed export left: a run written, not listed
+        if stale.is_dir() and stale.name not in have and (
+                stale.name.startswith(".partial-") or _HASH.fullmatch(stale.name)):
+            shutil.rmtree(stale)
     mlflow_client = client(tracking_uri)
     done = []
-    for key in sorted(set(finished) - have):
-        run = mlflow_client.get_run(finished[key].run_id)
+    for key in sorted(set(candidates) - have):
+        run = _chosen(candidates[key], mlflow_client)
         partial = out / f".partial-{key}"
         partial.mkdir()
         tags = {k: v for k, v in run.data.tags.items() if k not in _SOURCE_ONLY_TAGS}
@@ -176,13 +224,15 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
         (partial / RUN_FILE).write_text(record.model_dump_json(indent=1) + "\n")
         points = [(m.key, m.step, m.value, m.timestamp) for name in sorted(run.data.metrics)
                   for m in mlflow_client.get_metric_history(run.info.run_id, name)]
-        pd.DataFrame(points, columns=["key", "step", "value", "timestamp"]).to_parquet(
+        pd.DataFrame(points, columns=list(METRIC_COLUMNS)).astype(
+            {"step": "int64", "value": "float64", "timestamp": "int64"}).to_parquet(
             partial / METRICS_FILE, index=False, compression="zstd")
         (partial / ARTIFACTS_DIR).mkdir()
         mlflow_client.download_artifacts(run.info.run_id, "", str(partial / ARTIFACTS_DIR))
         for name in manifest.left_out:
             (partial / ARTIFACTS_DIR / name).unlink(missing_ok=True)
-        entry = _Entry(config_hash=key, run_name=record.run_name, files=_files(partial))
+        entry = _Entry(config_hash=key, run_name=record.run_name, source=source,
+                       files=_files(partial))
         os.replace(partial, out / key)
         manifest.runs.append(entry)
         manifest.runs.sort(key=lambda e: e.config_hash)
@@ -193,41 +243,78 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
     return Outcome(done=done, kept=sorted(have))
 
 
-def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord]]:
-    """Every run of the export, its files' checksums and config hash verified."""
+def _check_tree(base: Path, entry: _Entry, where: Path) -> None:
+    """Every file of the run's folder listed with its sha256; nothing else in it."""
+    listed = set(entry.files)
+    if base.is_symlink() or not base.is_dir():
+        raise ArchiveError(f"{base}: not a folder (listed in the manifest)")
+    for root, dirs, files in os.walk(base):  # symlinks are not followed, and refused
+        for name in dirs + files:
+            path = Path(root) / name
+            rel = path.relative_to(base).as_posix()
+            if path.is_symlink():
+                raise ArchiveError(f"{path}: a symbolic link (an export holds plain files)")
+            if name in files and rel not in listed:
+                raise ArchiveError(f"{path}: not in the manifest")
+    for rel, digest in entry.files.items():
+        path = base / rel
+        if ".." in Path(rel).parts or Path(rel).is_absolute():
+            raise ArchiveError(f"{where}: {entry.config_hash}: file {short(rel)} leads "
+                               "outside the run's folder")
+        if not path.is_file():
+            raise ArchiveError(f"{path}: missing (listed in the manifest)")
+        if _sha256(path) != digest:
+            raise ArchiveError(f"{path}: sha256 differs from the manifest's "
+                               "(changed or damaged since the export)")
+    for needed in (RUN_FILE, METRICS_FILE, f"{ARTIFACTS_DIR}/{CONFIG_FILE}"):
+        if needed not in listed:
+            raise ArchiveError(f"{base}: {needed} is not in the manifest")
+
+
+def _check_metrics(path: Path) -> pd.DataFrame:
+    try:
+        frame = pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 (any parquet reader error: one line)
+        raise ArchiveError(f"{path}: not a parquet table ({type(exc).__name__})") from None
+    if tuple(frame.columns) != METRIC_COLUMNS:
+        raise ArchiveError(f"{path}: columns {list(frame.columns)} are not "
+                           f"{list(METRIC_COLUMNS)}")
+    kinds = {"key": pd.api.types.is_string_dtype, "step": pd.api.types.is_integer_dtype,
+             "value": pd.api.types.is_float_dtype, "timestamp": pd.api.types.is_integer_dtype}
+    for column, ok in kinds.items():
+        if not ok(frame[column]) or (column != "value" and frame[column].isna().any()):
+            raise ArchiveError(f"{path}: column {column}: wrong type or missing values")
+    return frame
+
+
+def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, pd.DataFrame]]:
+    """Every run of the export, read and verified: files, checksums, schema, hash."""
     runs = []
     for entry in manifest.runs:
-        if not _HASH.fullmatch(entry.config_hash):
-            raise ArchiveError(f"{folder / MANIFEST}: runs: {entry.config_hash!r} is not "
-                               "a config hash (12 hex digits)")
         base = folder / entry.config_hash
-        for rel, digest in entry.files.items():
-            path = (base / rel).resolve()
-            if not path.is_relative_to(base.resolve()):
-                raise ArchiveError(f"{folder / MANIFEST}: {entry.config_hash}: file "
-                                   f"{rel!r} leads outside the run's folder")
-            if not path.is_file():
-                raise ArchiveError(f"{base / rel}: missing (listed in the manifest)")
-            if _sha256(path) != digest:
-                raise ArchiveError(f"{base / rel}: sha256 differs from the manifest's "
-                                   "(changed or damaged since the export)")
-        for needed in (RUN_FILE, METRICS_FILE, f"{ARTIFACTS_DIR}/{CONFIG_FILE}"):
-            if needed not in entry.files:
-                raise ArchiveError(f"{base}: {needed} is not in the manifest")
+        _check_tree(base, entry, folder / MANIFEST)
         try:
             record = RunRecord.model_validate_json((base / RUN_FILE).read_bytes())
-            config = RunConfig(**yaml.safe_load(
-                (base / ARTIFACTS_DIR / CONFIG_FILE).read_text(encoding="utf-8")))
-        except (ValidationError, yaml.YAMLError, TypeError) as exc:
-            first = str(exc).splitlines()[0]
-            raise ArchiveError(f"{base}: {first}") from None
+        except ValidationError as exc:
+            raise _first_error(exc, base / RUN_FILE) from None
+        config_path = base / ARTIFACTS_DIR / CONFIG_FILE
+        try:
+            config = RunConfig(**yaml.safe_load(config_path.read_text(encoding="utf-8")))
+        except ValidationError as exc:
+            raise _first_error(exc, config_path) from None
+        except (yaml.YAMLError, TypeError, UnicodeDecodeError) as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ArchiveError(f"{config_path}: {first}") from None
+        if record.tags.get("mlflow.runName", record.run_name) != record.run_name:
+            raise ArchiveError(f"{base / RUN_FILE}: run_name {short(record.run_name)} is "
+                               "not its mlflow.runName tag")
         recomputed = config.config_hash()
         if {recomputed, record.tags.get(TAG_CONFIG_HASH)} != {entry.config_hash}:
             raise ArchiveError(
                 f"{base}: config hash {entry.config_hash} is not its config's "
                 f"({recomputed}, tag {record.tags.get(TAG_CONFIG_HASH)}): it was exported "
-                "by code that hashes this config differently")
-        runs.append((entry, record))
+                "by code that hashes this config differently, or edited")
+        runs.append((entry, record, _check_metrics(base / METRICS_FILE)))
     return runs
 
 
@@ -236,33 +323,42 @@ def import_runs(folder: Path, tracking_uri: str,
     """Create in the store every run of the export in ``folder`` that it lacks.
 
     All files are verified first: a damaged or edited export creates nothing. A
-    configuration with a FINISHED run in the store already is left as it is.
-    ``on_run(run_name)`` is called as each run is created (a progress bar).
+    configuration with a FINISHED or RUNNING run in the store, or claimed by a grid
+    training it now, is left as it is. ``on_run(run_name)`` is called as each run is
+    created (a progress bar).
     """
+    from harness.claims import Claims
     from harness.tracking import ensure_experiment, existing_runs, restore_run
 
     manifest = read_manifest(folder)
     runs = _checked(folder, manifest)
-    finished = {h for h, rs in existing_runs(manifest.experiment, tracking_uri).items()
-                if any(r.status == "FINISHED" for r in rs)}
     exp_id = ensure_experiment(manifest.experiment, tracking_uri)
+    claims = Claims(manifest.experiment)
     done, kept = [], []
-    for entry, record in runs:
-        if entry.config_hash in finished:
-            kept.append(entry.config_hash)
-            continue
-        base = folder / entry.config_hash
-        metrics = pd.read_parquet(base / METRICS_FILE)
-        points = list(zip(metrics["key"], metrics["value"].astype(float),
-                          metrics["timestamp"].astype(int), metrics["step"].astype(int),
-                          strict=True))
-        tags = record.tags | {TAG_IMPORTED_FROM: f"{manifest.source}; imported "
-                              f"{time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}"}
-        restore_run(exp_id, tracking_uri, run_name=record.run_name, tags=tags,
-                    params=record.params, metrics=points, artifacts=base / ARTIFACTS_DIR,
-                    status=record.status, start_time=record.start_time,
-                    end_time=record.end_time)
-        done.append(entry.config_hash)
-        if on_run is not None:
-            on_run(record.run_name)
+    try:
+        for entry, record, metrics in runs:
+            key = entry.config_hash
+            claims.claim([key])  # no grid trains it, no other import writes it meanwhile
+            present = existing_runs(manifest.experiment, tracking_uri).get(key, [])
+            if key not in claims.held or any(r.status in ("FINISHED", "RUNNING")
+                                             for r in present):
+                kept.append(key)
+                claims.release(key)
+                continue
+            points = list(zip(metrics["key"], metrics["value"].astype(float),
+                              metrics["timestamp"].astype(int), metrics["step"].astype(int),
+                              strict=True))
+            stamp = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+            restore_run(exp_id, tracking_uri, run_name=record.run_name,
+                        tags=record.tags | {TAG_IMPORTED_FROM: f"{entry.source}; imported "
+                                            f"{stamp}"},
+                        params=record.params, metrics=points,
+                        artifacts=folder / key / ARTIFACTS_DIR, status=record.status,
+                        start_time=record.start_time, end_time=record.end_time)
+            claims.release(key)
+            done.append(key)
+            if on_run is not None:
+                on_run(record.run_name)
+    finally:
+        claims.close()
     return Outcome(done=done, kept=kept)

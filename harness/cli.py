@@ -161,6 +161,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return report.exit_code  # 3: written but incomplete (docs/report.md)
 
 
+def _without_secrets(uri: str) -> str:
+    """``uri`` without the user and password of its address (a manifest is committed)."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    parts = urlsplit(uri)
+    if "@" not in parts.netloc:
+        return uri
+    return urlunsplit(parts._replace(netloc=parts.netloc.rpartition("@")[2]))
+
+
 class _RunBar:
     """A progress bar of runs that appears with the first run (an error prints alone)."""
 
@@ -198,7 +208,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
     bar = _RunBar(f"export {grid.name}", args.no_progress)
     try:
         outcome = export_runs(grid.name, Path(args.out), [s.config_hash for s in specs], uri,
-                              source=f"exported {stamp} from {uri} at commit {git_commit()}",
+                              source=f"exported {stamp} from {_without_secrets(uri)} at "
+                              f"commit {git_commit()}",
                               on_run=bar.tick,
                               left_out=[GREEDY_GIF] if args.no_gif else [])
     except ArchiveError as exc:
@@ -223,7 +234,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     print(f"import {args.folder}: {len(outcome.done)} run(s) created, {len(outcome.kept)} "
-          "left as they were (FINISHED in the store already)")
+          "left as they were (FINISHED or RUNNING in the store, or claimed by a grid)")
     return 0
 
 

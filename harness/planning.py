@@ -56,8 +56,9 @@ class Population:
 def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
          claims: Claims | None = None, studies: Collection[str] | None = None
          ) -> tuple[list[Planned], list[str]]:
-    """What to do with each run of the grid (of ``studies`` only, when given), and the
-    orphans (marked unless ``dry_run``).
+    """What to do with each run of the grid (of ``studies`` only, when given, with the
+    other members of their checkpointed populations), and the orphans (marked unless
+    ``dry_run``).
 
     With ``claims``, every run to do is claimed (or found claimed elsewhere: busy) and
     the store read again; without, claims are only looked at. Read-only when
@@ -65,10 +66,11 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
     """
     orphans = tracking.mark_orphans(grid.name, tracking_uri, stale_after_s=stale_after_s,
                                     dry_run=dry_run)
-    planned = _classify(grid, tracking_uri, orphans, studies)
+    hashes = None if studies is None else _with_checkpoint_mates(grid, studies)
+    planned = _classify(grid, tracking_uri, orphans, hashes)
     if claims is not None:
         _claim(grid.name, planned, claims)
-        planned = _classify(grid, tracking_uri, orphans, studies)  # finished meanwhile
+        planned = _classify(grid, tracking_uri, orphans, hashes)  # finished meanwhile
     for p in planned:
         key = p.spec.config_hash
         if p.action in ("start", "resume") and (
@@ -79,11 +81,23 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
     return planned, orphans
 
 
+def _with_checkpoint_mates(grid: Grid, studies: Collection[str]) -> set[str]:
+    """The config hashes of ``studies``' runs, and of every other member of a
+    checkpointed population one of them is in (a population resumes whole)."""
+    chosen = {s.config_hash for s in expand(grid, studies)}
+    for members in checkpoint.populations(grid.name).values():
+        if set(members) & chosen:
+            chosen |= set(members)
+    return chosen
+
+
 def _classify(grid: Grid, tracking_uri: str, orphans: list[str],
-              studies: Collection[str] | None) -> list[Planned]:
+              hashes: set[str] | None) -> list[Planned]:
     runs = tracking.existing_runs(grid.name, tracking_uri)
     planned = []
-    for spec in expand(grid, studies):
+    for spec in expand(grid):
+        if hashes is not None and spec.config_hash not in hashes:
+            continue
         found = sorted(runs.get(spec.config_hash, []), key=lambda r: -r.start_time)
         finished = [r for r in found if r.status == "FINISHED"]
         live = [r for r in found if r.status == "RUNNING" and r.run_id not in orphans]

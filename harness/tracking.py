@@ -29,6 +29,7 @@ from harness.contract import (
     COMMAND_FILE,
     CONFIG_FILE,
     EXPERIMENT_KIND,
+    TAG_CONFIG_HASH,
     TAG_EXPERIMENT_KIND,
     TAG_PARENT_RUN,
     TAG_RUN_KIND,
@@ -452,13 +453,16 @@ def restore_run(experiment_id: str, tracking_uri: str, *, run_name: str,
                 start_time: int, end_time: int | None) -> str:
     """Recreate a run carried from another store (``harness import``, harness/archive.py).
 
-    ``metrics`` are ``(key, value, timestamp, step)`` points. The run stays RUNNING until
-    everything is written, and ends KILLED if writing fails, so a half-written copy is
-    never taken for a finished run. Returns the new run's id.
+    ``metrics`` are ``(key, value, timestamp, step)`` points. The run gets its
+    ``config_hash`` tag last, after it has ended with ``status``: until then no grid
+    takes it for its configuration (a grid would resume a KILLED one), and a run whose
+    writing fails is deleted. Returns the new run's id.
     """
     mlflow_client = client(tracking_uri)
-    run_id = mlflow_client.create_run(experiment_id, start_time=start_time, tags=tags,
-                                      run_name=run_name).info.run_id
+    key = tags.get(TAG_CONFIG_HASH, "")
+    run_id = mlflow_client.create_run(
+        experiment_id, start_time=start_time, run_name=run_name,
+        tags={k: v for k, v in tags.items() if k != TAG_CONFIG_HASH}).info.run_id
     try:
         pairs = [Param(k, v) for k, v in params.items()]
         for i in range(0, len(pairs), 90):
@@ -467,9 +471,9 @@ def restore_run(experiment_id: str, tracking_uri: str, *, run_name: str,
         for i in range(0, len(points), _BATCH_LIMIT):
             mlflow_client.log_batch(run_id, metrics=points[i : i + _BATCH_LIMIT])
         mlflow_client.log_artifacts(run_id, str(artifacts))
+        mlflow_client.set_terminated(run_id, status=status, end_time=end_time)
+        mlflow_client.set_tag(run_id, TAG_CONFIG_HASH, key)
     except BaseException:
-        mlflow_client.set_tag(run_id, "killed_reason", "import interrupted")
-        mlflow_client.set_terminated(run_id, status="KILLED")
+        mlflow_client.delete_run(run_id)
         raise
-    mlflow_client.set_terminated(run_id, status=status, end_time=end_time)
     return run_id

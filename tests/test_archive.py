@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pandas as pd
@@ -61,6 +63,14 @@ def _history(uri: str, run) -> dict[str, list[tuple[int, float, int]]]:
             for k in run.data.metrics}
 
 
+def _artifacts(uri: str, run) -> dict[str, str]:
+    """Every artifact of ``run`` (subfolders included) by path, as its sha256."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(MlflowClient(tracking_uri=uri).download_artifacts(run.info.run_id, "", tmp))
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file()}
+
+
 def test_round_trip_keeps_every_run_and_a_resumed_grid_redoes_nothing(
         exported: dict[str, Path], store: str, tmp_path: Path,
         capsys: pytest.CaptureFixture) -> None:
@@ -78,6 +88,7 @@ def test_round_trip_keeps_every_run_and_a_resumed_grid_redoes_nothing(
         assert new.data.tags[TAG_IMPORTED_RUN_ID] == old.info.run_id
         assert "exported" in new.data.tags[TAG_IMPORTED_FROM]
         assert "mlflow.parentRunId" not in new.data.tags  # a run of the source store
+        assert _artifacts(store, new) == _artifacts(f"sqlite:///{exported['source']}", old)
         kept = {k: v for k, v in old.data.tags.items()
                 if k not in ("mlflow.parentRunId", "grid_run")}
         assert {k: new.data.tags[k] for k in kept} == kept
@@ -100,9 +111,11 @@ def test_round_trip_keeps_every_run_and_a_resumed_grid_redoes_nothing(
 
 
 def _damaged_copy(exported: dict[str, Path], tmp_path: Path) -> tuple[Path, Path]:
+    """A copy of the export and its last run's folder: damage there must stop the import
+    before the runs listed ahead of it are created."""
     copy = tmp_path / "export"
     shutil.copytree(exported["export"], copy)
-    run_dir = next(p for p in sorted(copy.iterdir()) if p.is_dir())
+    run_dir = [p for p in sorted(copy.iterdir()) if p.is_dir()][-1]
     return copy, run_dir
 
 
@@ -139,13 +152,17 @@ def test_export_adds_what_the_folder_lacks_and_refuses_other_folders(
     manifest = json.loads((copy / MANIFEST).read_text())
     manifest["runs"] = [e for e in manifest["runs"] if e["config_hash"] != run_dir.name]
     (copy / MANIFEST).write_text(json.dumps(manifest))
-    shutil.rmtree(run_dir)
-    (copy / f".partial-{run_dir.name}").mkdir()  # what a killed export leaves
+    # What a killed export leaves: a run renamed into place but not yet in the manifest,
+    # and another one half written.
+    (run_dir / "artifacts" / "episodes.parquet").write_bytes(b"half")
+    (copy / f".partial-{run_dir.name}").mkdir()
     capsys.readouterr()
     assert cli_main(["export", str(exported["grid"]), "--out", str(copy),
                      "--no-progress"]) == 0
     assert "1 run(s) written, 2 there already; 3 of the grid's 3" in capsys.readouterr().out
     assert (run_dir / "run.json").is_file() and not list(copy.glob(".partial-*"))
+    assert (run_dir / "artifacts" / "episodes.parquet").read_bytes() == (
+        exported["export"] / run_dir.name / "artifacts" / "episodes.parquet").read_bytes()
     assert len(json.loads((copy / MANIFEST).read_text())["runs"]) == 3
     # Adding runs without their GIFs to an export that has them would mix two kinds.
     assert cli_main(["export", str(exported["grid"]), "--out", str(copy), "--no-gif",
@@ -160,6 +177,38 @@ def test_export_adds_what_the_folder_lacks_and_refuses_other_folders(
     assert capsys.readouterr().err.strip() == (
         f"error: {other}: exists and is not an export (no manifest.json)")
     assert (other / "notes.txt").read_text() == "mine" and len(list(other.iterdir())) == 1
+
+
+@pytest.mark.parametrize("hostile,fragment", [
+    ("unlisted", "artifacts/notes.txt: not in the manifest"),
+    ("symlink", "artifacts/link: a symbolic link"),
+    ("traversal", "runs.0.config_hash: '../x' is not a config hash"),
+    ("twice", "runs: {h} is listed twice"),
+    ("status", "run.json: status: Input should be 'FINISHED'"),
+])
+def test_import_refuses_a_hostile_export_and_creates_nothing(
+        exported: dict[str, Path], store: str, tmp_path: Path, hostile: str,
+        fragment: str) -> None:
+    copy, run_dir = _damaged_copy(exported, tmp_path)
+    manifest = json.loads((copy / MANIFEST).read_text())
+    if hostile == "unlisted":
+        (run_dir / "artifacts" / "notes.txt").write_text("not exported")
+    elif hostile == "symlink":
+        (run_dir / "artifacts" / "link").symlink_to(tmp_path / "secret")
+    elif hostile == "traversal":
+        manifest["runs"][0]["config_hash"] = "../x"
+    elif hostile == "twice":
+        manifest["runs"].append(manifest["runs"][-1])
+    else:
+        record = json.loads((run_dir / "run.json").read_text()) | {"status": "RUNNING"}
+        (run_dir / "run.json").write_text(json.dumps(record))
+        entry = next(e for e in manifest["runs"] if e["config_hash"] == run_dir.name)
+        entry["files"]["run.json"] = hashlib.sha256((run_dir / "run.json").read_bytes()
+                                                    ).hexdigest()
+    (copy / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(ArchiveError, match=re.escape(fragment.format(h=run_dir.name))):
+        import_runs(copy, store)
+    assert not Path(store.removeprefix("sqlite:///")).exists()
 
 
 def test_import_command_in_a_fresh_process_names_the_problem(tmp_path: Path) -> None:

@@ -92,6 +92,23 @@ def test_a_study_alone_is_its_runs_with_their_hashes_and_all_their_studies(
     assert not _store.exists()
 
 
+def test_a_study_alone_resumes_a_checkpointed_population_whole(
+        _store: Path, capsys: pytest.CaptureFixture) -> None:
+    grid = load_grid(GRIDS / "standard.yaml")
+    specs = expand(grid)
+    mine = next(s for s in specs if s.studies == ("table5",))
+    other = next(s for s in specs if "table5" not in s.studies and s.config.algo
+                 == mine.config.algo)
+    folder = _store / "checkpoints" / "standard" / "pop-0123456789ab"
+    folder.mkdir(parents=True)
+    (folder / "members.txt").write_text(f"{mine.config_hash}\n{other.config_hash}\n")
+    (folder / "checkpoint.pt").write_bytes(b"")
+    assert main_grid([str(GRIDS / "standard.yaml"), "--study", "table5", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "grid standard: 46 runs: 0 done, 46 to run" in out  # table5's 45 + its mate
+    assert other.run_name in out
+
+
 def test_overrides_reach_every_run_and_change_the_hash() -> None:
     data = _base()
     plain = expand(parse_grid(data))

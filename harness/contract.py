@@ -37,6 +37,7 @@ HEALTH_REPORT = "health.md"
 # Tags (beyond ``mlflow.runName``): identity, provenance, liveness, outcome.
 TAG_CONFIG_HASH = "config_hash"
 TAG_GIT_COMMIT = "git_commit"
+TAG_CODE_HASH = "code_hash"  # the training code's syntax trees (harness/fingerprint.py)
 TAG_GRID = "grid"
 TAG_STUDIES = "studies"
 TAG_HOST, TAG_PID, TAG_HEARTBEAT = "host", "pid", "heartbeat"

@@ -29,6 +29,7 @@ from harness.contract import (
     COMMAND_FILE,
     CONFIG_FILE,
     EXPERIMENT_KIND,
+    TAG_CODE_HASH,
     TAG_CONFIG_HASH,
     TAG_EXPERIMENT_KIND,
     TAG_PARENT_RUN,
@@ -37,6 +38,7 @@ from harness.contract import (
     iter_runs,
     resolve_tracking_uri,
 )
+from harness.fingerprint import code_hash
 from harness.patient import patient
 
 _BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
@@ -338,6 +340,7 @@ class RunTracker:
                 "algo": config.algo, "strategy": config.strategy, "reward": config.reward,
                 "seed": str(config.seed), "profile": config.profile,
                 "config_hash": config.config_hash(), "git_commit": git_commit(),
+                TAG_CODE_HASH: code_hash(),
                 "mlflow.runName": run_name or config.run_name,
                 **source_tags(command),
             }

@@ -138,6 +138,17 @@ def _provenance(data: GridData, command: str | None) -> list[tuple[str, str]]:
             ("runs' machines", machines)]
 
 
+def code_versions(used: pd.DataFrame) -> str:
+    """The ``code_hash`` values of the aggregated runs with their counts, and a warning
+    when they are several: their curves come from different code. Runs trained before
+    the tag existed are counted as unrecorded (their ``git_commit`` says more)."""
+    counts = used["code_hash"].replace("", "unrecorded").value_counts()
+    text = ", ".join(f"{h} ({n} run{'s' * (n != 1)})" for h, n in sorted(counts.items()))
+    if len(set(counts.index) - {"unrecorded"}) > 1:
+        text += ": SEVERAL VERSIONS POOLED (harness/fingerprint.py)"
+    return text or "none"
+
+
 def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | None,
              window: int | None, health: list[tuple[str, str]],
              extra: list[tuple[str, str]]) -> list[tuple[str, str]]:
@@ -146,12 +157,14 @@ def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | 
     status = runs["status"].value_counts()
     profiles = profile or ", ".join(sorted(set(runs["profile"]) - {""})) or "unknown"
     commits = ", ".join(sorted(set(data.used["git_commit"]) - {""})) or "unknown"
+    versions = code_versions(data.used)
     last = int(data.used["end_time"].max())
     date = datetime.fromtimestamp(last / 1000, tz=UTC).strftime("%Y-%m-%d %H:%M UTC")
     n = lambda s: int(status.get(s, 0))  # noqa: E731
     return [
         ("grid (experiment)", grid_name), ("profile", profiles),
         ("report commit", commit or "not given"), ("runs' code commit", commits),
+        ("runs' training code", versions),
         ("data as of", f"{date} (latest run end)"),
         ("runs", f"{len(runs)} in MLflow, {len(data.used)} aggregated"),
         ("", f"{n('FINISHED')} finished, {n('FAILED')} failed, "

@@ -31,6 +31,7 @@ from harness.contract import (  # the names the writer uses
     EVAL_TABLE,
     LEARNER_PREFIX,
     LOSS_PREFIX,
+    TAG_CODE_HASH,
     TAG_CONFIG_HASH,
     TAG_HOST,
     iter_runs,
@@ -53,9 +54,9 @@ EPISODE_METRICS = {**{f"{EPISODE_PREFIX}{c}": c for c in EPISODE_COLUMNS[1:8]},
                    **{f"{LEARNER_PREFIX}{c}": c for c in LEARNER_COLUMNS}}
 EVAL_METRICS = {f"{EVAL_PREFIX}{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
-               "failure_reason", "profile", "git_commit", "grid", "start_time", "end_time",
-               "heartbeat", "artifact_uri", "health", "health_rules", "config_hash", "host",
-               "population_size", "source", "note")
+               "failure_reason", "profile", "git_commit", "code_hash", "grid", "start_time",
+               "end_time", "heartbeat", "artifact_uri", "health", "health_rules",
+               "config_hash", "host", "population_size", "source", "note")
 
 
 @dataclass
@@ -124,6 +125,7 @@ def _run_row(run) -> dict:
         "failure_reason": tags.get("failure_reason", ""),
         "profile": tags.get("profile", ""),
         "git_commit": tags.get("git_commit", ""),
+        "code_hash": tags.get(TAG_CODE_HASH, ""),
         "grid": tags.get("grid", ""),
         "start_time": int(info.start_time or 0),
         "end_time": int(info.end_time or 0),

@@ -14,6 +14,7 @@ from harness.algos import LEARNERS
 from harness.cli import main as cli_main
 from harness.config import make_config
 from harness.exploration import blend, blend_rate
+from harness.fingerprint import training_code_hash
 from harness.tracking import existing_runs
 from harness.train import train
 
@@ -33,6 +34,7 @@ def test_smoke_run_finishes_with_its_record(store: str, algo: str, strategy: str
     assert {k: tags[k] for k in ("algo", "strategy", "reward", "seed", "profile")} == {
         "algo": algo, "strategy": strategy, "reward": "all", "seed": "3", "profile": "smoke"}
     assert tags["config_hash"] == config.config_hash() and tags["git_commit"]
+    assert tags["code_hash"] == training_code_hash()  # the code on disk, as trained
     assert params["episodes"] == str(config.episodes) and params["lr"] == str(config.lr)
     assert set(params) == set(config.flat_params())
     episodes = config.episodes

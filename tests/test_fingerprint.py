@@ -1,0 +1,46 @@
+"""`code_hash`: the training code's fingerprint keeps wording edits, not code edits."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pandas as pd
+
+from harness.fingerprint import ROOT, TRAINING_CODE, training_code_hash
+from reports.build import code_versions
+
+
+def _copy(tmp_path: Path) -> Path:
+    root = tmp_path / "code"
+    for part in TRAINING_CODE:
+        src = ROOT / part
+        if src.is_dir():
+            shutil.copytree(src, root / part, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            (root / part).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(src, root / part)
+    return root
+
+
+def test_wording_keeps_the_hash_and_code_changes_it(tmp_path: Path) -> None:
+    root = _copy(tmp_path)
+    base = training_code_hash(root)
+    assert base == training_code_hash(ROOT)  # the copy is the code
+    rewards = root / "envs" / "rewards.py"
+    text = rewards.read_text()
+    rewards.write_text('"""Reworded."""\n# a new comment\n' + text.split('"""', 2)[2])
+    assert training_code_hash(root) == base
+    algo = root / "harness" / "algos" / "td3.py"
+    algo.write_text(algo.read_text() + "\n_EXTRA = 1\n")
+    assert training_code_hash(root) != base
+
+
+def test_the_title_page_warns_when_runs_of_several_code_versions_are_pooled() -> None:
+    one = pd.DataFrame({"code_hash": ["aaa", "aaa"]})
+    assert code_versions(one) == "aaa (2 runs)"
+    assert code_versions(pd.DataFrame({"code_hash": ["aaa", ""]})) == (
+        "aaa (1 run), unrecorded (1 run)")  # one known version: nothing to warn of
+    mixed = pd.DataFrame({"code_hash": ["aaa", "bbb", "", "aaa"]})
+    assert code_versions(mixed) == ("aaa (2 runs), bbb (1 run), unrecorded (1 run): "
+                                    "SEVERAL VERSIONS POOLED (harness/fingerprint.py)")

@@ -164,7 +164,7 @@ def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | 
     return [
         ("grid (experiment)", grid_name), ("profile", profiles),
         ("report commit", commit or "not given"), ("runs' code commit", commits),
-        ("runs' training code", versions),
+        ("training code", versions),
         ("data as of", f"{date} (latest run end)"),
         ("runs", f"{len(runs)} in MLflow, {len(data.used)} aggregated"),
         ("", f"{n('FINISHED')} finished, {n('FAILED')} failed, "

@@ -11,6 +11,7 @@ from mlflow.tracking import MlflowClient
 from pypdf import PdfReader
 
 from harness.cli import main as cli_main
+from harness.fingerprint import training_code_hash
 
 
 def _grid(path: Path, name: str) -> Path:
@@ -38,6 +39,9 @@ def test_grid_then_report_writes_tables_figures_and_pdf(store: str, tmp_path: Pa
     assert (out / "fig9.png").stat().st_size > 0
     text = "".join(page.extract_text() for page in PdfReader(out / "report.pdf").pages)
     assert "clireport" in text and "Table 4" in text
+    # The title page names the training code the runs came from (harness/fingerprint.py).
+    assert f"training code:     {training_code_hash()} (4 runs)\n" in (
+        out / "report.md").read_text()
     # The PDF is on the grid run too, where the UI shows the grid's runs nested.
     client = MlflowClient(tracking_uri=store)
     exp_id = client.get_experiment_by_name("clireport").experiment_id

@@ -341,9 +341,9 @@ def _parser() -> argparse.ArgumentParser:
     report.set_defaults(func=_cmd_report)
 
     export = sub.add_parser("export", help="copy a grid's FINISHED runs into a folder",
-                            description="Write the newest FINISHED run of each of the "
-                            "grid's configurations to FOLDER (docs/sharing.md); runs "
-                            "FOLDER holds already are kept.")
+                            description="Write the FINISHED run the report reads (the "
+                            "latest to end) of each of the grid's configurations to FOLDER "
+                            "(docs/sharing.md); runs FOLDER holds already are kept.")
     export.add_argument("file", metavar="FILE", help="grid YAML (its name is the experiment)")
     export.add_argument("--out", required=True, metavar="FOLDER", help="export folder")
     export.add_argument("--no-gif", action="store_true",
@@ -354,7 +354,7 @@ def _parser() -> argparse.ArgumentParser:
     imp = sub.add_parser("import", help="add an export's runs to the store",
                          description="Verify an export (checksums, config hashes) and "
                          "create its runs in the store, skipping configurations FINISHED "
-                         "there already (docs/sharing.md).")
+                         "or RUNNING there or claimed by a grid (docs/sharing.md).")
     imp.add_argument("folder", metavar="FOLDER", help="a folder written by harness export")
     imp.add_argument("--no-progress", action="store_true", help="no progress bar")
     imp.set_defaults(func=_cmd_import)

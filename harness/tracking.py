@@ -212,15 +212,22 @@ def git_commit() -> str:
     return _IMPORTED_COMMIT
 
 
-def _read_commit() -> str:
-    head = Path(__file__).resolve().parent.parent / ".git"
+def _read_commit(root: Path | None = None) -> str:
+    """HEAD's commit of the checkout at ``root`` (default: this code's), read from the
+    files; a linked worktree (its ``.git`` a file naming its git dir) included."""
+    head = (root or Path(__file__).resolve().parent.parent) / ".git"
     try:
+        if head.is_file():  # a worktree: "gitdir: <dir>", refs live in its common dir
+            head = (head.parent / head.read_text().strip().removeprefix("gitdir: ")).resolve()
+        common = head
+        if (head / "commondir").is_file():
+            common = (head / (head / "commondir").read_text().strip()).resolve()
         ref = (head / "HEAD").read_text().strip()
         if ref.startswith("ref: "):
-            ref_path = head / ref[5:]
+            ref_path = common / ref[5:]
             if ref_path.exists():
                 return ref_path.read_text().strip()
-            packed = (head / "packed-refs").read_text().splitlines()
+            packed = (common / "packed-refs").read_text().splitlines()
             return next(line.split()[0] for line in packed if line.endswith(ref[5:]))
         return ref
     except (OSError, StopIteration):

@@ -44,3 +44,21 @@ def test_the_title_page_warns_when_runs_of_several_code_versions_are_pooled() ->
     mixed = pd.DataFrame({"code_hash": ["aaa", "bbb", "", "aaa"]})
     assert code_versions(mixed) == ("aaa (2 runs), bbb (1 run), unrecorded (1 run): "
                                     "SEVERAL VERSIONS POOLED (harness/fingerprint.py)")
+
+
+def test_the_commit_is_read_in_a_linked_worktree_too(tmp_path: Path) -> None:
+    from harness.tracking import _read_commit
+
+    common = tmp_path / "main.git"
+    (common / "refs" / "heads").mkdir(parents=True)
+    (common / "refs" / "heads" / "study").write_text("a" * 40 + "\n")
+    gitdir = common / "worktrees" / "run"
+    gitdir.mkdir(parents=True)
+    (gitdir / "commondir").write_text("../..\n")
+    (gitdir / "HEAD").write_text("ref: refs/heads/study\n")
+    tree = tmp_path / "run"
+    tree.mkdir()
+    (tree / ".git").write_text(f"gitdir: {gitdir}\n")
+    assert _read_commit(tree) == "a" * 40  # a frozen worktree's runs were "unknown"
+    (gitdir / "HEAD").write_text("b" * 40 + "\n")  # detached, as `git worktree --detach`
+    assert _read_commit(tree) == "b" * 40

@@ -62,10 +62,14 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
 
 
 def _label(p: Planned, orphans: list[str]) -> str:
+    at = ("" if p.episodes_done is None
+          else f", episode {p.episodes_done}/{p.spec.config.episodes}")
     if p.action == "resume":
-        return "would resume (orphan)" if p.run_id in orphans else "would resume (KILLED)"
+        return ("would resume (orphan" if p.run_id in orphans else "would resume (KILLED") + \
+            f"{at})"
     if p.action == "busy":
-        return "running elsewhere (skipped)" + (f" claimed by {p.holder}" if p.holder else "")
+        return ("running elsewhere (skipped" + (f"{at})" if at else ")")
+                + (f" claimed by {p.holder}" if p.holder else ""))
     return {"start": "would start", "done": "done (FINISHED)"}[p.action]
 
 
@@ -79,11 +83,16 @@ def _plan_text(grid: Grid, planned: list[Planned], orphans: list[str],
                           "mlflow run"])
     todo = sum(p.action in ("start", "resume") for p in planned)
     done = sum(p.action == "done" for p in planned)
-    busy = sum(p.action == "busy" for p in planned)
+    busy = [p for p in planned if p.action == "busy"]
+    busy_text = ""
+    if busy:  # how far the runs of other drivers have come (their progress tags)
+        got = sum(p.episodes_done or 0 for p in busy)
+        total = sum(p.spec.config.episodes for p in busy)
+        busy_text = f"{len(busy)} running elsewhere ({got:,} of {total:,} episodes), "
     return (f"{table}\ngrid {grid.name}: {len(planned)} runs: {done} done, {todo} to run in "
             f"{len(populations)} population(s) "
             f"({', '.join(p.label for p in populations) or 'none'}), "
-            + (f"{busy} running elsewhere, " if busy else "")
+            + busy_text
             + f"{len(orphans)} orphan(s) {'marked' if marked else 'would be marked'} KILLED"
             + (f" ({', '.join(orphans)})" if orphans else ""))
 

@@ -37,6 +37,7 @@ class Planned:
     action: Literal["start", "resume", "done", "busy"]
     run_id: str = ""  # the FINISHED run (done), the KILLED/orphan run (resume), the live run
     holder: str = ""  # busy: who holds the claim (``pid@host since …``), when it is that
+    episodes_done: int | None = None  # busy/resume: episodes its run has recorded so far
 
 
 @dataclass
@@ -76,6 +77,7 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
         if p.action in ("start", "resume") and (
                 key not in claims.held if claims is not None else holder(grid.name, key)):
             p.action, p.holder = "busy", holder(grid.name, key) or "another process"
+            p.episodes_done = None  # claimed, perhaps queued: its run is not live yet
         elif claims is not None and p.action in ("done", "busy"):
             claims.release(key)
     return planned, orphans
@@ -105,12 +107,22 @@ def _classify(grid: Grid, tracking_uri: str, orphans: list[str],
         if finished:
             planned.append(Planned(spec, "done", finished[0].run_id))
         elif live:
-            planned.append(Planned(spec, "busy", live[0].run_id))
+            planned.append(Planned(spec, "busy", live[0].run_id,
+                                   episodes_done=_progress(live[0])))
         elif dead:
-            planned.append(Planned(spec, "resume", dead[0].run_id))
+            planned.append(Planned(spec, "resume", dead[0].run_id,
+                                   episodes_done=_progress(dead[0])))
         else:
             planned.append(Planned(spec, "start"))
     return planned
+
+
+def _progress(run: tracking.RunInfoLite) -> int:
+    """The episodes a run has recorded (its ``progress`` tag, set at each flush)."""
+    try:
+        return int(run.tags.get("progress", "0") or 0)
+    except ValueError:  # a hand-edited tag: no progress to show, not a crash
+        return 0
 
 
 def _claim(experiment: str, planned: list[Planned], claims: Claims) -> None:

@@ -57,10 +57,15 @@ def _dead_pid() -> str:
     return str(proc.pid)
 
 
-def _seed_run(uri: str, experiment: str, spec, status: str | None, pid: str | None = None) -> str:
-    """Put a run for ``spec`` in the store through the harness's own tracker."""
+def _seed_run(uri: str, experiment: str, spec, status: str | None, pid: str | None = None,
+              episodes: int = 0) -> str:
+    """Put a run for ``spec`` in the store through the harness's own tracker, with
+    ``episodes`` episodes' returns logged."""
     tracker = tracking.RunTracker.start(spec.config, experiment, tracking_uri=uri,
                                         grid=experiment, studies=list(spec.studies))
+    for episode in range(1, episodes + 1):
+        tracker.log_metrics({"train/episode_return": -1.0}, step=episode)
+    tracker.flush()
     if pid is not None:
         tracker.client.set_tag(tracker.run_id, "pid", pid)
     if status is not None:
@@ -90,8 +95,8 @@ def test_dry_run_lists_done_orphans_and_live_runs_and_changes_nothing(
     done, orphan, live = expand(grid)
     tracking.ensure_experiment(grid.name, store)
     done_id = _seed_run(store, grid.name, done, "FINISHED")
-    orphan_id = _seed_run(store, grid.name, orphan, None, pid=_dead_pid())
-    live_id = _seed_run(store, grid.name, live, None)  # this very (live) process
+    orphan_id = _seed_run(store, grid.name, orphan, None, pid=_dead_pid(), episodes=1)
+    live_id = _seed_run(store, grid.name, live, None, episodes=2)  # this very (live) process
     before = {r.run_id: r.status for r in _runs(store, grid.name)}
 
     planned, orphans = plan(grid, store, stale_after_s=120.0, dry_run=True)
@@ -101,8 +106,10 @@ def test_dry_run_lists_done_orphans_and_live_runs_and_changes_nothing(
 
     assert main_grid([str(tmp_path / "g.yaml"), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "done (FINISHED)" in out and "would resume (orphan)" in out
-    assert "running elsewhere" in out and orphan_id in out
+    n = live.config.episodes
+    assert "done (FINISHED)" in out and f"would resume (orphan, episode 1/{n})" in out
+    assert f"running elsewhere (skipped, episode 2/{n})" in out and orphan_id in out
+    assert f"1 running elsewhere (2 of {n} episodes)" in out
     assert "1 orphan(s) would be marked KILLED" in out
     assert {r.run_id: r.status for r in _runs(store, grid.name)} == before
 

@@ -188,19 +188,7 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
     wanted = set(hashes)
     candidates = {h: runs for h, runs in existing_runs(experiment, tracking_uri).items()
                   if h in wanted and any(r.status == "FINISHED" for r in runs)}
-    left = sorted(set(left_out))
-    if (out / MANIFEST).is_file():
-        manifest = read_manifest(out)
-        if manifest.experiment != experiment:
-            raise ArchiveError(f"{out}: holds an export of experiment "
-                               f"{manifest.experiment!r}, not {experiment!r}")
-        if manifest.left_out != left:
-            raise ArchiveError(f"{out}: its runs leave out {manifest.left_out or 'nothing'}, "
-                               f"not {left or 'nothing'}")
-    elif out.exists() and any(out.iterdir()):
-        raise ArchiveError(f"{out}: exists and is not an export (no {MANIFEST})")
-    else:
-        manifest = Manifest(format=FORMAT, experiment=experiment, left_out=left, runs=[])
+    manifest = check_target(experiment, out, left_out)
     if not candidates and not manifest.runs:
         raise ArchiveError(f"experiment {experiment!r}: no FINISHED run of the grid in "
                            f"{tracking_uri}")
@@ -241,6 +229,71 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
         if on_run is not None:
             on_run(record.run_name)
     return Outcome(done=done, kept=sorted(have))
+
+
+def check_target(experiment: str, out: Path, left_out: Iterable[str] = ()) -> Manifest:
+    """The manifest ``out`` holds (an empty one when ``out`` is absent or empty).
+
+    Raises :class:`ArchiveError` when ``out`` is something else than an export of
+    ``experiment`` that leaves out ``left_out``. Reads only.
+    """
+    left = sorted(set(left_out))
+    if (out / MANIFEST).is_file():
+        manifest = read_manifest(out)
+        if manifest.experiment != experiment:
+            raise ArchiveError(f"{out}: holds an export of experiment "
+                               f"{manifest.experiment!r}, not {experiment!r}")
+        if manifest.left_out != left:
+            raise ArchiveError(f"{out}: its runs leave out {manifest.left_out or 'nothing'}, "
+                               f"not {left or 'nothing'}")
+        return manifest
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ArchiveError(f"{out}: exists and is not an export (no {MANIFEST})")
+    return Manifest(format=FORMAT, experiment=experiment, left_out=left, runs=[])
+
+
+def source_line(tracking_uri: str) -> str:
+    """What an export says of where its runs came from: when, which store, which commit
+    (the store's address without a user or password: a manifest is committed)."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    from harness.tracking import git_commit
+
+    parts = urlsplit(tracking_uri)
+    if "@" in parts.netloc:
+        tracking_uri = urlunsplit(parts._replace(netloc=parts.netloc.rpartition("@")[2]))
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    return f"exported {stamp} from {tracking_uri} at commit {git_commit()}"
+
+
+class ExportAfterPopulation:
+    """``harness grid --export DIR``: after each population, its FINISHED runs are added
+    to the export ``out`` (as ``harness export`` would), so that a study longer than a
+    session keeps what it finished even when its store does not survive.
+
+    An export that fails is a warning on stderr, not the end of the grid: the runs stay
+    in the store, and the next population (or ``harness export``) writes them.
+    """
+
+    def __init__(self, experiment: str, out: Path, tracking_uri: str,
+                 left_out: Iterable[str] = ()) -> None:
+        self.experiment, self.out, self.uri = experiment, out, tracking_uri
+        self.left_out = sorted(set(left_out))
+        check_target(experiment, out, self.left_out)  # a wrong folder: before training
+
+    def __call__(self, finished: Iterable[str]) -> str:
+        """Export the runs of ``finished`` (config hashes); the line to print."""
+        wanted = sorted(set(finished))
+        if not wanted:
+            return ""
+        try:
+            outcome = export_runs(self.experiment, self.out, wanted, self.uri,
+                                  source=source_line(self.uri), left_out=self.left_out)
+        except Exception as exc:  # noqa: BLE001 - any failure: the grid goes on
+            return (f"warning: export {self.out}: {type(exc).__name__}: {exc}"
+                    .splitlines()[0])
+        return (f"export {self.out}: {len(outcome.done)} run(s) written, "
+                f"{len(outcome.kept)} there already")
 
 
 def _check_tree(base: Path, entry: _Entry, where: Path) -> None:

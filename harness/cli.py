@@ -117,6 +117,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
         check_studies(load_grid(args.file), args.study)
     except GridError as exc:
         return _fail(str(exc))
+    if args.no_gif and not args.export:
+        return _fail("--no-gif: only with --export DIR (it says what the export leaves out)")
     from harness.launch import run_grid
 
     command = args.command or shlex.join(["harness", *sys.argv[1:]])
@@ -124,7 +126,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
                     dry_run=args.dry_run, ray_address=args.ray_address,
                     stale_after_s=args.stale_after, command=command,
                     progress=not args.no_progress, population=args.population,
-                    studies=args.study or None)
+                    studies=args.study or None, export=args.export,
+                    export_left_out=[GREEDY_GIF] if args.no_gif else [])
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -161,16 +164,6 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return report.exit_code  # 3: written but incomplete (docs/report.md)
 
 
-def _without_secrets(uri: str) -> str:
-    """``uri`` without the user and password of its address (a manifest is committed)."""
-    from urllib.parse import urlsplit, urlunsplit
-
-    parts = urlsplit(uri)
-    if "@" not in parts.netloc:
-        return uri
-    return urlunsplit(parts._replace(netloc=parts.netloc.rpartition("@")[2]))
-
-
 class _RunBar:
     """A progress bar of runs that appears with the first run (an error prints alone)."""
 
@@ -197,19 +190,17 @@ def _cmd_export(args: argparse.Namespace) -> int:
         grid = load_grid(args.file)
     except GridError as exc:
         return _fail(str(exc))
-    from harness.archive import ArchiveError, export_runs
-    from harness.tracking import git_commit, resolve_tracking_uri, store_exists
+    from harness.archive import ArchiveError, export_runs, source_line
+    from harness.tracking import resolve_tracking_uri, store_exists
 
     uri = resolve_tracking_uri()
     if not store_exists(uri):
         return _fail(f"no MLflow store at {uri}: nothing to export")
     specs = expand(grid)
-    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     bar = _RunBar(f"export {grid.name}", args.no_progress)
     try:
         outcome = export_runs(grid.name, Path(args.out), [s.config_hash for s in specs], uri,
-                              source=f"exported {stamp} from {_without_secrets(uri)} at "
-                              f"commit {git_commit()}",
+                              source=source_line(uri),
                               on_run=bar.tick,
                               left_out=[GREEDY_GIF] if args.no_gif else [])
     except ArchiveError as exc:
@@ -324,6 +315,11 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--stale-after", type=float, default=120.0, metavar="SECONDS",
                       help="a RUNNING run of another host is an orphan after this heartbeat age")
     grid.add_argument("--no-progress", action="store_true", help="no progress bar")
+    grid.add_argument("--export", metavar="DIR", default=None,
+                      help="after each population, add its FINISHED runs to the export DIR "
+                      "(as harness export does; docs/sharing.md)")
+    grid.add_argument("--no-gif", action="store_true",
+                      help="with --export: leave the greedy episode GIFs out")
     grid.add_argument("--command", help=argparse.SUPPRESS)
     grid.set_defaults(func=_cmd_grid)
 

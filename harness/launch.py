@@ -24,7 +24,7 @@ import signal
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from contextlib import suppress
 from dataclasses import dataclass
 from pathlib import Path
@@ -170,12 +170,15 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
              ray_address: str | None = None, stale_after_s: float = 120.0,
              tracking_uri: str | None = None, command: str | None = None,
              progress: bool = True, population: int | str | None = "auto",
-             studies: list[str] | None = None) -> int:
+             studies: list[str] | None = None, export: str | Path | None = None,
+             export_left_out: Iterable[str] = ()) -> int:
     """Run (or with ``dry_run`` only list) every run of a grid, or of its ``studies``
     only; return the exit code.
 
     ``population``: members per population (an int), ``auto`` (chosen for the workers by
-    the cost model) or None (same as auto). 0: every run of the grid is FINISHED; 1: some
+    the cost model) or None (same as auto). ``export``: a folder that each population's
+    FINISHED runs are added to (``harness export``), leaving out ``export_left_out``.
+    0: every run of the grid is FINISHED; 1: some
     run failed, was killed (a SIGTERM/SIGINT of the driver included) or is still running
     elsewhere; 2: the grid (or an argument) is invalid, nothing was touched.
     """
@@ -190,8 +193,15 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
         print(f"error: {problem}", file=sys.stderr)
         return 2
     from harness import tracking
+    from harness.archive import ArchiveError, ExportAfterPopulation
 
     uri = tracking_uri or tracking.resolve_tracking_uri()
+    try:  # a folder that is not an export of this grid: before anything is created
+        after = (None if export is None or dry_run else
+                 ExportAfterPopulation(grid.name, Path(export), uri, export_left_out))
+    except ArchiveError as exc:
+        print(f"error: --export: {exc}", file=sys.stderr)
+        return 2
     k = None if population in (None, "auto") else int(population)
     n_workers = workers or (os.cpu_count() or 1)
     if dry_run:  # read-only: a store that does not exist is not created
@@ -216,7 +226,7 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
                            ray_address=ray_address, stale_after_s=stale_after_s,
                            command=command or shlex.join(sys.argv), progress=progress,
                            claims=claims, stop=stop, source=grid_path_or_obj,
-                           studies=studies)
+                           studies=studies, after=after)
         finally:
             if pool is not None:
                 pool.close()  # a no-op when the run closed it already
@@ -240,7 +250,8 @@ def _grid_text(source: Any, grid: Grid) -> str:
 def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: int | None,
             backend: Backend, ray_address: str | None, stale_after_s: float,
             command: str, progress: bool, claims: Claims, stop: _Stop, source: Any,
-            studies: list[str] | None) -> int:
+            studies: list[str] | None,
+            after: Callable[[Iterable[str]], str] | None = None) -> int:
     """:func:`run_grid` once the grid is valid (and the local pool, if any, warming up)."""
     from harness import tracking
 
@@ -291,7 +302,8 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                           for s in p.specs],
                     reopen=[reopen.get(s.config_hash) for s in p.specs])
                 for p in populations]
-        if _run_all(grid, pool, populations, jobs, outcomes, uri, progress, stop, parent):
+        if _run_all(grid, pool, populations, jobs, outcomes, uri, progress, stop, parent,
+                    after):
             # A worker died or the driver was stopped: leave no run RUNNING in the store.
             tracking.mark_orphans(grid.name, uri, stale_after_s=stale_after_s)
     for spec in todo:  # stopped before they started
@@ -341,8 +353,9 @@ def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Out
 
 def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[Job],
              outcomes: dict[str, Outcome], uri: str, progress: bool, stop: _Stop,
-             parent: str) -> bool:
-    """Run the jobs with a progress bar (episodes, from the store); fill ``outcomes``.
+             parent: str, after: Callable[[Iterable[str]], str] | None = None) -> bool:
+    """Run the jobs with a progress bar (episodes, from the store); fill ``outcomes``;
+    call ``after`` with the config hashes of each population's FINISHED runs.
 
     Returns whether a worker process died or the driver was stopped (its runs may then
     be orphans in the store).
@@ -386,6 +399,11 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
                 bar.write(f"{spec.run_name}: {member.status}: {member.reason.splitlines()[0]}"
                           if member.reason else f"{spec.run_name}: {member.status}",
                           file=sys.stderr)
+        if after is not None:
+            line = after([s.config_hash for s, m in zip(populations[i].specs, result.members,
+                                                         strict=True) if m.status == "FINISHED"])
+            if line:
+                bar.write(line, file=sys.stderr)
 
     interrupted = False
     try:

@@ -220,3 +220,60 @@ def test_import_command_in_a_fresh_process_names_the_problem(tmp_path: Path) -> 
     assert done.returncode == 2
     assert done.stderr.strip() == f"error: {tmp_path / 'empty'}: not an export (no manifest.json)"
     assert not (tmp_path / "home").exists()
+
+
+def test_grid_export_adds_each_population_as_it_finishes(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture,
+                                                         monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    grid = tmp_path / "g.yaml"
+    grid.write_text(yaml.safe_dump({
+        "name": "carried", "profile": "smoke",
+        "axes": {"algo": ["ddpg"], "strategy": ["dynamic"], "reward": ["all"],
+                 "seed": [0, 1]},
+        "overrides": {"episodes": 2, "max_steps": 5}}))
+    monkeypatch.setenv("HARNESS_HOME", str(tmp_path / "home"))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    live = tmp_path / "live"
+    assert cli_main(["grid", str(grid), "--workers", "1", "--population", "1",
+                     "--no-progress", "--export", str(live), "--no-gif"]) == 0
+    err = capsys.readouterr().err
+    # one export per population (of one run each), the second adding to the first
+    assert f"export {live}: 1 run(s) written, 0 there already" in err
+    assert f"export {live}: 1 run(s) written, 1 there already" in err
+    # the same folder as `harness export` writes from the store afterwards
+    assert cli_main(["export", str(grid), "--out", str(tmp_path / "after"), "--no-gif",
+                     "--no-progress"]) == 0
+    during, after = (json.loads((d / MANIFEST).read_text()) for d in (live, tmp_path / "after"))
+    assert during["left_out"] == after["left_out"] == ["greedy_episode.gif"]
+    assert [(r["config_hash"], r["files"]) for r in during["runs"]] == [
+        (r["config_hash"], r["files"]) for r in after["runs"]]
+    assert len(during["runs"]) == 2
+    assert not any(name.endswith(".gif") for r in during["runs"] for name in r["files"])
+
+
+def test_grid_export_refuses_a_folder_that_is_not_an_export_before_training(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setenv("HARNESS_HOME", str(tmp_path / "home"))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "todo.txt").write_text("mine\n")
+    assert cli_main(["grid", str(ROOT / "ablations" / "smoke.yaml"), "--no-progress",
+                     "--export", str(other)]) == 2
+    assert re.search(r"error: --export: .*notes: exists and is not an export",
+                     capsys.readouterr().err)
+    assert not (tmp_path / "home").exists()  # no store, no claims: nothing created
+    assert sorted(p.name for p in other.iterdir()) == ["todo.txt"]
+
+
+def test_grid_no_gif_without_export_is_refused_in_a_fresh_process(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "harness.cli", "grid",
+                           str(ROOT / "ablations" / "smoke.yaml"), "--no-gif"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120,
+                          env={"HARNESS_HOME": str(tmp_path / "home"), "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "error: --no-gif: only with --export DIR (it says what the export leaves out)")
+    assert not (tmp_path / "home").exists()

@@ -41,6 +41,7 @@ from harness.contract import (
     TAG_CONFIG_HASH,
     TAG_GRID_RUN,
     TAG_PARENT_RUN,
+    atomic_write,
     check_experiment_name,
     short,
 )
@@ -134,9 +135,8 @@ def _files(folder: Path) -> dict[str, str]:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    text = json.dumps(data, indent=1, sort_keys=True) + "\n"
+    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 def _first_error(exc: ValidationError, where: Path) -> ArchiveError:

@@ -13,8 +13,6 @@ refused and kept, like one that cannot be read.
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -22,7 +20,7 @@ from typing import Any
 import torch
 
 from harness.config import RunConfig
-from harness.contract import experiment_dir, harness_home
+from harness.contract import atomic_write, experiment_dir, harness_home
 
 FORMAT = 2
 MANIFEST = "members.txt"
@@ -54,25 +52,11 @@ def populations(experiment: str) -> dict[str, list[str]]:
     return out
 
 
-def _atomic_write(path: Path, write: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save(path: Path, payload: dict[str, Any], members: Sequence[str] = ()) -> None:
     """Write ``payload`` (and the members' manifest) atomically: never half a checkpoint."""
     if members:
-        _atomic_write(path.parent / MANIFEST, lambda fh: fh.write("\n".join(members).encode()))
-    _atomic_write(path, lambda fh: torch.save({"format": FORMAT, **payload}, fh))
+        atomic_write(path.parent / MANIFEST, lambda fh: fh.write("\n".join(members).encode()))
+    atomic_write(path, lambda fh: torch.save({"format": FORMAT, **payload}, fh))
 
 
 def load(path: Path) -> dict[str, Any] | None:

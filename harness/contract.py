@@ -39,6 +39,7 @@ HEALTH_REPORT = "health.md"
 TAG_CONFIG_HASH = "config_hash"
 TAG_GIT_COMMIT = "git_commit"
 TAG_CODE_HASH = "code_hash"  # the training code's syntax trees (harness/fingerprint.py)
+TAG_RESUMED_CODE_HASH = "resumed_code_hash"  # the versions that trained its later legs
 TAG_GRID = "grid"
 TAG_STUDIES = "studies"
 TAG_HOST, TAG_PID, TAG_HEARTBEAT = "host", "pid", "heartbeat"
@@ -161,3 +162,14 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], object]) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def code_label(tags: dict[str, str]) -> str:
+    """The training code a run ran: its ``code_hash`` (``""`` when it was created before
+    the tag existed), and ``X, resumed by Y`` when a resume ran other code than it was
+    started with, so a run trained by two versions is not taken for one of them."""
+    first = tags.get(TAG_CODE_HASH, "")
+    later = [v for v in tags.get(TAG_RESUMED_CODE_HASH, "").split(",") if v and v != first]
+    if not later:
+        return first
+    return f"{first or 'unrecorded'}, resumed by {'+'.join(later)}"

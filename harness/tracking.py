@@ -33,6 +33,7 @@ from harness.contract import (
     TAG_CONFIG_HASH,
     TAG_EXPERIMENT_KIND,
     TAG_PARENT_RUN,
+    TAG_RESUMED_CODE_HASH,
     TAG_RUN_KIND,
     experiment_dir,
     iter_runs,
@@ -337,8 +338,12 @@ class RunTracker:
             mlflow_client.update_run(resume_run_id, status="RUNNING")
             history = mlflow_client.get_metric_history(resume_run_id, "episode/return")
             logged = max((m.step for m in history), default=0)
-            mlflow_client.log_batch(resume_run_id, tags=live + [RunTag("resumed", "true")])
-            if "killed_reason" in mlflow_client.get_run(resume_run_id).data.tags:
+            before = mlflow_client.get_run(resume_run_id).data.tags
+            legs = [v for v in before.get(TAG_RESUMED_CODE_HASH, "").split(",") if v]
+            legs += [] if code_hash() in legs else [code_hash()]
+            mlflow_client.log_batch(resume_run_id, tags=live + [
+                RunTag("resumed", "true"), RunTag(TAG_RESUMED_CODE_HASH, ",".join(legs))])
+            if "killed_reason" in before:
                 mlflow_client.delete_tag(resume_run_id, "killed_reason")  # it is alive again
             tracker = cls(mlflow_client, resume_run_id, logged_until=logged)
         else:

@@ -144,7 +144,9 @@ def code_versions(used: pd.DataFrame) -> str:
     the tag existed are counted as unrecorded (their ``git_commit`` says more)."""
     counts = used["code_hash"].replace("", "unrecorded").value_counts()
     text = ", ".join(f"{h} ({n} run{'s' * (n != 1)})" for h, n in sorted(counts.items()))
-    if len(set(counts.index) - {"unrecorded"}) > 1:
+    # "X, resumed by Y" is a run of two versions; "unrecorded, resumed by Y" may be one
+    known = {h for h in counts.index if not h.startswith("unrecorded")}
+    if len(known) > 1 or any(", resumed by " in h for h in known):
         text += ": SEVERAL VERSIONS POOLED (harness/fingerprint.py)"
     return text or "none"
 

@@ -31,9 +31,9 @@ from harness.contract import (  # the names the writer uses
     EVAL_TABLE,
     LEARNER_PREFIX,
     LOSS_PREFIX,
-    TAG_CODE_HASH,
     TAG_CONFIG_HASH,
     TAG_HOST,
+    code_label,
     iter_runs,
 )
 from harness.patient import patient
@@ -125,7 +125,7 @@ def _run_row(run) -> dict:
         "failure_reason": tags.get("failure_reason", ""),
         "profile": tags.get("profile", ""),
         "git_commit": tags.get("git_commit", ""),
-        "code_hash": tags.get(TAG_CODE_HASH, ""),
+        "code_hash": code_label(tags),
         "grid": tags.get("grid", ""),
         "start_time": int(info.start_time or 0),
         "end_time": int(info.end_time or 0),

@@ -62,3 +62,33 @@ def test_the_commit_is_read_in_a_linked_worktree_too(tmp_path: Path) -> None:
     assert _read_commit(tree) == "a" * 40  # a frozen worktree's runs were "unknown"
     (gitdir / "HEAD").write_text("b" * 40 + "\n")  # detached, as `git worktree --detach`
     assert _read_commit(tree) == "b" * 40
+
+
+def test_a_run_resumed_by_other_code_is_shown_as_two_versions(store: str) -> None:
+    from mlflow.tracking import MlflowClient
+
+    from harness.config import RunConfig
+    from harness.contract import code_label
+    from harness.fingerprint import code_hash
+    from harness.tracking import RunTracker
+
+    config = RunConfig(profile="smoke", algo="td3")
+    first = RunTracker.start(config, "legs", tracking_uri=store)
+    first.finish("KILLED", reason="stopped")
+    client = MlflowClient(store)
+    client.set_tag(first.run_id, "code_hash", "aaaaaaaaaaaa")  # started by older code
+    again = RunTracker.start(config, "legs", tracking_uri=store, resume_run_id=first.run_id)
+    again.finish("FINISHED")
+    tags = client.get_run(first.run_id).data.tags
+    assert tags["resumed_code_hash"] == code_hash()
+    assert code_label(tags) == f"aaaaaaaaaaaa, resumed by {code_hash()}"
+    assert code_versions(pd.DataFrame({"code_hash": [code_label(tags)]})).endswith(
+        "SEVERAL VERSIONS POOLED (harness/fingerprint.py)")
+    # resumed by the code it started with: one version, as if never stopped
+    client.set_tag(first.run_id, "code_hash", code_hash())
+    assert code_label(client.get_run(first.run_id).data.tags) == code_hash()
+    # started before the tag existed: unknown first leg, not a second known version
+    assert code_label({"resumed_code_hash": "bbbbbbbbbbbb"}) == (
+        "unrecorded, resumed by bbbbbbbbbbbb")
+    assert "SEVERAL" not in code_versions(pd.DataFrame(
+        {"code_hash": ["unrecorded, resumed by bbbbbbbbbbbb", "bbbbbbbbbbbb"]}))

@@ -128,6 +128,11 @@ def mismatch(expected: Any, found: Any, where: str = "",
 
 
 def remove(path: Path) -> None:
-    """Delete a population's checkpoint and manifest (once no member is left to resume)."""
+    """Delete a population's checkpoint, manifest and folder (once no member is left to
+    resume); a folder holding anything else is kept."""
     path.unlink(missing_ok=True)
     (path.parent / MANIFEST).unlink(missing_ok=True)
+    try:
+        path.parent.rmdir()
+    except OSError:  # not empty (someone else's file) or already gone
+        pass

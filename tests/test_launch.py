@@ -254,7 +254,7 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
     for ids in finished.values():
         steps = [m.step for m in client.get_metric_history(ids[0], "episode/return")]
         assert sorted(steps) == list(range(1, 11))
-    assert not list((harness_home() / "checkpoints" / grid.name).glob("*/*.pt"))
+    assert not list((harness_home() / "checkpoints" / grid.name).glob("*"))  # nor folders
 
 
 def test_a_busy_store_while_polling_progress_does_not_end_the_driver(

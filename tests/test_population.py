@@ -46,7 +46,7 @@ def test_a_member_learns_exactly_what_it_learns_alone(store: str, algo: str) -> 
     run = MlflowClient(store).get_run(together[0].run_id)
     assert run.data.tags["population_size"] == "3"
     assert run.data.tags["config_hash"] == configs[0].config_hash()
-    assert not checkpoint.checkpoint_path("together", configs).exists()
+    assert not checkpoint.checkpoint_path("together", configs).parent.exists()  # no litter
 
 
 def test_members_that_end_episodes_at_different_steps_still_match_alone(store: str) -> None:

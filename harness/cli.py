@@ -111,10 +111,11 @@ def _population(text: str) -> int | str:
 
 
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from harness.grid import GridError, check_studies, load_grid
+    from harness.grid import GridError, load_grid
+    from harness.selection import parse_selection
 
     try:  # a bad grid is refused before the launcher (torch, MLflow, Ray) is imported
-        check_studies(load_grid(args.file), args.study)
+        parse_selection(load_grid(args.file), args.study, args.where)
     except GridError as exc:
         return _fail(str(exc))
     if args.no_gif and not args.export:
@@ -126,7 +127,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
                     dry_run=args.dry_run, ray_address=args.ray_address,
                     stale_after_s=args.stale_after, command=command,
                     progress=not args.no_progress, population=args.population,
-                    studies=args.study or None, export=args.export,
+                    studies=args.study or None, where=args.where or None,
+                    export=args.export,
                     export_left_out=[GREEDY_GIF] if args.no_gif else [])
 
 
@@ -307,6 +309,10 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--study", action="append", default=[], metavar="NAME",
                       help="run only the runs of this study of the grid (repeatable; the "
                       "same runs and hashes as in the whole grid)")
+    grid.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                      help="run only the runs with this value on an axis of the grid "
+                      "(repeatable: one axis's values are alternatives, several axes must "
+                      "all hold; e.g. --where algo=sac --where seed=0)")
     grid.add_argument("--backend", choices=("local", "ray"), default="local")
     grid.add_argument("--ray-address", default=None,
                       help="Ray cluster address (e.g. auto, ray://host:10001); default local Ray")

@@ -479,14 +479,12 @@ def grid_axis_fields(grid: Grid) -> list[str]:
     return list(_extra(grid.axes))
 
 
-def expand(grid: Grid, only: Collection[str] | None = None) -> list[RunSpec]:
+def expand(grid: Grid) -> list[RunSpec]:
     """Every study's cartesian product, de-duplicated by config hash.
 
     Order is deterministic: studies in file order, then algo, strategy, reward, seed and
     the extra axes in axis order (the last varies fastest); a run shared by several
-    studies appears once, where it first appears. With ``only`` (study names, checked
-    by :func:`check_studies`), just the runs of those studies, each still naming every
-    study it belongs to.
+    studies appears once, where it first appears (``harness.selection`` picks a subset).
     """
     by_hash: dict[str, tuple[RunConfig, list[str]]] = {}
     for study_name, assignment in _assignments(grid):
@@ -495,8 +493,7 @@ def expand(grid: Grid, only: Collection[str] | None = None) -> list[RunSpec]:
         if study_name not in entry[1]:
             entry[1].append(study_name)
     axes = tuple(grid_axis_fields(grid))
-    return [RunSpec(config, tuple(studies), axes) for config, studies in by_hash.values()
-            if only is None or set(studies) & set(only)]
+    return [RunSpec(config, tuple(studies), axes) for config, studies in by_hash.values()]
 
 
 def check_studies(grid: Grid, names: Collection[str]) -> None:

@@ -35,9 +35,10 @@ from mlflow.exceptions import MlflowException
 
 from harness.claims import Claims
 from harness.contract import TAG_GRID_RUN, TAG_PARENT_RUN, harness_home, stop_signals
-from harness.grid import Grid, GridError, RunSpec, check_studies, load
+from harness.grid import Grid, GridError, RunSpec, load
 from harness.planning import Planned, Population, pack, plan
 from harness.pools import Job, JobResult, LocalPool, Pool, RayPool
+from harness.selection import Selection, parse_selection
 
 Backend = Literal["local", "ray"]
 
@@ -170,10 +171,11 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
              ray_address: str | None = None, stale_after_s: float = 120.0,
              tracking_uri: str | None = None, command: str | None = None,
              progress: bool = True, population: int | str | None = "auto",
-             studies: list[str] | None = None, export: str | Path | None = None,
-             export_left_out: Iterable[str] = ()) -> int:
-    """Run (or with ``dry_run`` only list) every run of a grid, or of its ``studies``
-    only; return the exit code.
+             studies: list[str] | None = None, where: list[str] | None = None,
+             export: str | Path | None = None, export_left_out: Iterable[str] = ()) -> int:
+    """Run (or with ``dry_run`` only list) every run of a grid, or only those of its
+    ``studies`` and ``where`` (``AXIS=VALUE`` texts; :mod:`harness.selection`); return
+    the exit code.
 
     ``population``: members per population (an int), ``auto`` (chosen for the workers by
     the cost model) or None (same as auto). ``export``: a folder that each population's
@@ -184,7 +186,7 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     """
     try:
         grid, _ = load(grid_path_or_obj)
-        check_studies(grid, studies or [])
+        selection = parse_selection(grid, studies or (), where or ())
     except GridError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -206,7 +208,8 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     n_workers = workers or (os.cpu_count() or 1)
     if dry_run:  # read-only: a store that does not exist is not created
         try:
-            planned, orphans = plan(grid, uri, stale_after_s, dry_run=True, studies=studies)
+            planned, orphans = plan(grid, uri, stale_after_s, dry_run=True,
+                                   selection=selection)
         except Exception as exc:
             return _store_error(uri, exc)
         todo = [p.spec for p in planned if p.action in ("start", "resume")]
@@ -226,7 +229,7 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
                            ray_address=ray_address, stale_after_s=stale_after_s,
                            command=command or shlex.join(sys.argv), progress=progress,
                            claims=claims, stop=stop, source=grid_path_or_obj,
-                           studies=studies, after=after)
+                           selection=selection, after=after)
         finally:
             if pool is not None:
                 pool.close()  # a no-op when the run closed it already
@@ -250,7 +253,7 @@ def _grid_text(source: Any, grid: Grid) -> str:
 def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: int | None,
             backend: Backend, ray_address: str | None, stale_after_s: float,
             command: str, progress: bool, claims: Claims, stop: _Stop, source: Any,
-            studies: list[str] | None,
+            selection: Selection,
             after: Callable[[Iterable[str]], str] | None = None) -> int:
     """:func:`run_grid` once the grid is valid (and the local pool, if any, warming up)."""
     from harness import tracking
@@ -262,7 +265,7 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
     try:  # the store is created (if need be, under a file lock), claims taken, then read
         tracking.ensure_experiment(grid.name, uri)
         planned, orphans = plan(grid, uri, stale_after_s, dry_run=False, claims=claims,
-                                studies=studies)
+                                selection=selection)
     except Exception as exc:
         return _store_error(uri, exc)
     if orphans:

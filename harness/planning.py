@@ -16,7 +16,6 @@ cost model below.
 from __future__ import annotations
 
 import math
-from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -25,6 +24,7 @@ from harness.algos import SHARED_FIELDS
 from harness.claims import Claims, holder
 from harness.config import PEER_ALGOS, RunConfig
 from harness.grid import Grid, RunSpec, expand
+from harness.selection import Selection
 
 MAX_AUTO_K = 32  # memory: each member holds two PyBullet worlds and its replay buffer
 
@@ -55,9 +55,9 @@ class Population:
 
 
 def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
-         claims: Claims | None = None, studies: Collection[str] | None = None
+         claims: Claims | None = None, selection: Selection | None = None
          ) -> tuple[list[Planned], list[str]]:
-    """What to do with each run of the grid (of ``studies`` only, when given, with the
+    """What to do with each run of the grid (of ``selection`` only, when given, with the
     other members of their checkpointed populations), and the orphans (marked unless
     ``dry_run``).
 
@@ -67,7 +67,7 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
     """
     orphans = tracking.mark_orphans(grid.name, tracking_uri, stale_after_s=stale_after_s,
                                     dry_run=dry_run)
-    hashes = None if studies is None else _with_checkpoint_mates(grid, studies)
+    hashes = _with_checkpoint_mates(grid, selection) if selection else None
     planned = _classify(grid, tracking_uri, orphans, hashes)
     if claims is not None:
         _claim(grid.name, planned, claims)
@@ -83,10 +83,10 @@ def plan(grid: Grid, tracking_uri: str, stale_after_s: float, dry_run: bool,
     return planned, orphans
 
 
-def _with_checkpoint_mates(grid: Grid, studies: Collection[str]) -> set[str]:
-    """The config hashes of ``studies``' runs, and of every other member of a
+def _with_checkpoint_mates(grid: Grid, selection: Selection) -> set[str]:
+    """The config hashes of the selected runs, and of every other member of a
     checkpointed population one of them is in (a population resumes whole)."""
-    chosen = {s.config_hash for s in expand(grid, studies)}
+    chosen = {s.config_hash for s in selection.specs(grid)}
     for members in checkpoint.populations(grid.name).values():
         if set(members) & chosen:
             chosen |= set(members)

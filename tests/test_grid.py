@@ -14,6 +14,7 @@ from harness.cli import main as _cli_main
 from harness.cli import main as cli_main
 from harness.config import PROFILES, RunConfig
 from harness.grid import Grid, GridError, expand, load_grid, parse_grid
+from harness.selection import parse_selection
 
 
 def torch_cuda_available() -> bool:
@@ -80,10 +81,10 @@ def test_a_study_alone_is_its_runs_with_their_hashes_and_all_their_studies(
         _store: Path, capsys: pytest.CaptureFixture) -> None:
     grid = load_grid(GRIDS / "standard.yaml")
     whole = {r.config_hash: r for r in expand(grid)}
-    table5 = expand(grid, only=["table5"])
+    table5 = parse_selection(grid, ["table5"]).specs(grid)
     assert len(table5) == 45 and all("table5" in r.studies for r in table5)
     assert all(whole[r.config_hash].studies == r.studies for r in table5)  # nothing renamed
-    assert len(expand(grid, only=["table5", "sac_alpha"])) == 45 + 9  # 3 of 12 in table5
+    assert len(parse_selection(grid, ["table5", "sac_alpha"]).specs(grid)) == 45 + 9  # 3 in t5
     assert main_grid([str(GRIDS / "standard.yaml"), "--study", "table5", "--dry-run"]) == 0
     assert "grid standard: 45 runs: 0 done, 45 to run" in capsys.readouterr().out
     assert main_grid([str(GRIDS / "standard.yaml"), "--study", "table6"]) == 2

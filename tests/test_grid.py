@@ -31,13 +31,7 @@ REPO = Path(__file__).resolve().parent.parent
 GRIDS = REPO / "ablations"
 
 
-@pytest.fixture(autouse=True)
-def _store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """Every test gets its own (not yet existing) tracking store and harness home."""
-    home = tmp_path / "home"
-    monkeypatch.setenv("HARNESS_HOME", str(home))
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{home / 'mlflow.db'}")
-    return home
+pytestmark = pytest.mark.usefixtures("fresh_home")  # a store that does not exist yet
 
 
 def _base() -> dict:
@@ -78,7 +72,7 @@ def test_study_membership_is_recorded() -> None:
 
 
 def test_a_study_alone_is_its_runs_with_their_hashes_and_all_their_studies(
-        _store: Path, capsys: pytest.CaptureFixture) -> None:
+        fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     grid = load_grid(GRIDS / "standard.yaml")
     whole = {r.config_hash: r for r in expand(grid)}
     table5 = parse_selection(grid, ["table5"]).specs(grid)
@@ -90,17 +84,17 @@ def test_a_study_alone_is_its_runs_with_their_hashes_and_all_their_studies(
     assert main_grid([str(GRIDS / "standard.yaml"), "--study", "table6"]) == 2
     assert capsys.readouterr().err == ("error: --study 'table6': not a study of grid "
                                        "standard (table4, table5, r_time_far, sac_alpha)\n")
-    assert not _store.exists()
+    assert not fresh_home.exists()
 
 
 def test_a_study_alone_resumes_a_checkpointed_population_whole(
-        _store: Path, capsys: pytest.CaptureFixture) -> None:
+        fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     grid = load_grid(GRIDS / "standard.yaml")
     specs = expand(grid)
     mine = next(s for s in specs if s.studies == ("table5",))
     other = next(s for s in specs if "table5" not in s.studies and s.config.algo
                  == mine.config.algo)
-    folder = _store / "checkpoints" / "standard" / "pop-0123456789ab"
+    folder = fresh_home / "checkpoints" / "standard" / "pop-0123456789ab"
     folder.mkdir(parents=True)
     (folder / "members.txt").write_text(f"{mine.config_hash}\n{other.config_hash}\n")
     (folder / "checkpoint.pt").write_bytes(b"")
@@ -257,7 +251,7 @@ BAD: list[tuple[str, object, str]] = [
 
 @pytest.mark.parametrize("data,fragment", [(d, f) for _, d, f in BAD], ids=[i for i, _, _ in BAD])
 def test_malformed_grid_is_refused_before_mlflow(
-    data: object, fragment: str, tmp_path: Path, _store: Path, capsys: pytest.CaptureFixture
+    data: object, fragment: str, tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFixture
 ) -> None:
     path = tmp_path / "x.yaml"
     path.write_text(data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False))
@@ -272,24 +266,24 @@ def test_malformed_grid_is_refused_before_mlflow(
         assert fragment in lines[0], lines[0]
         assert len(lines[0]) <= len(f"error: {path}: ") + 300  # input is never echoed long
         assert out == ""
-    assert not _store.exists()  # no sqlite db, no artifacts, no checkpoints
+    assert not fresh_home.exists()  # no sqlite db, no artifacts, no checkpoints
 
 
-def test_missing_file(tmp_path: Path, _store: Path, capsys: pytest.CaptureFixture) -> None:
+def test_missing_file(tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     missing = tmp_path / "nope.yaml"
     assert main_grid([str(missing)]) == 2
     assert capsys.readouterr().err == f"error: {missing}: no such file\n"
-    assert not _store.exists()
+    assert not fresh_home.exists()
 
 
 @pytest.mark.parametrize("argv", [["--workers", "0"], ["--workers", "two"],
                                   ["--backend", "slurm"], ["--stale-after", "0"]])
-def test_bad_arguments(argv: list[str], _store: Path, capsys: pytest.CaptureFixture) -> None:
+def test_bad_arguments(argv: list[str], fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     assert main_grid([str(GRIDS / "smoke.yaml"), *argv]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
     assert any(word in err for word in ("workers", "backend", "stale-after"))
-    assert not _store.exists()
+    assert not fresh_home.exists()
 
 
 # --------------------------------------------------------------------------- input limits
@@ -297,7 +291,7 @@ def test_bad_arguments(argv: list[str], _store: Path, capsys: pytest.CaptureFixt
 
 @pytest.mark.parametrize("kind", ["50MB-comment", "50MB-list-under-unknown-key"])
 def test_a_file_over_the_size_limit_is_refused_before_it_is_read(
-        kind: str, tmp_path: Path, _store: Path, capsys: pytest.CaptureFixture) -> None:
+        kind: str, tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     path = tmp_path / "big.yaml"
     with path.open("w") as fh:
         fh.write((GRIDS / "smoke.yaml").read_text())
@@ -308,7 +302,7 @@ def test_a_file_over_the_size_limit_is_refused_before_it_is_read(
     assert time.perf_counter() - t0 < 1.0
     assert capsys.readouterr().err == (f"error: {path}: file of {path.stat().st_size:,} bytes; "
                                        "a grid file may hold at most 1,000,000\n")
-    assert not _store.exists()
+    assert not fresh_home.exists()
 
 
 def test_a_stream_is_read_no_further_than_the_limit() -> None:

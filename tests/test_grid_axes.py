@@ -20,13 +20,7 @@ def main_grid(argv: list[str]) -> int:
 GRIDS = Path(__file__).resolve().parent.parent / "ablations"
 
 
-@pytest.fixture(autouse=True)
-def _store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """Every test gets its own (not yet existing) tracking store and harness home."""
-    home = tmp_path / "home"
-    monkeypatch.setenv("HARNESS_HOME", str(home))
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{home / 'mlflow.db'}")
-    return home
+pytestmark = pytest.mark.usefixtures("fresh_home")  # a store that does not exist yet
 
 
 def _grid(axes: dict | None = None, studies: dict | None = None,
@@ -186,7 +180,7 @@ BAD: list[tuple[str, dict, str]] = [
 
 @pytest.mark.parametrize("data,fragment", [(d, f) for _, d, f in BAD], ids=[i for i, _, _ in BAD])
 def test_malformed_axes_are_refused_before_mlflow(
-    data: dict, fragment: str, tmp_path: Path, _store: Path, capsys: pytest.CaptureFixture
+    data: dict, fragment: str, tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFixture
 ) -> None:
     with pytest.raises(GridError, match=r"^<x>: "):
         parse_grid(data, "<x>")
@@ -200,4 +194,4 @@ def test_malformed_axes_are_refused_before_mlflow(
         assert len(lines) == 1, err
         assert lines[0].startswith(f"error: {path}: {fragment}"), lines[0]
         assert out == ""
-    assert not _store.exists()  # no sqlite db, no artifacts, no checkpoints
+    assert not fresh_home.exists()  # no sqlite db, no artifacts, no checkpoints

@@ -16,12 +16,7 @@ REPO = Path(__file__).resolve().parent.parent
 STANDARD = REPO / "ablations" / "standard.yaml"
 
 
-@pytest.fixture(autouse=True)
-def _store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    home = tmp_path / "home"
-    monkeypatch.setenv("HARNESS_HOME", str(home))
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{home / 'mlflow.db'}")
-    return home
+pytestmark = pytest.mark.usefixtures("fresh_home")  # a store that does not exist yet
 
 
 def test_where_keeps_the_runs_of_its_values_with_the_whole_grids_hashes_and_studies() -> None:
@@ -72,13 +67,13 @@ def test_a_selection_that_keeps_nothing_is_refused() -> None:
 
 
 def test_where_with_a_checkpointed_population_takes_its_mates(
-        _store: Path, capsys: pytest.CaptureFixture) -> None:
+        fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     from harness.cli import main
 
     specs = expand(load_grid(STANDARD))
     mine = next(s for s in specs if s.config.algo == "td3" and s.config.seed == 4)
     mate = next(s for s in specs if s.config.algo == "td3" and s.config.seed == 0)
-    folder = _store / "checkpoints" / "standard" / "pop-0123456789ab"
+    folder = fresh_home / "checkpoints" / "standard" / "pop-0123456789ab"
     folder.mkdir(parents=True)
     (folder / "members.txt").write_text(f"{mine.config_hash}\n{mate.config_hash}\n")
     (folder / "checkpoint.pt").write_bytes(b"")
@@ -90,18 +85,18 @@ def test_where_with_a_checkpointed_population_takes_its_mates(
 
 
 def test_the_cli_refuses_a_bad_where_in_a_fresh_process_and_creates_nothing(
-        _store: Path) -> None:
+        fresh_home: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "harness.cli", "grid", str(STANDARD), "--where", "algo=ppo"],
         capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr == ("error: --where 'algo=ppo': 'ppo' is not a value of axis algo "
                            "(ddpg, td3, sac)\n")
-    assert not _store.exists()
+    assert not fresh_home.exists()
     proc = subprocess.run(
         [sys.executable, "-m", "harness.cli", "grid", str(STANDARD), "--dry-run",
          "--where", "algo=ddpg", "--where", "strategy=random", "--study", "table4"],
         capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "grid standard: 5 runs: 0 done, 5 to run" in proc.stdout
-    assert not _store.exists()  # a dry run reads; it creates no store
+    assert not fresh_home.exists()  # a dry run reads; it creates no store

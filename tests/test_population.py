@@ -92,8 +92,10 @@ def test_a_diverging_member_fails_alone_and_the_others_finish_unchanged(
         assert _curve(store, results[k].run_id) == _curve(store, clean[k].run_id)
 
 
-def test_sigterm_kills_every_member_and_the_population_resumes_exactly(store: str) -> None:
-    configs = _members("ddpg", episodes=5, checkpoint_every=2)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_sigterm_kills_every_member_and_the_population_resumes_exactly(
+        store: str, algo: str) -> None:
+    configs = _members(algo, episodes=5, checkpoint_every=2)
     full = train_population(configs, experiment="uninterrupted")
 
     def stop(member: int, episode: int, _row: dict) -> None:
@@ -111,7 +113,9 @@ def test_sigterm_kills_every_member_and_the_population_resumes_exactly(store: st
     assert [r.status for r in second] == ["FINISHED"] * 3
     for a, b, c in zip(first, second, full, strict=True):
         assert a.run_id == b.run_id
-        assert _curve(store, b.run_id) == _curve(store, c.run_id)
+        for key in ("episode/return", "loss/critic", "eval/return"):
+            assert _curve(store, b.run_id, key) == _curve(store, c.run_id, key), key
+            assert len(_curve(store, c.run_id, key)) >= 2, key
         assert [s for s, _ in _curve(store, b.run_id)] == [1, 2, 3, 4, 5]
     assert not path.exists()
 

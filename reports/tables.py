@@ -151,21 +151,26 @@ def _tex_cell(s: str) -> str:
     return "".join(_TEX.get(c, c) for c in str(s))
 
 
+def _display_rows(d: pd.DataFrame) -> list[tuple]:
+    """The display rows, or one row reading ``(none)`` for an empty table (as the PDF
+    shows it), so that an empty table is not mistaken for a truncated one."""
+    rows = list(d.itertuples(index=False))
+    return rows or [("(none)", *([""] * (len(d.columns) - 1)))]
+
+
 def to_markdown(table: Table) -> str:
     """The display frame as a GitHub Markdown table, caption first."""
     d = table.display
     lines = [f"**{table.caption}**", "", "| " + " | ".join(map(_md_cell, d.columns)) + " |",
              "|" + "|".join("---" for _ in d.columns) + "|"]
-    lines += ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in d.itertuples(
-        index=False)]
+    lines += ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in _display_rows(d)]
     return "\n".join(lines) + "\n"
 
 
 def to_latex(table: Table) -> str:
     """The display frame as a LaTeX ``table``/``tabular`` (booktabs rules)."""
     d = table.display
-    body = [" & ".join(_tex_cell(v) for v in row) + r" \\" for row in d.itertuples(
-        index=False)]
+    body = [" & ".join(_tex_cell(v) for v in row) + r" \\" for row in _display_rows(d)]
     return "\n".join([
         r"\begin{table}[htbp]", r"\centering", f"\\caption{{{_tex_cell(table.caption)}}}",
         f"\\label{{tab:{table.name}}}", f"\\begin{{tabular}}{{{'l' * len(d.columns)}}}",

@@ -12,7 +12,7 @@ from pypdf import PdfReader
 from reports.figures import PDF_METADATA, RC
 from reports.pdf import MARGIN, PORTRAIT, Document, layout, text_width
 from reports.pdf_report import verdicts
-from reports.tables import Table
+from reports.tables import Table, write_table
 
 
 def table(name: str, caption: str, rows: list[dict]) -> Table:
@@ -88,3 +88,18 @@ def test_layout_fits_the_page_and_wraps_only_long_cells() -> None:
     note = body[0][3]
     assert len(note) > 1  # the long note wraps ...
     assert all(text_width(line, size) <= ws[3] for line in note)  # ... inside its column
+
+
+def test_an_empty_table_reads_none_in_markdown_and_latex_and_stays_empty_in_csv(
+        tmp_path: Path) -> None:
+    cols = ["Run", "Run id", "Why left out"]
+    empty = Table("excluded_runs", "Runs left out", pd.DataFrame(columns=["run_name"]),
+                  pd.DataFrame(columns=cols))
+    md, tex, csv = (p.read_text() for p in write_table(empty, tmp_path))
+    assert md.splitlines()[-1] == "| (none) |  |  |"
+    assert r"(none) &  &  \\" in tex
+    assert csv.strip() == "run_name"
+    one = Table("excluded_runs", "Runs left out", pd.DataFrame({"run_name": ["a"]}),
+                pd.DataFrame([["a", "1", "failed"]], columns=cols))
+    md = write_table(one, tmp_path)[0].read_text()
+    assert "(none)" not in md and md.splitlines()[-1] == "| a | 1 | failed |"

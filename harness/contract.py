@@ -40,6 +40,8 @@ TAG_CONFIG_HASH = "config_hash"
 TAG_GIT_COMMIT = "git_commit"
 TAG_CODE_HASH = "code_hash"  # the training code's syntax trees (harness/fingerprint.py)
 TAG_RESUMED_CODE_HASH = "resumed_code_hash"  # the versions that trained its later legs
+# The first recomputed episode whose return differs from the stored one, on a resume.
+TAG_RESUME_MISMATCH = "resume_mismatch"
 TAG_GRID = "grid"
 TAG_STUDIES = "studies"
 TAG_HOST, TAG_PID, TAG_HEARTBEAT = "host", "pid", "heartbeat"

@@ -7,6 +7,7 @@ so several runs can live in one process and a run can be resumed by id.
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import tempfile
@@ -33,6 +34,7 @@ from harness.contract import (
     TAG_CONFIG_HASH,
     TAG_EXPERIMENT_KIND,
     TAG_PARENT_RUN,
+    TAG_RESUME_MISMATCH,
     TAG_RESUMED_CODE_HASH,
     TAG_RUN_KIND,
     experiment_dir,
@@ -43,6 +45,7 @@ from harness.fingerprint import code_hash
 from harness.patient import patient
 
 _BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
+RETURN_KEY = "episode/return"  # its steps are the episodes a run has logged
 
 
 def _sqlite_path(uri: str) -> Path | None:
@@ -300,14 +303,19 @@ class RunTracker:
     """One MLflow run: params and tags at start, batched per-episode metrics, artifacts.
 
     Metric points are buffered and sent with ``log_batch`` (one call costs about as much
-    as a few hundred points). On resume, steps already in the store are not sent again.
+    as a few hundred points). On resume, steps already in the store are not sent again;
+    their recomputed ``episode/return`` is compared with the stored one instead, and the
+    first that differs is recorded in the ``resume_mismatch`` tag (a resume should
+    reproduce the uninterrupted run exactly: docs/grids.md, *Guarantees*).
     """
 
     def __init__(self, client: MlflowClient, run_id: str, logged_until: int = 0,
-                 flush_every_s: float = 10.0, heartbeat_every_s: float = 30.0) -> None:
+                 flush_every_s: float = 10.0, heartbeat_every_s: float = 30.0,
+                 stored_returns: dict[int, float] | None = None) -> None:
         self.client = _patient(client)
         self.run_id = run_id
         self.logged_until = logged_until
+        self._stored_returns = dict(stored_returns or {})
         self._pending: list[Metric] = []
         self._flush_every_s = flush_every_s
         self._heartbeat_every_s = heartbeat_every_s
@@ -336,7 +344,7 @@ class RunTracker:
         live += [RunTag(k, v) for k, v in extra.items()]
         if resume_run_id is not None:
             mlflow_client.update_run(resume_run_id, status="RUNNING")
-            history = mlflow_client.get_metric_history(resume_run_id, "episode/return")
+            history = mlflow_client.get_metric_history(resume_run_id, RETURN_KEY)
             logged = max((m.step for m in history), default=0)
             before = mlflow_client.get_run(resume_run_id).data.tags
             legs = [v for v in before.get(TAG_RESUMED_CODE_HASH, "").split(",") if v]
@@ -345,7 +353,8 @@ class RunTracker:
                 RunTag("resumed", "true"), RunTag(TAG_RESUMED_CODE_HASH, ",".join(legs))])
             if "killed_reason" in before:
                 mlflow_client.delete_tag(resume_run_id, "killed_reason")  # it is alive again
-            tracker = cls(mlflow_client, resume_run_id, logged_until=logged)
+            tracker = cls(mlflow_client, resume_run_id, logged_until=logged,
+                          stored_returns={m.step: m.value for m in history})
         else:
             exp_id = ensure_experiment(experiment, mlflow_client.tracking_uri)
             tags = {
@@ -379,6 +388,7 @@ class RunTracker:
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
         """Buffer metrics for ``step`` (skipped when the store already has that step)."""
         if step <= self.logged_until:
+            self._check_replayed(step, metrics.get(RETURN_KEY))
             return
         ts = int(time.time() * 1000)
         self._pending += [Metric(k, float(v), ts, step) for k, v in metrics.items()
@@ -388,6 +398,20 @@ class RunTracker:
             self.flush()
         if now - self._last_beat >= self._heartbeat_every_s:
             self.heartbeat()
+
+    def _check_replayed(self, step: int, value: float | None) -> None:
+        """Compare a recomputed episode's return with the stored one (the first mismatch
+        becomes the ``resume_mismatch`` tag; later ones are not compared)."""
+        if value is None:  # another call for this step (e.g. its evaluation)
+            return
+        stored = self._stored_returns.pop(step, None)
+        if stored is None or float(value) == stored or (
+                math.isnan(stored) and math.isnan(float(value))):
+            return
+        self._stored_returns.clear()
+        self.set_tags({TAG_RESUME_MISMATCH: f"episode {step}: stored return {stored!r}, "
+                       f"recomputed {float(value)!r}; the store keeps the stored values to "
+                       f"episode {self.logged_until}, the recomputation's after it"})
 
     @contextmanager
     def _timed(self) -> Iterator[None]:

@@ -6,6 +6,7 @@ Real env, real MLflow sqlite store, real signals. Tiny budgets (smoke profile).
 from __future__ import annotations
 
 import os
+import re
 import signal
 
 import pytest
@@ -15,6 +16,7 @@ from mlflow.tracking import MlflowClient
 from harness import checkpoint
 from harness.algos import LEARNERS
 from harness.config import make_config
+from harness.contract import TAG_RESUME_MISMATCH
 from harness.grid import expand, parse_grid
 from harness.planning import pack
 from harness.train import check_population, train, train_population
@@ -117,7 +119,32 @@ def test_sigterm_kills_every_member_and_the_population_resumes_exactly(
             assert _curve(store, b.run_id, key) == _curve(store, c.run_id, key), key
             assert len(_curve(store, c.run_id, key)) >= 2, key
         assert [s for s, _ in _curve(store, b.run_id)] == [1, 2, 3, 4, 5]
+        assert TAG_RESUME_MISMATCH not in MlflowClient(store).get_run(b.run_id).data.tags
     assert not path.exists()
+
+
+def test_a_resume_that_does_not_reproduce_the_stored_episodes_is_tagged(store: str) -> None:
+    configs = _members("ddpg", episodes=5, checkpoint_every=2)
+
+    def stop(member: int, episode: int, _row: dict) -> None:
+        if member == 2 and episode == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    first = train_population(configs, experiment="stopped", on_episode=stop)
+    path = checkpoint.checkpoint_path("stopped", configs)
+    state = checkpoint.load(path)
+    assert state is not None
+    # Member 1's exploration stream is replaced: its recomputed episode 3 differs from the
+    # one the first leg logged; the other members resume exactly.
+    state["generators"][1] = torch.Generator().manual_seed(12345).get_state()
+    checkpoint.save(path, state, members=[c.config_hash() for c in configs])
+    second = train_population(configs, experiment="stopped")
+    assert [r.status for r in second] == ["FINISHED"] * 3
+    tags = [MlflowClient(store).get_run(r.run_id).data.tags for r in first]
+    assert TAG_RESUME_MISMATCH not in tags[0] and TAG_RESUME_MISMATCH not in tags[2]
+    assert re.fullmatch(r"episode 3: stored return -?[0-9.e+-]+, recomputed -?[0-9.e+-]+; the "
+                        r"store keeps the stored values to episode 3, the recomputation's "
+                        r"after it", tags[1][TAG_RESUME_MISMATCH])
 
 
 def test_only_configurations_with_the_same_shapes_share_a_population() -> None:

@@ -151,6 +151,19 @@ def code_versions(used: pd.DataFrame) -> str:
     return text or "none"
 
 
+def resumes(used: pd.DataFrame) -> str:
+    """How many aggregated runs were resumed from a checkpoint, and which of them
+    recomputed an episode whose return differs from the stored one (``resume_mismatch``:
+    their curves join two computations that disagree)."""
+    n = int(used["resumed"].sum()) if "resumed" in used else 0
+    bad = used[used["resume_mismatch"] != ""] if "resume_mismatch" in used else used.iloc[:0]
+    text = f"{n} of {len(used)} runs resumed from a checkpoint"
+    if len(bad):
+        text += (f"; {len(bad)} RESUMED INEXACTLY (tag resume_mismatch): "
+                 + ", ".join(sorted(bad["run_name"])))
+    return text
+
+
 def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | None,
              window: int | None, health: list[tuple[str, str]],
              extra: list[tuple[str, str]]) -> list[tuple[str, str]]:
@@ -167,6 +180,7 @@ def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | 
         ("grid (experiment)", grid_name), ("profile", profiles),
         ("report commit", commit or "not given"), ("runs' code commit", commits),
         ("training code", versions),
+        ("resumes", resumes(data.used)),
         ("data as of", f"{date} (latest run end)"),
         ("runs", f"{len(runs)} in MLflow, {len(data.used)} aggregated"),
         ("", f"{n('FINISHED')} finished, {n('FAILED')} failed, "

@@ -33,6 +33,7 @@ from harness.contract import (  # the names the writer uses
     LOSS_PREFIX,
     TAG_CONFIG_HASH,
     TAG_HOST,
+    TAG_RESUME_MISMATCH,
     code_label,
     iter_runs,
 )
@@ -56,7 +57,8 @@ EVAL_METRICS = {f"{EVAL_PREFIX}{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "code_hash", "grid", "start_time",
                "end_time", "heartbeat", "artifact_uri", "health", "health_rules",
-               "config_hash", "host", "population_size", "source", "note")
+               "config_hash", "host", "population_size", "resumed", "resume_mismatch",
+               "source", "note")
 
 
 @dataclass
@@ -136,6 +138,8 @@ def _run_row(run) -> dict:
         "config_hash": tags.get(TAG_CONFIG_HASH, ""),
         "host": tags.get(TAG_HOST, ""),
         "population_size": _count(tags.get("population_size", "")),
+        "resumed": tags.get("resumed", "") == "true",
+        "resume_mismatch": tags.get(TAG_RESUME_MISMATCH, ""),
         "source": "",
         "note": "",
         **tag_columns(tags),

@@ -20,6 +20,8 @@ from harness.contract import TAG_RESUME_MISMATCH
 from harness.grid import expand, parse_grid
 from harness.planning import pack
 from harness.train import check_population, train, train_population
+from reports.build import resumes
+from reports.fetch import list_runs
 
 ALGOS = ["ddpg", "td3", "sac"]
 
@@ -145,6 +147,10 @@ def test_a_resume_that_does_not_reproduce_the_stored_episodes_is_tagged(store: s
     assert re.fullmatch(r"episode 3: stored return -?[0-9.e+-]+, recomputed -?[0-9.e+-]+; the "
                         r"store keeps the stored values to episode 3, the recomputation's "
                         r"after it", tags[1][TAG_RESUME_MISMATCH])
+    # The report's title page names it.
+    runs = list_runs(MlflowClient(store), "stopped")
+    assert resumes(runs) == (f"3 of 3 runs resumed from a checkpoint; 1 RESUMED INEXACTLY "
+                             f"(tag resume_mismatch): {configs[1].run_name}")
 
 
 def test_only_configurations_with_the_same_shapes_share_a_population() -> None:

@@ -7,7 +7,6 @@ so several runs can live in one process and a run can be resumed by id.
 
 from __future__ import annotations
 
-import math
 import os
 import socket
 import tempfile
@@ -315,7 +314,7 @@ class RunTracker:
         self.client = _patient(client)
         self.run_id = run_id
         self.logged_until = logged_until
-        self._stored_returns = dict(stored_returns or {})
+        self._stored_returns = stored_returns or {}
         self._pending: list[Metric] = []
         self._flush_every_s = flush_every_s
         self._heartbeat_every_s = heartbeat_every_s
@@ -404,9 +403,8 @@ class RunTracker:
         becomes the ``resume_mismatch`` tag; later ones are not compared)."""
         if value is None:  # another call for this step (e.g. its evaluation)
             return
-        stored = self._stored_returns.pop(step, None)
-        if stored is None or float(value) == stored or (
-                math.isnan(stored) and math.isnan(float(value))):
+        stored = self._stored_returns.pop(step, None)  # NaN is never stored (log_metrics)
+        if stored is None or float(value) == stored:
             return
         self._stored_returns.clear()
         self.set_tags({TAG_RESUME_MISMATCH: f"episode {step}: stored return {stored!r}, "

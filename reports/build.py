@@ -155,9 +155,8 @@ def resumes(used: pd.DataFrame) -> str:
     """How many aggregated runs were resumed from a checkpoint, and which of them
     recomputed an episode whose return differs from the stored one (``resume_mismatch``:
     their curves join two computations that disagree)."""
-    n = int(used["resumed"].sum()) if "resumed" in used else 0
-    bad = used[used["resume_mismatch"] != ""] if "resume_mismatch" in used else used.iloc[:0]
-    text = f"{n} of {len(used)} runs resumed from a checkpoint"
+    bad = used[used["resume_mismatch"] != ""]
+    text = f"{int(used['resumed'].sum())} of {len(used)} runs resumed from a checkpoint"
     if len(bad):
         text += (f"; {len(bad)} RESUMED INEXACTLY (tag resume_mismatch): "
                  + ", ".join(sorted(bad["run_name"])))

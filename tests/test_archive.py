@@ -102,6 +102,7 @@ def test_round_trip_keeps_every_run_and_a_resumed_grid_redoes_nothing(
     ours = pd.read_csv(tmp_path / "rep" / "runs.csv").drop(columns="run_id")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("HARNESS_HOME", str(exported["source"].parent))
+        mp.delenv("MLFLOW_TRACKING_URI", raising=False)  # the store under HARNESS_HOME
         assert cli_main(["report", str(exported["grid"]), "--out",
                          str(tmp_path / "orig")]) == 0
     theirs = pd.read_csv(tmp_path / "orig" / "runs.csv").drop(columns="run_id")
@@ -148,6 +149,7 @@ def test_export_adds_what_the_folder_lacks_and_refuses_other_folders(
         exported: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture) -> None:
     monkeypatch.setenv("HARNESS_HOME", str(exported["source"].parent))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)  # the store under HARNESS_HOME
     copy, run_dir = _damaged_copy(exported, tmp_path)
     manifest = json.loads((copy / MANIFEST).read_text())
     manifest["runs"] = [e for e in manifest["runs"] if e["config_hash"] != run_dir.name]

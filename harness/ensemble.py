@@ -15,11 +15,38 @@ order, so member k starts from the same weights whatever K is.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from itertools import pairwise
 
 import torch
 from torch import nn
+from torch.nn import functional as F
+
+# Element-wise kernels run a vectorised body over pairs of whole vectors and a scalar loop
+# over the tail, and for transcendental functions the two round differently (softplus and
+# sigmoid on AVX2; tanh, exp and log may too on AVX512, whose body strides 32 floats). On a
+# member-first tensor a member's values fall in the body for one K and in the tail for
+# another, so every parameter block and every :func:`memberwise` block is a whole number
+# of MEMBER_BLOCK floats: a multiple of the body's stride on every instruction set torch
+# dispatches to, so each member's values take the same path whatever K is.
+MEMBER_BLOCK = 64
+
+
+def memberwise(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """``fn(x)`` for an element-wise ``fn`` on a member-first ``x``, K-independent bitwise.
+
+    Each member's values are laid out in whole blocks of :data:`MEMBER_BLOCK` floats
+    (padded with ones, finite under every function used here) before ``fn`` runs, so
+    member k's result, and its gradient, are the ones it gets alone. A contiguous ``x``
+    whose members already fill whole blocks is passed through untouched.
+    """
+    k = x.shape[0]
+    n = x.numel() // k if k else 0
+    pad = -n % MEMBER_BLOCK
+    if pad == 0 and x.is_contiguous():
+        return fn(x)
+    rows = F.pad(x.reshape(k, n), (0, pad), value=1.0)
+    return fn(rows)[:, :n].reshape(x.shape)
 
 
 def member_generators(seeds: Sequence[int], device: str | torch.device,
@@ -73,11 +100,10 @@ class EnsembleMLP(nn.Module):
         self.members, self.copies, self.out_act = members, copies, out_act
         self.dims = [in_features, hidden, hidden, out_features]
         used = sum(i * o + o for i, o in pairwise(self.dims))
-        # Each copy's block is padded to a multiple of 64 floats, so every member's row
-        # starts and ends on a vector boundary: element-wise kernels (Adam, lerp) then treat
-        # a member's elements the same way whatever K is (a vectorised body and a scalar
-        # tail can round differently), which keeps a member's curve bitwise the same.
-        self.per_copy = -(-used // 64) * 64
+        # Each copy's block is padded to whole MEMBER_BLOCKs, so every member's row starts
+        # and ends on a vector boundary: element-wise kernels (Adam, lerp) then treat a
+        # member's elements the same way whatever K is.
+        self.per_copy = -(-used // MEMBER_BLOCK) * MEMBER_BLOCK
         self._used = used
         flat = torch.empty(members, copies * self.per_copy)
         for k, g in enumerate(gens):  # member by member: k's weights come from k's stream
@@ -132,7 +158,7 @@ class EnsembleMLP(nn.Module):
             if n < len(layers) - 1:
                 h = torch.relu(h)
         if self.out_act == "tanh":
-            h = torch.tanh(h)
+            h = memberwise(torch.tanh, h)
         return h.view(k, c, batch, -1) if c > 1 else h.view(k, batch, -1)
 
     def first_copy(self, flat: torch.Tensor) -> torch.Tensor:
@@ -175,8 +201,8 @@ class MaskedAdam:
         self.step_count += on
         steps = self.step_count.clamp_min(1.0)
         # Per member: the step size (0 for a member left out) and √(bias correction 2).
-        step_size = on * self.lr / (1 - b1 ** steps)
-        corr2_sqrt = (1 - b2 ** steps).sqrt()
+        step_size = on * self.lr / (1 - memberwise(lambda s: b1 ** s, steps))
+        corr2_sqrt = (1 - memberwise(lambda s: b2 ** s, steps)).sqrt()
         partial = not bool(mask.all())
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
             if p.grad is None:

@@ -48,12 +48,6 @@ from harness.replay import MemberReplay
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
-# Per-frame forwards run on this many copies of each member's row (row 0 is used): the
-# vectorised and the scalar tails of element-wise kernels (tanh, exp, log) round
-# differently, and a member's handful of values would land in the scalar tail for one K
-# and in the vectorised body for another. 16 rows × 6 actions keep every member's values
-# in whole vectors (16 floats), so a member acts bitwise the same whatever K is.
-ROWS = 16
 LOSS_GROUPS = ("actor", "critic")  # the losses logged per episode
 # Learner diagnostics logged per episode (means over the member's updates in it); see
 # docs/mlflow_schema.md. ``grad_*`` are computed here, the rest by the learners.
@@ -136,9 +130,9 @@ class _PopulationPolicy(TensorDictModuleBase):
             obs = tensordict.get("observation").to(t.device)
             noise = per_member(t.gens, t.active.tolist(), (t.learner.explore_noise_dim,),
                                t.device)
-            rows = (t.k, ROWS, -1)
-            action = t.learner.explore(obs.unsqueeze(1).expand(rows),
-                                       noise.unsqueeze(1).expand(rows))[:, 0]
+            # One row per member: harness.ensemble.memberwise keeps a member's element-wise
+            # results the same whatever K is.
+            action = t.learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
             guide = tensordict.get(GUIDE).to(t.device)
             action = blend(action, guide, t.rates.to(t.device).view(-1, 1))
             active = t.active.to(t.device).view(-1, 1)
@@ -389,7 +383,7 @@ class Trainer:
 
     def _greedy(self, obs: np.ndarray, members: Sequence[int]) -> np.ndarray:
         """Greedy actions of ``members`` for their observations (one stacked forward)."""
-        full = torch.zeros(self.k, ROWS, self.learner.obs_dim, device=self.device)
+        full = torch.zeros(self.k, 1, self.learner.obs_dim, device=self.device)
         rows = torch.tensor(list(members), device=self.device)
         full[rows] = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(1)
         with torch.no_grad():

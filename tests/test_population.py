@@ -8,6 +8,8 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -38,9 +40,12 @@ def _members(algo: str, episodes: int = 4, **overrides: object) -> list:
                                ("dynamic", "energy_time", 2))]
 
 
+# Batch 8 is the smoke profile's; at batch 6 every per-member tensor ([K, 6], [K, 6, 6],
+# [K, 6, 18]) is off every vector width, so members land in kernels' scalar tails.
+@pytest.mark.parametrize("batch", [8, 6])
 @pytest.mark.parametrize("algo", ALGOS)
-def test_a_member_learns_exactly_what_it_learns_alone(store: str, algo: str) -> None:
-    configs = _members(algo)
+def test_a_member_learns_exactly_what_it_learns_alone(store: str, algo: str, batch: int) -> None:
+    configs = _members(algo, batch_size=batch)
     together = train_population(configs, experiment="together")
     assert [r.status for r in together] == ["FINISHED"] * 3
     for config, member in zip(configs, together, strict=True):
@@ -51,6 +56,31 @@ def test_a_member_learns_exactly_what_it_learns_alone(store: str, algo: str) -> 
     assert run.data.tags["population_size"] == "3"
     assert run.data.tags["config_hash"] == configs[0].config_hash()
     assert not checkpoint.checkpoint_path("together", configs).parent.exists()  # no litter
+
+
+def _capabilities_below_this_cpu() -> list[str]:
+    """The ``ATEN_CPU_CAPABILITY`` values this CPU runs other than its own (x86 only)."""
+    order = ["default", "avx2", "avx512"]
+    native = torch.backends.cpu.get_cpu_capability().lower()
+    return order[:order.index(native)] if native in order else []
+
+
+@pytest.mark.parametrize("capability", _capabilities_below_this_cpu() or
+                         [pytest.param("default", marks=pytest.mark.skip(
+                             reason="this CPU runs torch's default kernels only"))])
+def test_member_equals_alone_on_each_instruction_set_the_cpu_has(capability: str) -> None:
+    # The suite itself runs on the CPU's own capability; the member = alone tests run again
+    # in a fresh process on each lower one (the capability is read when torch loads).
+    env = {**os.environ, "ATEN_CPU_CAPABILITY": capability}
+    probe = subprocess.run([sys.executable, "-c", "import torch; print("
+                            "torch.backends.cpu.get_cpu_capability())"],
+                           env=env, capture_output=True, text=True, check=True)
+    assert probe.stdout.strip().lower() == capability
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           f"{__file__}::test_a_member_learns_exactly_what_it_learns_alone"],
+                          env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-3000:]
+    assert re.search(r"\b6 passed\b", done.stdout), done.stdout[-500:]
 
 
 def test_members_that_end_episodes_at_different_steps_still_match_alone(store: str) -> None:

@@ -11,6 +11,7 @@ from torch.nn import functional as F
 
 from harness.algos.base import Batch, Learner, mlp, sa, saturation, target_copy, td_target
 from harness.config import RunConfig
+from harness.ensemble import memberwise
 
 # TorchRL's NormalParamExtractor: scale = softplus(x + b) + 0.01 with softplus(b) = 0.99,
 # so a zero output means scale 1; never below 1e-4.
@@ -69,7 +70,7 @@ class SAC(Learner):
 
     def _dist(self, flat: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         loc, raw = self.actor.apply_flat(flat, obs).chunk(2, dim=-1)
-        scale = (F.softplus(raw + _SCALE_BIAS) + _SCALE_MIN).clamp_min(_SCALE_LB)
+        scale = (memberwise(F.softplus, raw + _SCALE_BIAS) + _SCALE_MIN).clamp_min(_SCALE_LB)
         return loc, scale
 
     def sample(self, flat: torch.Tensor, obs: torch.Tensor,
@@ -81,19 +82,23 @@ class SAC(Learner):
     def _squash(loc: torch.Tensor, scale: torch.Tensor,
                 eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         u = loc + scale * eps
-        log_normal = -0.5 * eps.pow(2) - scale.log() - 0.5 * math.log(2 * math.pi)
+        log_normal = -0.5 * eps.pow(2) - memberwise(torch.log, scale) - 0.5 * math.log(2 * math.pi)
         # log(1 − tanh(u)²) written stably: 2 (log 2 − u − softplus(−2u)).
-        log_jac = 2.0 * (_LOG2 - u - F.softplus(-2.0 * u))
-        return torch.tanh(u), (log_normal - log_jac).sum(-1)
+        log_jac = 2.0 * (_LOG2 - u - memberwise(F.softplus, -2.0 * u))
+        return memberwise(torch.tanh, u), (log_normal - log_jac).sum(-1)
 
     def greedy(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self._dist(self.actor.flat, obs)[0])
+        return memberwise(torch.tanh, self._dist(self.actor.flat, obs)[0])
 
     def explore(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         return self.sample(self.actor.flat, obs, noise)[0]
 
+    def alpha(self) -> torch.Tensor:
+        """Each member's entropy coefficient α ``[K]`` (held fixed: no gradient)."""
+        return memberwise(torch.exp, self.log_alpha.detach())
+
     def explore_value(self) -> torch.Tensor:
-        return self.log_alpha.detach().exp()
+        return self.alpha()
 
     @torch.no_grad()
     def after_step(self, group: str, mask: torch.Tensor) -> None:
@@ -107,7 +112,7 @@ class SAC(Learner):
     def losses(self, batch: Batch, noise: torch.Tensor,
                groups: Sequence[str]) -> dict[str, torch.Tensor]:
         out: dict[str, torch.Tensor] = {}
-        alpha = self.log_alpha.detach().exp().view(-1, 1)
+        alpha = self.alpha().view(-1, 1)
         eps_v, eps_pi = noise.chunk(2, dim=-1)
         obs = batch["obs"]
         k, b = obs.shape[:2]
@@ -136,7 +141,8 @@ class SAC(Learner):
                 out["actor"] = (alpha * logp - q_pi).mean(-1)
                 self.stats["q_policy"] = ("actor", q_pi.detach().mean(-1))
                 self.stats["entropy"] = ("actor", -logp.detach().mean(-1))
-                self.stats["saturation"] = ("actor", saturation(torch.tanh(loc.detach())))
+                squashed = memberwise(torch.tanh, loc.detach())
+                self.stats["saturation"] = ("actor", saturation(squashed))
             if "alpha" in groups and self.tuned:
                 out["alpha"] = -(self.log_alpha.view(-1, 1)
                                  * (logp.detach() + self.target_entropy)).mean(-1)

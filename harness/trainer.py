@@ -245,8 +245,20 @@ class Trainer:
                                      f"{capacity}")
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict` (checked first by :meth:`check_state`)."""
+        """Restore :meth:`state_dict` (checked first by :meth:`check_state`).
+
+        A checkpoint of the right structure whose contents still cannot be restored (e.g. a
+        generator state of random bytes) raises :class:`~harness.checkpoint.
+        CheckpointMismatch` too, so it is refused and kept like any other.
+        """
         self.check_state(state)
+        try:
+            self._restore_state(state)
+        except (RuntimeError, ValueError, TypeError, KeyError, IndexError) as exc:
+            raise CheckpointMismatch(f"its contents cannot be restored: "
+                                     f"{type(exc).__name__}: {exc}") from exc
+
+    def _restore_state(self, state: dict[str, Any]) -> None:
         self.members = [Member(**m) for m in state["members"]]
         self.health = [HealthMonitor(c) for c in self.configs]
         for monitor, member in zip(self.health, self.members, strict=True):

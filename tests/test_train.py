@@ -163,6 +163,11 @@ def _wrong_structures(state: dict) -> dict[str, dict]:
         "a member's episode as text": {**state, "members": [
             {**state["members"][0], "episode": "three"}]},
         "two run ids for one member": {**state, "run_ids": state["run_ids"] * 2},
+        # The right structure, contents that cannot be restored ("Invalid mt19937 state").
+        "generator states of random bytes": {**state, "generators": [
+            torch.randint(0, 256, g.shape, dtype=torch.uint8,
+                          generator=torch.Generator().manual_seed(1))
+            for g in state["generators"]]},
     }
     return {name: {k: v for k, v in bad.items() if k != "format"} for name, bad in out.items()}
 

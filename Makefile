@@ -12,7 +12,7 @@ EXPORT ?= exports/$(basename $(notdir $(GRID)))
 # MLFLOW_TRACKING_URI names a tracking server.
 export HARNESS_HOME ?= $(CURDIR)/runs
 
-.PHONY: install test lint ablations report ui bench clean
+.PHONY: install test test-fast lint ablations report ui bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ install: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)
+
+# The pure tests only (tests/conftest.py marks the slow ones): under 2 minutes.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" $(ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

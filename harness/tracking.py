@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
+from urllib.parse import unquote, urlparse
 
 import pandas as pd
 import yaml
@@ -54,19 +55,53 @@ def _sqlite_path(uri: str) -> Path | None:
 _OPENED: set[str] = set()  # URIs whose store this process has opened (and so migrated)
 
 
+class StoreError(ValueError):
+    """A local store that cannot be opened (half-created by an older version, damaged)."""
+
+
 def client(tracking_uri: str | None = None) -> MlflowClient:
     """An MLflow client whose calls wait out a locked sqlite store
     (:func:`harness.patient.retry_locked`); the first open of a local sqlite store in this
     process is made under ``claims.store_lock``, so two processes never race in MLflow's
-    schema migration of a fresh database (``duplicate column name``)."""
+    schema migration of a fresh database (``duplicate column name``), and a fresh one is
+    built whole beside its place first (:func:`_create_store`)."""
     uri = tracking_uri or resolve_tracking_uri()
     db = _sqlite_path(uri)
     if db is None or uri in _OPENED:
         return _patient(MlflowClient(uri))
     with store_lock(db):
-        out = MlflowClient(uri)  # builds (and if need be migrates) the store, cached per URI
+        if not db.exists():
+            _create_store(db)
+        try:  # builds (and if need be migrates) the store, cached per URI
+            out = MlflowClient(uri)
+            out.get_experiment("0")
+        except Exception as exc:  # noqa: BLE001 (whatever sqlalchemy or MLflow raise)
+            first = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+            raise StoreError(
+                f"store {db} cannot be opened ({first}); it is half-created (a process was "
+                f"killed while an older version created it) or damaged: if it holds no runs "
+                f"you need, move it aside and rerun (mv {db} {db}.broken)") from None
     _OPENED.add(uri)
     return _patient(out)
+
+
+def _create_store(db: Path) -> None:
+    """Create and migrate a fresh sqlite store in a temporary file beside ``db``, then
+    rename it into place: a process killed meanwhile leaves no store, only a temporary
+    file that the next creation (under the same lock) removes.
+
+    Its ``Default`` experiment keeps its artifacts under the store's folder
+    (``artifacts/Default``), not in ``./mlruns`` of whatever folder the command ran in.
+    """
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    for stale in db.parent.glob(f"{db.name}.creating-*"):  # an earlier creation, killed
+        stale.unlink(missing_ok=True)
+    tmp = db.with_name(f"{db.name}.creating-{os.getpid()}")
+    root = experiment_dir(db.parent / "artifacts", "Default").as_uri()
+    store = SqlAlchemyStore(f"sqlite:///{tmp}", root)
+    store.engine.dispose()
+    os.replace(tmp, db)
 
 
 def _patient(mlflow_client: MlflowClient) -> MlflowClient:
@@ -95,6 +130,7 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
     mlflow_client = client(uri)
     exp = mlflow_client.get_experiment_by_name(name)
     if exp is not None:
+        _check_artifacts_inside(exp.name, exp.artifact_location, db)
         if TAG_EXPERIMENT_KIND not in exp.tags:  # created before the tag was set
             mlflow_client.set_experiment_tag(exp.experiment_id, TAG_EXPERIMENT_KIND,
                                              EXPERIMENT_KIND)
@@ -110,6 +146,18 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
         if exp is None:
             raise
         return exp.experiment_id
+
+
+def _check_artifacts_inside(name: str, location: str, db: Path | None) -> None:
+    """Refuse an experiment of a local store whose artifacts live outside its folder
+    (``Default`` of a store created before :func:`_create_store`: ``./mlruns/0``)."""
+    if db is None or not location.startswith("file:"):
+        return
+    where = Path(unquote(urlparse(location).path)).resolve()
+    if not where.is_relative_to(db.parent.resolve()):
+        raise StoreError(f"experiment {name!r} of {db} keeps its artifacts in {where}, outside "
+                         f"{db.parent} (a store made by an older version): use another "
+                         "--experiment name")
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ import numpy as np
 from harness import checkpoint
 from harness.algos import SHARED_FIELDS
 from harness.checkpoint import CheckpointMismatch
+from harness.claims import Claims, holder
 from harness.config import RunConfig
 from harness.contract import TRACEBACK_FILE, check_experiment_name, stop_signals
 from harness.peers import PeerTrainer, is_peer, require_sb3
@@ -92,11 +93,25 @@ def train(config: RunConfig, *, experiment: str, grid: str | None = None,
           studies: list[str] | None = None, command: str | None = None,
           tracking_uri: str | None = None,
           on_episode: Callable[[int, dict[str, float]], None] | None = None) -> TrainResult:
-    """Train one configuration (a population of one); see :func:`train_population`."""
+    """Train one configuration (a population of one); see :func:`train_population`.
+
+    The caller is its own driver (``harness run``): it takes the configuration's claim as
+    a grid's driver does (``harness.claims``), and raises ``ValueError`` when another
+    process holds it, so one configuration (and its checkpoint folder) has one owner.
+    """
+    key = config.config_hash()
+    claims = Claims(experiment)
+    if not claims.claim([key]):
+        who = holder(experiment, key) or "another process"
+        raise ValueError(f"{config.run_name}: configuration {key} is being trained by {who} "
+                         f"(it holds the claim in {claims.root}); wait for it or stop it")
     hook = None if on_episode is None else (lambda _k, ep, row: on_episode(ep, row))
-    return train_population([config], experiment=experiment, grid=grid,
-                            studies=[studies or []], command=command,
-                            tracking_uri=tracking_uri, on_episode=hook)[0]
+    try:
+        return train_population([config], experiment=experiment, grid=grid,
+                                studies=[studies or []], command=command,
+                                tracking_uri=tracking_uri, on_episode=hook)[0]
+    finally:
+        claims.close()
 
 
 def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str | None = None,

@@ -316,3 +316,27 @@ def test_a_new_run_names_its_owner_from_its_creation(store: str,
     assert (created["pid"], created["host"]) == (str(os.getpid()), socket.gethostname())
     assert "heartbeat" in created
     tracker.finish("FINISHED")
+
+
+def test_harness_run_refuses_a_configuration_another_driver_trains(store: str) -> None:
+    # A grid's driver holds the claim of each configuration it trains; `harness run` of the
+    # same configuration must not train inside its run nor share its checkpoint folder.
+    from harness.config import make_config
+
+    config = make_config("ddpg", "smoke", seed=3)
+    other = _hold(claims.claims_dir("exp") / f"{config.config_hash()}.lock")
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "harness.cli", "run", "--algo", "ddpg", "--profile",
+             "smoke", "--seed", "3", "--experiment", "exp", "--quiet"],
+            capture_output=True, text=True, cwd=REPO, env={**os.environ})
+    finally:
+        other.kill()
+        other.wait()
+    assert done.returncode != 0
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.endswith(f"configuration {config.config_hash()} is being trained by "
+                         f"9@elsewhere since 0 (it holds the claim in "
+                         f"{claims.claims_dir('exp')}); wait for it or stop it"), last
+    assert _runs(store, "exp") == []  # nothing was trained or recorded
+    assert claims.holder("exp", config.config_hash()) is None  # nor left claimed

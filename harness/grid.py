@@ -346,8 +346,9 @@ class Grid(BaseModel):
 
     def _check_study(self, name: str, study: Study, on_axes: dict[str, list[Any]]) -> None:
         """A study's name, and each of its values on its axis."""
-        if not _STUDY_RE.match(name):
-            raise _error(f"studies.{name}", "a study name must match [A-Za-z0-9_-]+")
+        if not _STUDY_RE.fullmatch(name):  # match() took "t4,t5": two studies in a tag
+            raise _error(f"studies.{name}", "a study name must match "
+                         f"[A-Za-z0-9_-]{{1,{EXPERIMENT_NAME_MAX}}}")
         for axis in AXES:
             values = getattr(study, axis)
             if values is not None:

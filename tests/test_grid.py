@@ -202,6 +202,12 @@ BAD: list[tuple[str, object, str]] = [
     ("study-unknown-key", _with("studies.table4", {"rewards": ["all"]}),
      "studies.table4.rewards: unknown key"),
     ("no-studies", _with("studies", {}), "studies: at least one study is needed"),
+    # Matched in full: "t4,t5" would be two studies in the comma-joined studies tag.
+    ("study-name-comma", _with("studies", {"t4,t5": {}}),
+     "studies.t4,t5: a study name must match [A-Za-z0-9_-]{1,64}"),
+    ("study-name-newline", _with("studies", {"t4\n": {}}),
+     "a study name must match [A-Za-z0-9_-]{1,64}"),
+    ("study-name-too-long", _with("studies", {"t" * 65: {}}), "a study name must match"),
     ("top-level-list", "- name: smoke\n- profile: smoke\n", "top level: expected a mapping"),
     ("empty-file", "", "top level: expected a mapping of grid keys, got an empty file"),
     ("yaml-syntax", "name: smoke\naxes:\n  algo: [ddpg, td3\n  seed: [0]\n",

@@ -21,6 +21,7 @@ from harness.config import (
     REWARD_SUBSETS,
     STRATEGIES,
     check_device,
+    error_line,
     make_config,
 )
 from harness.contract import ECHO_MAX, GREEDY_GIF, check_experiment_name, short
@@ -65,12 +66,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                              reward=args.reward, seed=args.seed, **overrides)
         check_device(config.device)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"]) or "config"
-        if err["type"] == "value_error":  # a validator's own message
-            message = str(err["ctx"]["error"])
-            return _fail(f"{where}: {message}" if err["loc"] else message)
-        return _fail(f"{where}: {err['msg']}")
+        return _fail(error_line(exc))
     except ValueError as exc:
         return _fail(str(exc))
     from tqdm import tqdm

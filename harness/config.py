@@ -12,19 +12,21 @@ import json
 import os
 import re
 import sys
+from collections.abc import Mapping
 from types import ModuleType
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
-    PositiveFloat,
-    PositiveInt,
+    ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from harness.contract import short
 
@@ -91,8 +93,40 @@ ENV_RESERVED: dict[str, str | None] = {
 } | {"render_mode": None}
 
 
+# A decimal literal that PyYAML (YAML 1.1) leaves as text: ``1e-3``, ``5E4``.
+_FLOAT_TEXT = re.compile(r"[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?")
+ENV_ID_MAX = 128
+"""Longest env id (gymnasium's are under 40 characters)."""
+_ENV_ID = re.compile(rf"[A-Za-z0-9_.\-/]{{1,{ENV_ID_MAX}}}")
+
+
+def _number(value: Any) -> Any:
+    """A float field's input: a number or a decimal literal, never a boolean.
+
+    ``true`` is refused rather than read as 1.0; text is taken only where it is a decimal
+    literal (``--set lr=1e-3`` reaches the field as the text ``1e-3``).
+    """
+    if isinstance(value, bool):
+        raise PydanticCustomError("number_type", "Input should be a number, not a boolean")
+    if isinstance(value, str) and not _FLOAT_TEXT.fullmatch(value):
+        raise PydanticCustomError("number_type", "Input should be a valid number")
+    return value
+
+
+Count = Annotated[int, Field(strict=True, gt=0)]
+"""A strictly typed positive integer: a boolean, a float or text is refused."""
+Real = Annotated[float, BeforeValidator(_number)]
+"""A float from a number or a decimal literal; a boolean is refused."""
+StrictBool = Annotated[bool, Field(strict=True)]
+"""A boolean only (``1`` or ``yes`` is refused)."""
+
+
 class RunConfig(BaseModel):
-    """Everything one training run needs. Defaults are the paper's (Table 3)."""
+    """Everything one training run needs. Defaults are the paper's (Table 3).
+
+    Every number is strictly typed (a boolean is not a number, an integer field takes no
+    float or text) and bounded; each field's description gives its bounds.
+    """
 
     # No NaN or infinity anywhere (an infinite learning rate is refused here, not by a
     # FAILED run).
@@ -101,33 +135,46 @@ class RunConfig(BaseModel):
     algo: Algo = Field(description="DRL algorithm")
     strategy: Strategy = Field("dynamic", description="action selection: random or dynamic")
     reward: RewardSubset = Field("all", description="reward subset of Eq. 6 (Table 5)")
-    seed: int = Field(0, ge=0, lt=2**32, description="fixes env, networks and exploration")
+    seed: int = Field(0, strict=True, ge=0, lt=2**32,
+                      description="fixes env, networks and exploration; 0 to 2**32 - 1")
     profile: ProfileName = Field("paper", description="budget profile the run came from")
 
-    episodes: PositiveInt = Field(5000, le=1_000_000,
-                                  description="MAX_EPISODES; the blend rate's denominator")
-    max_steps: PositiveInt = Field(300, le=100_000, description="MAX_STEPS per episode")
-    batch_size: PositiveInt = Field(256, description="minibatch size of one update")
-    buffer_size: PositiveInt = Field(1_000_000, description="replay buffer capacity")
-    updates_per_step: PositiveInt = Field(1, description="gradient updates per env step")
-    lr: PositiveFloat = Field(4e-4, description="learning rate η of every optimiser")
-    tau: float = Field(0.005, gt=0, le=1, description="target network update rate")
-    gamma: float = Field(0.99, gt=0, le=1, description="discount factor")
-    policy_delay: PositiveInt = Field(2, description="TD3 delayed policy update frequency f")
-    noise_mu: float = Field(1.0, ge=0, description="initial Gaussian exploration σ (μ)")
-    noise_kappa: float = Field(0.01, ge=0, lt=1, description="per-episode noise decay κ")
-    noise_floor: float = Field(0.05, ge=0, description="σ never decays below this")
-    alpha_init: PositiveFloat = Field(0.9, description="SAC entropy coefficient at start")
-    alpha_min: PositiveFloat | None = Field(
-        None, description="SAC with sac_alpha=tuned: α is never tuned below this (None: "
-        "no bound; docs/health.md says why that is the default)")
-    alpha_max: PositiveFloat | None = Field(
-        None, description="SAC with sac_alpha=tuned: α is never tuned above this (None: "
-        "no bound)")
-    sac_target_q: bool = Field(
+    episodes: Count = Field(5000, le=1_000_000, description="MAX_EPISODES; the blend "
+                            "rate's denominator; 1 to 1,000,000")
+    max_steps: Count = Field(300, le=100_000, description="MAX_STEPS per episode; 1 to "
+                             "100,000")
+    batch_size: Count = Field(256, le=65_536, description="minibatch size of one update; 1 "
+                              "to 65,536 and at most buffer_size (even for SAC)")
+    buffer_size: Count = Field(1_000_000, le=10_000_000, description="replay buffer "
+                               "capacity; 1 to 10,000,000 transitions")
+    updates_per_step: Count = Field(1, le=100, description="gradient updates per env step; "
+                                    "1 to 100")
+    lr: Real = Field(4e-4, gt=0, le=10, description="learning rate η of every optimiser; in "
+                     "(0, 10] (a diverging run, for the health rules, takes 5)")
+    tau: Real = Field(0.005, gt=0, le=1, description="target network update rate; in (0, 1]")
+    gamma: Real = Field(0.99, gt=0, le=1, description="discount factor; in (0, 1]")
+    policy_delay: Count = Field(2, le=100, description="TD3 delayed policy update frequency "
+                                "f; 1 to 100")
+    noise_mu: Real = Field(1.0, ge=0, le=10, description="initial Gaussian exploration σ "
+                           "(μ); 0 to 10 (actions are in [-1, 1])")
+    noise_kappa: Real = Field(0.01, ge=0, lt=1, description="per-episode noise decay κ; in "
+                              "[0, 1)")
+    noise_floor: Real = Field(0.05, ge=0, le=10, description="σ never decays below this; 0 "
+                              "to 10")
+    alpha_init: Real = Field(0.9, gt=0, le=100, description="SAC entropy coefficient at "
+                             "start; in (0, 100]")
+    alpha_min: Real | None = Field(
+        None, gt=0, le=100, description="SAC with sac_alpha=tuned: α is never tuned below "
+        "this (None: no bound; docs/health.md says why that is the default); in (0, 100], "
+        "at most alpha_max")
+    alpha_max: Real | None = Field(
+        None, gt=0, le=100, description="SAC with sac_alpha=tuned: α is never tuned above "
+        "this (None: no bound); in (0, 100]")
+    sac_target_q: StrictBool = Field(
         False, description="SAC: also keep target Q-critics (TorchRL's default); the paper's "
         "Table 2 has none, V's target comes from the live Q-critics")
-    hidden: PositiveInt = Field(256, description="hidden width of every network")
+    hidden: Count = Field(256, le=4096, description="hidden width of every network; 1 to "
+                          "4096")
 
     # The paper's ambiguous readings: docs/readings.md gives the paper's words and why
     # each default was chosen.
@@ -148,26 +195,66 @@ class RunConfig(BaseModel):
         "simultaneous", description="'simultaneous' = every loss from the pre-update "
         "networks; 'critic_first' = critic step, then the actor loss on the updated critic")
 
-    eval_every: PositiveInt = Field(100, description="greedy evaluation every K episodes")
-    eval_episodes: PositiveInt = Field(5, description="episodes per greedy evaluation")
-    checkpoint_every: PositiveInt = Field(50, description="checkpoint every N episodes")
-    gif: bool = Field(True, description="render one greedy episode to a GIF at the end")
+    eval_every: Count = Field(100, le=1_000_000, description="greedy evaluation every K "
+                              "episodes; 1 to 1,000,000")
+    eval_episodes: Count = Field(5, le=1000, description="episodes per greedy evaluation; 1 "
+                                 "to 1000")
+    checkpoint_every: Count = Field(50, le=1_000_000, description="checkpoint every N "
+                                    "episodes; 1 to 1,000,000")
+    gif: StrictBool = Field(True, description="render one greedy episode to a GIF at the end")
     device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]{1,3})?)$",
                         description="torch device: cpu, cuda, cuda:N or auto")
-    threads: PositiveInt = Field(1, description="torch intra-op threads of this run")
-    env: str = Field(DEFAULT_ENV, min_length=1, description="gymnasium env id (any "
-                     "registered one, or 'module:Id'); docs/environment.md says what "
-                     "another env than the UR5 one gives and refuses")
+    threads: Count = Field(1, description="torch intra-op threads of this run; 1 to this "
+                           "machine's core count (os.cpu_count())")
+    env: str = Field(DEFAULT_ENV, description="gymnasium env id, looked up in gymnasium's "
+                     "registry (after importing harness.env_adapter.ENV_PACKAGES: envs/), "
+                     "never imported: 'module:Id' is refused; at most "
+                     f"{ENV_ID_MAX} characters of A-Z a-z 0-9 _ . - /; docs/environment.md "
+                     "says what another env than the UR5 one gives and refuses")
     env_options: dict[str, float | int | bool | str] = Field(
-        default_factory=dict, description="extra keyword arguments for the environment"
+        default_factory=dict, max_length=64,
+        description="extra keyword arguments for the environment (at most 64)"
     )
+
+    @field_validator("threads")
+    @classmethod
+    def _threads(cls, value: int) -> int:
+        cores = os.cpu_count() or 1
+        if value > cores:
+            raise ValueError(f"{value} is more than this machine's {cores} cores "
+                             "(os.cpu_count())")
+        return value
+
+    @field_validator("env")
+    @classmethod
+    def _env_id(cls, value: str) -> str:
+        # Checked as text only: the lookup in the registry is harness.env_adapter's.
+        if ":" in value:
+            raise ValueError(f"{short(value)} has the form module:Id, which would import a "
+                             "module; give a registered gymnasium id (docs/environment.md)")
+        if not _ENV_ID.fullmatch(value):
+            raise ValueError(f"{short(value)} is not a gymnasium id (1 to {ENV_ID_MAX} "
+                             "characters of A-Z a-z 0-9 _ . - /)")
+        return value
 
     @field_validator("env_options")
     @classmethod
     def _env_options(cls, value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
-        if info.data.get("env", DEFAULT_ENV) == DEFAULT_ENV:  # another env: at its probe
+        if info.data.get("env") == DEFAULT_ENV:  # another env (or a refused id): not here
             check_env_options(value)
         return value
+
+    @model_validator(mode="after")
+    def _fields_agree(self) -> RunConfig:
+        # Before the env is probed: these cost nothing.
+        if self.batch_size > self.buffer_size:
+            raise ValueError(f"batch_size: {self.batch_size} is more than buffer_size "
+                             f"{self.buffer_size}")
+        if self.alpha_min is not None and self.alpha_max is not None \
+                and self.alpha_min > self.alpha_max:
+            raise ValueError(f"alpha_min: {self.alpha_min} is more than alpha_max "
+                             f"{self.alpha_max}")
+        return self
 
     @model_validator(mode="after")
     def _env_fits(self) -> RunConfig:
@@ -307,6 +394,27 @@ def check_device(name: str) -> str:
 
 
 _DEVICE = re.compile(r"cuda(:[0-9]{1,3})?")
+
+
+def error_message(err: Mapping[str, Any]) -> str:
+    """One error of a RunConfig ``ValidationError`` as a message, without its field.
+
+    A validator's ``ValueError`` is its own text; any other error is pydantic's message
+    and the input, quoted short (``Input should be a valid integer (got True)``).
+    """
+    if err["type"] == "value_error":
+        return str(err["ctx"]["error"])
+    return f"{err['msg']} (got {short(err.get('input'))})"
+
+
+def error_line(exc: ValidationError) -> str:
+    """The first error of ``exc`` as one message naming its field: ``<field>: <message>``.
+
+    A model-level validator's message names its field itself (``batch_size: …``).
+    """
+    err = exc.errors()[0]
+    where = ".".join(str(part) for part in err["loc"])
+    return f"{where}: {error_message(err)}" if where else error_message(err)
 
 
 # Budgets per profile; everything not named keeps the paper's default above.

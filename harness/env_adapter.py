@@ -2,7 +2,8 @@
 
 The default env is the paper's UR5 task (``envs/``): its IK guide and task-level
 outcome travel in gymnasium's ``info``; ``harness.population_env`` reads them into the
-members' tensordicts. Any other registered gymnasium id (``RunConfig.env``) is built
+members' tensordicts. Any other registered gymnasium id (``RunConfig.env``, looked up
+in the registry after importing :data:`ENV_PACKAGES`, never imported from) is built
 with ``max_steps`` as its time limit and ``env_options`` as its keyword arguments, then
 adapted: a Dict (or any non-flat) observation space is flattened, the actions are
 rescaled to [-1, 1] from the Box bounds, and only what it provides is read — the guide
@@ -16,6 +17,8 @@ any other env's episode n is reset with the seed :func:`episode_seed` derives fr
 
 from __future__ import annotations
 
+import difflib
+import importlib
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -24,8 +27,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 
 from harness.config import DEFAULT_ENV, PEER_ALGOS, RunConfig
+from harness.contract import short
 
 ENV_ID = DEFAULT_ENV
 EVAL_SEED_OFFSET = 1_000_003  # evaluation scenarios never coincide with training ones
@@ -33,6 +38,10 @@ GUIDE = "guide"
 SUCCESS = "is_success"  # the goal-conditioned envs' own success flag
 # RunConfig fields that only the UR5 env has (its reward subsets and readings).
 UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale")
+ENV_PACKAGES: tuple[str, ...] = ("envs",)
+"""The packages imported to register their env ids before an id is looked up: the
+project's own ``envs/``. An env id never names a module to import (``module:Id`` is
+refused by ``RunConfig``); a package whose ids a run may use is added here."""
 
 
 def is_ur5(config: RunConfig) -> bool:
@@ -57,12 +66,31 @@ def make_gym_env(config: RunConfig, render: bool = False) -> gym.Env:
     return _adapted(config.env, kwargs, config.max_steps)
 
 
+def env_spec(env_id: str) -> EnvSpec:
+    """``env_id``'s spec in gymnasium's registry, or ``ValueError`` naming the field.
+
+    The id is looked up, never imported from: only :data:`ENV_PACKAGES` are imported
+    (each once), and the spec found is what :func:`make_gym_env` builds, so gymnasium
+    does not parse the id again (its ``module:Id`` form imports ``module``).
+    """
+    for package in ENV_PACKAGES:
+        importlib.import_module(package)
+    spec = gym.registry.get(env_id)
+    if spec is None:
+        near = difflib.get_close_matches(env_id, list(gym.registry), n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise ValueError(f"env: {short(env_id)} cannot be made: not a registered gymnasium "
+                         f"id{hint}")
+    return spec
+
+
 def _adapted(env_id: str, kwargs: dict[str, Any], max_steps: int | None) -> gym.Env:
     """Another env than the UR5 one, wrapped to the harness's conventions, or ValueError."""
+    spec = env_spec(env_id)
     if max_steps is not None:
         kwargs = {**kwargs, "max_episode_steps": max_steps}
     try:
-        env = gym.make(env_id, disable_env_checker=True, **kwargs)
+        env = gym.make(spec, disable_env_checker=True, **kwargs)
     except gym.error.Error as exc:
         raise ValueError(f"env: {env_id!r} cannot be made: {_line(exc)}") from None
     except (TypeError, ValueError) as exc:  # a keyword its constructor refuses
@@ -116,13 +144,15 @@ def probe(env_id: str, options: tuple[tuple[str, Any], ...]) -> EnvProbe:
 def check_env(config: RunConfig) -> None:
     """Raise ``ValueError`` (naming the field) when ``config`` cannot run on its env.
 
-    The UR5 env is known and not built; another env is probed once (:func:`probe`).
+    The UR5 env is known and not built; another env is looked up in the registry
+    (:func:`env_spec`), then probed once (:func:`probe`).
     """
     if config.algo in PEER_ALGOS and config.strategy == "dynamic":
         raise ValueError(f"strategy: {config.algo} has no guided action selection "
                          "('dynamic'); use 'random'")
     if is_ur5(config):
         return
+    env_spec(config.env)
     for name in UR5_ONLY:
         if getattr(config, name) != RunConfig.model_fields[name].default:
             raise ValueError(f"{name}: {getattr(config, name)!r} is a setting of the UR5 env "

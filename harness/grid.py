@@ -61,6 +61,7 @@ from harness.config import (
     RunConfig,
     check_device,
     env_module,
+    error_message,
     make_config,
 )
 from harness.contract import ECHO_MAX, EXPERIMENT_NAME_MAX, check_experiment_name, short
@@ -302,7 +303,7 @@ class Grid(BaseModel):
                 where = f"overrides.{field}" if field else "overrides"
                 if err["type"] == "extra_forbidden":
                     raise _error(where, "unknown RunConfig field") from None
-                raise _error(where, _config_message(err)) from None
+                raise _error(where, error_message(err)) from None
         try:  # the device must exist here (cuda without CUDA fails every run otherwise)
             check_device(config.device)
         except ValueError as exc:
@@ -340,7 +341,7 @@ class Grid(BaseModel):
                     first = first or exc.errors()[0]
             else:
                 assert first is not None
-                raise _error(where, _config_message(first))
+                raise _error(where, error_message(first))
         assert config is not None  # axes.algo is never empty
         return config.value(key)
 
@@ -372,7 +373,7 @@ class Grid(BaseModel):
             except ValidationError as exc:
                 combo = ", ".join(f"{k}={str(v)[:ECHO_MAX]}" for k, v in assignment.items())
                 raise _error("axes", f"the combination {combo} is invalid: "
-                             f"{_config_message(exc.errors()[0])}") from None
+                             f"{error_message(exc.errors()[0])}") from None
 
 
 def _with_strategy(strategies: list[str], build: Any) -> Any:
@@ -399,13 +400,6 @@ def _listing(values: list[Any], most: int = 8) -> str:
     """The first ``most`` values, as text, for a message."""
     text = ", ".join(str(v)[:ECHO_MAX] for v in values[:most])
     return text + (f", … ({len(values)} in all)" if len(values) > most else "")
-
-
-def _config_message(err: Mapping[str, Any]) -> str:
-    """One RunConfig validation error as a message (a ValueError's own text as it is)."""
-    if err["type"] == "value_error":
-        return str(err["ctx"]["error"])
-    return f"{err['msg']} (got {short(err.get('input'))})"
 
 
 def _contexts(axes: Mapping[str, list[Any]]) -> Iterator[dict[str, Any]]:

@@ -107,10 +107,11 @@ def _population(text: str) -> int | str:
 
 
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from harness.grid import GridError, load_grid
+    from harness.grid import GridError, check_workers, load_grid
     from harness.selection import parse_selection
 
     try:  # a bad grid is refused before the launcher (torch, MLflow, Ray) is imported
+        check_workers(args.workers, args.backend)
         parse_selection(load_grid(args.file), args.study, args.where)
     except GridError as exc:
         return _fail(str(exc))
@@ -298,7 +299,8 @@ def _parser() -> argparse.ArgumentParser:
     grid = sub.add_parser("grid", help="run an ablation grid (resumable)")
     grid.add_argument("file", metavar="FILE", help="grid YAML, e.g. ablations/quick.yaml")
     grid.add_argument("--workers", type=int, default=None,
-                      help="processes in parallel (default: CPU count; on Ray: the cluster's)")
+                      help="processes in parallel (default: CPU count; on Ray: the "
+                      "cluster's); at most twice the CPU count (on Ray: 1024)")
     grid.add_argument("--population", type=_population, default="auto", metavar="K|auto",
                       help="runs trained together per process (default auto: chosen for "
                       "the workers by the cost model in docs/populations.md)")

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import re
 from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass
@@ -88,6 +89,8 @@ _NAME_RE = re.compile(rf"[a-z0-9_-]{{1,{EXPERIMENT_NAME_MAX}}}")
 _STUDY_RE = re.compile(rf"[A-Za-z0-9_-]{{1,{EXPERIMENT_NAME_MAX}}}")
 MAX_RUNS = 10_000
 """Most runs a grid may expand to, counted over its studies before any is built."""
+MAX_WORKERS = 1024
+"""Most workers of a Ray grid (the cluster's size is known only once it is reached)."""
 MAX_MESSAGE = 300
 """Longest error message (:class:`GridError`); each word is cut at ``ECHO_MAX`` too."""
 
@@ -497,6 +500,29 @@ def check_studies(grid: Grid, names: Collection[str]) -> None:
         if name not in grid.studies:
             raise GridError(f"--study {short(name)}: not a study of grid {grid.name} "
                             f"({', '.join(grid.studies)})")
+
+
+def workers_cap(backend: str) -> int:
+    """The most workers a grid may ask for on ``backend``.
+
+    Local: twice this machine's cores (a worker process trains on one core; more only
+    share them). Ray: :data:`MAX_WORKERS`.
+    """
+    return 2 * (os.cpu_count() or 1) if backend == "local" else MAX_WORKERS
+
+
+def check_workers(workers: int | None, backend: str) -> None:
+    """GridError naming ``--workers`` (and the cap) unless ``workers`` is None (the
+    default) or 1 to :func:`workers_cap`."""
+    if workers is None:
+        return
+    cap = workers_cap(backend)
+    if workers < 1:
+        raise GridError(f"--workers: must be at least 1 (got {workers})")
+    if workers > cap:
+        why = (f"twice this machine's {os.cpu_count() or 1} cores" if backend == "local"
+               else "the cap of the ray backend")
+        raise GridError(f"--workers: {workers} is more than {cap} ({why})")
 
 
 def _where(err: Mapping[str, Any]) -> str:

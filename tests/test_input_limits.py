@@ -159,6 +159,20 @@ def test_harness_grid_refuses_hostile_files_in_a_fresh_process(tmp_path: Path) -
         assert not (tmp_path / "h").exists()
 
 
+@pytest.mark.parametrize(("argv", "line"), [
+    (["--workers", "0"], "error: --workers: must be at least 1 (got 0)"),
+    (["--workers", "100000"], f"error: --workers: 100000 is more than {2 * (os.cpu_count() or 1)} "
+     f"(twice this machine's {os.cpu_count() or 1} cores)"),
+    (["--workers", "100000", "--backend", "ray"],
+     "error: --workers: 100000 is more than 1024 (the cap of the ray backend)"),
+], ids=["zero", "local-cap", "ray-cap"])
+def test_harness_grid_caps_workers_in_one_line_and_creates_nothing(
+        argv: list[str], line: str, tmp_path: Path) -> None:
+    done = _harness(["grid", str(REPO / "ablations" / "smoke.yaml"), *argv], tmp_path)
+    assert (done.returncode, done.stderr, done.stdout) == (2, line + "\n", "")
+    assert not (tmp_path / "h").exists()
+
+
 NUMBERS = [name for name, field in RunConfig.model_fields.items()
            if int in _types(field.annotation) or float in _types(field.annotation)]
 

@@ -31,6 +31,27 @@ def mean_flag(flags: np.ndarray) -> float:
     return float(np.mean(f > 0.5)) if f.size else float("nan")
 
 
+#: the guide's weight (1 − rate) from which a training episode counts as guide-led
+GUIDE_CUT = 0.5
+
+
+def success_split(returns: np.ndarray, rate: np.ndarray, cut: float = GUIDE_CUT
+                  ) -> tuple[float, float, float]:
+    """Training success split by who acted: ``(guide-led, policy-led, guide share)``.
+
+    An episode is guide-led when the guide's weight ``1 − rate`` is ≥ ``cut`` (the blend
+    is ``rate · action + (1 − rate) · Δq``, SPEC §4) and policy-led otherwise. Returns
+    the success rate (:func:`success_rate`) over each group (NaN for an empty one) and
+    the share of episodes that were guide-led; episodes without a rate are in neither."""
+    r = np.asarray(returns, dtype=float)
+    w = 1.0 - np.asarray(rate, dtype=float)
+    known = ~np.isnan(w)
+    guide = known & (w >= cut)
+    policy = known & (w < cut)
+    share = float(np.mean(guide[known])) if known.any() else float("nan")
+    return success_rate(r[guide]), success_rate(r[policy]), share
+
+
 def default_window(n: int) -> int:
     """Default moving-average window for a curve of ``n`` episodes: ``max(5, n // 50)``,
     never longer than the curve itself."""
@@ -52,10 +73,11 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
 class Convergence:
     """Where a return curve settles (see :func:`convergence`).
 
-    ``episode`` is 1-based and NaN when the curve did not converge; ``status`` is one of
-    ``converged``, ``not_converged``, ``flat`` or ``too_short``; ``direction`` is
-    ``up``, ``down`` or ``flat``; ``level`` is L, ``start`` is L0 and ``threshold`` is
-    L − band·(L − L0)."""
+    ``episode`` is 1-based: where a ``converged`` curve settled (its convergence
+    episode) or a ``collapsed`` one settled (its collapse episode); NaN otherwise.
+    ``status`` is one of ``converged``, ``collapsed``, ``not_converged``, ``flat`` or
+    ``too_short``; ``direction`` is ``up``, ``down`` or ``flat``; ``level`` is L,
+    ``start`` is L0 and ``threshold`` is L − band·(L − L0)."""
 
     episode: float
     status: str
@@ -73,21 +95,27 @@ def convergence(
     tail: float = 0.1,
     band: float = 0.1,
     flat_tol: float = 3.0,
+    margin: float = 0.1,
 ) -> Convergence:
-    """Convergence episode of a return curve (SPEC §6 decision).
+    """Convergence episode of a return curve (SPEC §6 decision, ``docs/report.md``).
 
     The curve is smoothed with :func:`moving_average` (``window`` defaults to
     :func:`default_window`). L is the mean of the smoothed curve over its last ``tail``
     share of points, L0 its first value, and the threshold is ``L − band·(L − L0)``.
-    The convergence episode is the first episode after which the smoothed curve never
+    The settling episode is the first episode after which the smoothed curve never
     again crosses back over the threshold: never below it for a rising curve (L > L0),
     never above it for a falling one (L < L0, the mirror image).
 
-    Edge cases: a curve whose total change ``|L − L0|`` is within ``flat_tol`` standard
-    errors of a moving average (the std of the last ``tail`` share of raw returns over
-    √window) has no trend to settle (``flat``, NaN); a curve that only settles inside
-    the tail window that defines L, or ends on the wrong side of the threshold, is
-    ``not_converged`` (NaN); fewer than two smoothed points is ``too_short`` (NaN).
+    Only an improvement is a convergence: a rising curve that settles is
+    ``converged`` (the paper's "the maximum ... stabilized"), a falling one that settles
+    is ``collapsed`` (``episode`` is where it settled, ``level`` the low level it settled
+    at). A curve whose total change ``|L − L0|`` is at most ``margin`` times the range
+    (max − min) of its smoothed curve, or within ``flat_tol`` standard errors of a
+    moving average (the std of the last ``tail`` share of raw returns over √window),
+    has no trend to settle (``flat``, NaN): neither converged nor collapsed. A curve
+    that only settles inside the tail window that defines L, or ends on the wrong side
+    of the threshold, is ``not_converged`` (NaN); fewer than two smoothed points is
+    ``too_short`` (NaN).
     """
     r = np.asarray(returns, dtype=float)
     n = r.size
@@ -103,7 +131,8 @@ def convergence(
     threshold = level - band * (level - start)
     span = abs(level - start)
     noise = float(np.std(r[-max(1, int(np.ceil(tail * n))):])) / np.sqrt(w)
-    if span <= flat_tol * noise or span <= 1e-9 * max(1.0, abs(level)):
+    if (span <= flat_tol * noise or span <= 1e-9 * max(1.0, abs(level))
+            or span <= margin * float(np.ptp(s))):
         return Convergence(nan, "flat", "flat", level, start, threshold, w)
     rising = level > start
     bad = s < threshold if rising else s > threshold
@@ -115,8 +144,8 @@ def convergence(
     if first_good >= m - k:
         return Convergence(nan, "not_converged", direction, level, start, threshold, w)
     # smoothed index j is the mean of episodes j+1 .. j+w (1-based): it lives at episode j+w
-    return Convergence(float(first_good + w), "converged", direction, level, start,
-                       threshold, w)
+    return Convergence(float(first_good + w), "converged" if rising else "collapsed",
+                       direction, level, start, threshold, w)
 
 
 def std_after(returns: np.ndarray, episode: float) -> float:

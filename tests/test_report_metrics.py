@@ -50,9 +50,11 @@ def test_convergence_step_curve():
     assert metrics.convergence(step_curve(jump=50)).episode == 55.0
 
 
-def test_convergence_falling_curve_is_the_mirror_image():
+def test_convergence_falling_curve_is_the_mirror_image_and_a_collapse():
+    # settling is found by the mirror rule, but a curve that settles below its start
+    # did not converge: it collapsed there (tests/test_report_convergence.py)
     c = metrics.convergence(-step_curve())
-    assert (c.status, c.direction, c.episode) == ("converged", "down", 45.0)
+    assert (c.status, c.direction, c.episode) == ("collapsed", "down", 45.0)
 
 
 def test_convergence_explicit_window():

@@ -111,7 +111,8 @@ def _stats(runs: pd.DataFrame, specs: Sequence[tuple[str, str, int]], iqm_too: b
     """Numeric and display cells of one row: mean [CI] (and IQM [CI]) of each metric."""
     n = len(runs)
     n_conv = int((runs["conv_status"] == "converged").sum())
-    data: dict = {"n_runs": n, "n_converged": n_conv}
+    n_col = int((runs["conv_status"] == "collapsed").sum())
+    data: dict = {"n_runs": n, "n_converged": n_conv, "n_collapsed": n_col}
     disp: dict = {"Runs": str(n)}
     for m, label, digits in specs:
         kinds = (("", "mean", metrics.mean_ci), ("_iqm", "IQM", iqm_ci))
@@ -121,7 +122,7 @@ def _stats(runs: pd.DataFrame, specs: Sequence[tuple[str, str, int]], iqm_too: b
                                  vals, strict=True)))
             cell = fmt_ci(*vals, digits=digits)
             if m == "conv_episode" and n and not suffix:
-                cell += f" ({n_conv}/{n})"
+                cell += f" ({n_conv}/{n})" + (f"; collapsed {n_col}/{n}" if n_col else "")
             disp[f"{label} {name}" if iqm_too else label] = cell
     return data, disp
 

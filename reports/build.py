@@ -85,7 +85,9 @@ def _curve(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame, key: tuple[
     if key not in agg.index:
         return Curve(label, rets)
     row = agg.loc[key]
-    return Curve(label, rets, float(row["conv_episode"]), int(row["n_converged"]))
+    return Curve(label, rets, float(row["conv_episode"]), int(row["n_converged"]),
+                 float(row["collapse_episode"]), float(row["collapse_level"]),
+                 int(row["n_collapsed"]))
 
 
 def _panels(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame
@@ -185,7 +187,10 @@ def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | 
         ("", f"{n('FINISHED')} finished, {n('FAILED')} failed, "
          f"{n('RUNNING') + n('SCHEDULED')} unfinished, {n('KILLED')} killed"),
         ("left out", f"{len(data.excluded)} (listed at the end)"), *health, *extra,
-        ("success", "share of training episodes with return > 0 (paper)"),
+        ("success", "share of training episodes with return > 0 (paper); split by"),
+        ("", "who acted: guide-led (guide weight 1 - rate >= 0.5) / policy-led"),
+        ("convergence", "a rising curve that settles; one that settles below its start"),
+        ("", "has collapsed (no speed-up or std is taken from it; docs/report.md)"),
         ("reached", "share of training episodes in which the end-effector came"),
         ("", "within the target radius (4 cm) at some step"),
         ("smoothing window", f"{window or 'max(5, episodes // 50)'} episodes "

@@ -15,7 +15,12 @@ Rules (written down in ``docs/report.md``):
   and call it not measurable when the interval of the random mean includes 0.
 - Convergence speed-up: ``mean episode random / mean episode dynamic``; not measurable
   unless every seed of both converged; when random seeds did not converge the note
-  gives the lower bound with those seeds censored at their run length.
+  gives the lower bound with those seeds censored at their run length. A collapse is
+  not a convergence: when a seed of either side collapsed (settled below its start),
+  the row reads "does not hold: collapsed", and so does a std row whose configurations
+  have a collapsed seed (no std "after convergence" exists for it).
+- Success: the note splits each side's training success by who acted (guide-led:
+  guide weight 1 − rate ≥ 0.5; policy-led: < 0.5) and gives the greedy success.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from reports import metrics
 from reports.tables import ALGOS, LABELS, Table, fmt, fmt_ci, load_paper
 
 HOLDS, FAILS, NOT_MEASURABLE = "holds", "does not hold", "not measurable"
+COLLAPSED = "does not hold: collapsed"
 OTHERS = ("target_obstacle", "energy_time")
 MISSING = "configuration missing"
 
@@ -71,6 +77,22 @@ def _seeds(per_run: pd.DataFrame, algo: str, strategy: str, reward: str, col: st
     return per_run.loc[sel, col].to_numpy(dtype=float)
 
 
+def _collapses(per_run: pd.DataFrame, configs: dict[str, tuple[str, str, str]]) -> str:
+    """The note naming each configuration (label → key) with collapsed seeds, e.g.
+    ``dynamic collapsed in 3/3 seeds (at ~333, to -250.1)``; empty when none did."""
+    parts = []
+    for label, (algo, strategy, reward) in configs.items():
+        status = per_run.loc[(per_run["algo"] == algo) & (per_run["strategy"] == strategy)
+                             & (per_run["reward"] == reward), "conv_status"]
+        k = int((status == "collapsed").sum())
+        if k:
+            ep = _seeds(per_run, algo, strategy, reward, "collapse_episode")
+            lv = _seeds(per_run, algo, strategy, reward, "collapse_level")
+            parts.append(f"{label} collapsed in {k}/{len(status)} seeds (at "
+                         f"~{np.nanmean(ep):.0f}, to {np.nanmean(lv):.1f})")
+    return "; ".join(parts)
+
+
 def _ci(samples: list[np.ndarray], stat: Callable[..., np.ndarray]) -> tuple[float, ...]:
     def safe(*xs: np.ndarray) -> np.ndarray:
         v = np.asarray(stat(*[metrics.mean_stat(x) for x in xs]), dtype=float)
@@ -81,10 +103,12 @@ def _ci(samples: list[np.ndarray], stat: Callable[..., np.ndarray]) -> tuple[flo
 
 
 def _row(claim: str, scope: str, paper: float, est: float = math.nan, lo: float = math.nan,
-         hi: float = math.nan, note: str = "") -> dict:
+         hi: float = math.nan, note: str = "", collapsed: bool = False) -> dict:
     spec = load_paper()["claims"][claim]
     low, high = float(spec["low"]), float(spec["high"])
-    if math.isnan(est):
+    if collapsed:
+        verdict = COLLAPSED
+    elif math.isnan(est):
         verdict = NOT_MEASURABLE
     else:
         verdict = HOLDS if est >= low else FAILS
@@ -103,6 +127,11 @@ def _convergence(per_run: pd.DataFrame, algo: str) -> dict:
     c = "convergence_speedup"
     if rand.size == 0 or dyn.size == 0:
         return _row(c, algo, math.nan, note=MISSING)
+    fell = _collapses(per_run, {"random": (algo, "random", "all"),
+                                "dynamic": (algo, "dynamic", "all")})
+    if fell:
+        return _row(c, algo, math.nan, note=f"{fell}: a collapse is no convergence",
+                    collapsed=True)
     n_r, n_d = int(np.sum(~np.isnan(rand))), int(np.sum(~np.isnan(dyn)))
     if n_d < dyn.size:
         return _row(c, algo, math.nan,
@@ -122,12 +151,32 @@ def _gain(per_run: pd.DataFrame, algo: str, claim: str, paper: float) -> dict:
     if rand.size == 0 or dyn.size == 0:
         return _row(claim, algo, paper, note=MISSING)
     if claim == "success_gain":
-        return _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: d - r))
+        row = _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: d - r))
+        return {**row, **_split(per_run, algo, row)}
     _, r_lo, r_hi = metrics.mean_ci(rand)
     if r_lo <= 0 <= r_hi:
         return _row(claim, algo, paper, note=f"random mean reward interval [{r_lo:.1f}, "
                     f"{r_hi:.1f}] includes 0: the gain is undefined")
     return _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: (d - r) / np.abs(r)))
+
+
+def _split(per_run: pd.DataFrame, algo: str, row: dict) -> dict:
+    """The success row's split by who acted (CSV columns ``<strategy>_<metric>``, mean
+    over seeds) and its note: ``... dynamic 98.0 / 40.1 % (guide-led 50 % of
+    episodes), greedy 0.0 %; random ...``."""
+    out, words = {}, []
+    for strategy in ("dynamic", "random"):
+        m = {k: float(np.nanmean(v)) if np.any(~np.isnan(v)) else math.nan
+             for k in ("success_guide_pct", "success_policy_pct", "guide_share_pct",
+                       "eval_success_last_pct")
+             for v in [_seeds(per_run, algo, strategy, "all", k)]}
+        out.update({f"{strategy}_{k}": v for k, v in m.items()})
+        words.append(f"{strategy} {fmt(m['success_guide_pct'])} / "
+                     f"{fmt(m['success_policy_pct'])} % (guide-led "
+                     f"{fmt(m['guide_share_pct'], 0)} % of episodes), greedy "
+                     f"{fmt(m['eval_success_last_pct'])} %")
+    note = "success guide-led / policy-led (1 - rate >= / < 0.5): " + "; ".join(words)
+    return {**out, "note": f"{note}; {row['note']}"}
 
 
 def _std(per_run: pd.DataFrame, algo: str, other: str, paper: float) -> dict:
@@ -136,6 +185,11 @@ def _std(per_run: pd.DataFrame, algo: str, other: str, paper: float) -> dict:
     s_oth = _seeds(per_run, algo, "dynamic", other, "std_after")
     if s_all.size == 0 or s_oth.size == 0:
         return _row(c, scope, paper, note=MISSING)
+    fell = _collapses(per_run, {LABELS["all"]: (algo, "dynamic", "all"),
+                                LABELS[other]: (algo, "dynamic", other)})
+    if fell:
+        return _row(c, scope, paper, note=f"{fell}: no std after convergence",
+                    collapsed=True)
     s_all, s_oth = s_all[~np.isnan(s_all)], s_oth[~np.isnan(s_oth)]
     if s_all.size == 0 or s_oth.size == 0 or np.mean(s_oth) == 0:
         return _row(c, scope, paper, note="no converged seed (std after convergence "
@@ -151,13 +205,14 @@ def _overall(rows: list[dict], claim: str) -> dict:
         verdict = NOT_MEASURABLE
     else:
         verdict = HOLDS if all(r["verdict"] == HOLDS for r in meas) else FAILS
-    vals = [r["ours"] for r in meas]
+    vals = [r["ours"] for r in meas if not math.isnan(r["ours"])]
+    fell = sum(r["verdict"] == COLLAPSED for r in meas)
     return {"claim": claim, "scope": "overall", "paper_value": math.nan,
             "paper_low": float(spec["low"]), "paper_high": float(spec["high"]),
             "ours": min(vals) if vals else math.nan, "ours_lo": math.nan,
             "ours_hi": max(vals) if vals else math.nan, "verdict": verdict,
             "note": f"{sum(r['verdict'] == HOLDS for r in meas)} of {len(meas)} measurable "
-                    f"rows hold ({len(mine) - len(meas)} not measurable)"}
+                    f"rows hold ({fell} collapsed, {len(mine) - len(meas)} not measurable)"}
 
 
 def claims_table(per_run: pd.DataFrame, skip_missing: bool = False) -> Table:

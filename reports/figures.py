@@ -34,6 +34,24 @@ class Curve:
     returns: list[np.ndarray]
     conv_episode: float = math.nan
     n_converged: int = 0
+    #: mean collapse episode and level of the seeds that collapsed (docs/report.md)
+    collapse_episode: float = math.nan
+    collapse_level: float = math.nan
+    n_collapsed: int = 0
+
+
+def _curve_label(c: Curve) -> str:
+    """A curve's legend entry: seeds, then convergence and collapse (or neither)."""
+    n = len(c.returns)
+    parts = [f"n={n}"]
+    if not math.isnan(c.conv_episode):
+        parts.append(f"conv. ~{c.conv_episode:.0f}, {c.n_converged}/{n}")
+    if not math.isnan(c.collapse_episode):
+        parts.append(f"collapsed at ~{c.collapse_episode:.0f} to "
+                     f"{c.collapse_level:.0f}, {c.n_collapsed}/{n}")
+    if len(parts) == 1:
+        parts.append("not converged")
+    return f"{c.label} ({'; '.join(parts)})"
 
 
 def curve_band(returns: list[np.ndarray], window: int | None = None
@@ -68,8 +86,9 @@ def _axes(fig: FigureBase, rect: Rect, rows: int, cols: int, *, wspace: float,
 
 def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None = None,
                   fig: FigureBase | None = None, rect: Rect | None = None) -> FigureBase:
-    """One panel per algorithm; each curve with its band and its mean convergence
-    episode marked (dashed line and dot, label gives converged seeds / seeds).
+    """One panel per algorithm; each curve with its band, its mean convergence episode
+    marked (dashed line and dot) and its mean collapse episode (dotted line and a
+    cross); the label gives converged (collapsed) seeds / seeds and the level.
 
     Alone (``fig`` None): a 12 × 3.8 in figure titled ``title``. Drawn into ``rect`` of
     ``fig`` (a page of the PDF): untitled, the page's caption says it."""
@@ -85,15 +104,14 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
             if not c.returns:
                 continue
             x, m, lo, hi = curve_band(c.returns, window)
-            label = f"{c.label} (n={len(c.returns)}"
-            label += (f", conv. ~{c.conv_episode:.0f}, {c.n_converged}/{len(c.returns)})"
-                      if not math.isnan(c.conv_episode) else ", not converged)")
-            ax.plot(x, m, color=color, lw=1.2, label=label)
+            ax.plot(x, m, color=color, lw=1.2, label=_curve_label(c))
             ax.fill_between(x, lo, hi, color=color, alpha=0.25, lw=0)
-            if not math.isnan(c.conv_episode):
-                ax.axvline(c.conv_episode, color=color, ls="--", lw=0.9)
-                ax.plot([c.conv_episode], [np.interp(c.conv_episode, x, m)], "o",
-                        color=color, ms=4)
+            for ep, ls, marker, ms in ((c.conv_episode, "--", "o", 4),
+                                       (c.collapse_episode, ":", "X", 7)):
+                if not math.isnan(ep):
+                    ax.axvline(ep, color=color, ls=ls, lw=0.9)
+                    ax.plot([ep], [np.interp(ep, x, m)], marker, color=color, ms=ms,
+                            mec="black", mew=0.6)
             drawn = True
         if drawn:
             ax.legend(fontsize=6.5, loc="lower right")

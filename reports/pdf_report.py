@@ -78,7 +78,8 @@ def write(path: Path, c: Contents) -> None:
     for caption, panels in c.panels.items():
         doc.figure(lambda fig, rect, p=panels: curves_figure("", p, c.window, fig, rect),
                    CURVES_HEIGHT, caption + ": smoothed return, mean over seeds with its "
-                   "95 % bootstrap band; dashed: mean convergence episode")
+                   "95 % bootstrap band; dashed line and dot: mean convergence episode; dotted "
+                   "line and cross: mean collapse episode (settled below its start)")
     doc.heading("Claims and their verdicts")
     by_reading = [t for t in c.extra if t.name == BY_READING]  # beside the claims
     for t in (claims, *by_reading):

@@ -27,7 +27,10 @@ LABELS = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC", "random": "random",
 #: per-run metrics aggregated across seeds (percent for rates)
 METRICS = ("success_pct", "reached_pct", "mean_return", "std_after", "std_all",
            "conv_episode", "eval_reached_last_pct", "eval_reached_mean_pct",
-           "eval_return_last", "eval_success_last_pct")
+           "eval_return_last", "eval_success_last_pct", "collapse_episode",
+           "collapse_level", "success_guide_pct", "success_policy_pct", "guide_share_pct")
+#: the per-run metrics of :data:`METRICS` that describe the convergence or the split
+CONV_METRICS, SPLIT_METRICS = METRICS[10:12], METRICS[12:]
 NA = "n/a"
 PAPER_YAML = Path(__file__).parent / "data" / "paper.yaml"
 
@@ -59,6 +62,8 @@ def run_metrics(data: GridData, window: int | None = None) -> pd.DataFrame:
         ev = data.evals[run["run_id"]]
         ret = eps["return"].to_numpy(dtype=float)
         conv = metrics.convergence(ret, window)
+        converged, collapsed = conv.status == "converged", conv.status == "collapsed"
+        guide, policy, share = metrics.success_split(ret, eps["rate"].to_numpy(dtype=float))
         rows.append({
             "run_id": run["run_id"], "run_name": run["run_name"],
             **{k: run[k] for k in CONFIG_KEYS}, "seed": int(run["seed"]),
@@ -66,10 +71,15 @@ def run_metrics(data: GridData, window: int | None = None) -> pd.DataFrame:
             "success_pct": 100 * metrics.success_rate(ret),
             "reached_pct": 100 * metrics.mean_flag(eps["reached"].to_numpy(dtype=float)),
             "mean_return": float(np.mean(ret)),
-            "std_after": metrics.std_after(ret, conv.episode),
+            "std_after": metrics.std_after(ret, conv.episode if converged else math.nan),
             "std_all": metrics.std_all(ret),
-            "conv_episode": conv.episode, "conv_status": conv.status,
-            "conv_direction": conv.direction, "window": conv.window,
+            "conv_episode": conv.episode if converged else math.nan,
+            "conv_status": conv.status, "conv_direction": conv.direction,
+            "window": conv.window, "conv_level": conv.level, "conv_start": conv.start,
+            "collapse_episode": conv.episode if collapsed else math.nan,
+            "collapse_level": conv.level if collapsed else math.nan,
+            "success_guide_pct": 100 * guide, "success_policy_pct": 100 * policy,
+            "guide_share_pct": 100 * share,
             "eval_reached_last_pct": 100 * _last(ev, "reached_rate"),
             "eval_reached_mean_pct": 100 * _mean(ev, "reached_rate"),
             "eval_return_last": _last(ev, "return"),
@@ -77,7 +87,8 @@ def run_metrics(data: GridData, window: int | None = None) -> pd.DataFrame:
             "n_evals": int(ev["reached_rate"].notna().sum()),
         })
     cols = ["run_id", "run_name", *CONFIG_KEYS, "seed", "episodes", *METRICS[:6],
-            "conv_status", "conv_direction", "window", *METRICS[6:], "n_evals"]
+            "conv_status", "conv_direction", "window", "conv_level", "conv_start",
+            *CONV_METRICS, *SPLIT_METRICS, *METRICS[6:10], "n_evals"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -89,18 +100,20 @@ def _order(values, known: tuple[str, ...]) -> list[str]:
 def aggregate(per_run: pd.DataFrame) -> pd.DataFrame:
     """Per configuration: mean over seeds and 95 % bootstrap interval of each metric
     (columns ``<metric>``, ``<metric>_lo``, ``<metric>_hi``), plus ``n_seeds``,
-    ``n_converged`` and ``n_evals``. NaN values (e.g. an unconverged seed's convergence
-    episode) are left out of that metric's mean. Indexed by (algo, strategy, reward)."""
+    ``n_converged``, ``n_collapsed`` and ``n_evals``. NaN values (e.g. an unconverged
+    seed's convergence episode) are left out of that metric's mean. Indexed by (algo,
+    strategy, reward)."""
     rows = []
     for key, grp in per_run.groupby(list(CONFIG_KEYS), sort=False):
         row: dict = dict(zip(CONFIG_KEYS, key, strict=True))
         row["n_seeds"] = len(grp)
         row["n_converged"] = int((grp["conv_status"] == "converged").sum())
+        row["n_collapsed"] = int((grp["conv_status"] == "collapsed").sum())
         row["n_evals"] = int(grp["n_evals"].sum())
         for m in METRICS:
             row[m], row[f"{m}_lo"], row[f"{m}_hi"] = metrics.mean_ci(grp[m].to_numpy())
         rows.append(row)
-    cols = [*CONFIG_KEYS, "n_seeds", "n_converged", "n_evals",
+    cols = [*CONFIG_KEYS, "n_seeds", "n_converged", "n_collapsed", "n_evals",
             *[f"{m}{s}" for m in METRICS for s in ("", "_lo", "_hi")]]
     agg = pd.DataFrame(rows, columns=cols)
     if agg.empty:
@@ -127,6 +140,20 @@ def fmt_ci(x: float, lo: float, hi: float, digits: int = 1) -> str:
     if x is None or math.isnan(x):
         return NA
     return f"{x:.{digits}f} [{fmt(lo, digits)}, {fmt(hi, digits)}]"
+
+
+def conv_cell(row: pd.Series | dict, n: int) -> str:
+    """The convergence cell of a configuration's aggregate ``row`` over ``n`` runs:
+    ``mean [lo, hi] (converged/n)``, then, when some runs collapsed,
+    ``collapsed at ~E to L (collapsed/n)`` (mean collapse episode and level)."""
+    n_conv, n_col = int(row["n_converged"]), int(row.get("n_collapsed", 0))
+    conv = (f"{fmt_ci(row['conv_episode'], row['conv_episode_lo'], row['conv_episode_hi'], 0)}"
+            f" ({n_conv}/{n})")
+    if not n_col:
+        return conv
+    col = (f"collapsed at ~{fmt(row['collapse_episode'], 0)} to "
+           f"{fmt(row['collapse_level'], 1)} ({n_col}/{n})")
+    return f"{conv}; {col}" if n_conv else col
 
 
 @dataclass
@@ -202,7 +229,8 @@ def _config_table(name: str, caption: str, agg: pd.DataFrame, keys: list[Key],
         row = agg.loc[key] if have else None
         n = int(row["n_seeds"]) if have else 0
         data = {**dict(zip(CONFIG_KEYS, key, strict=True)), "n_seeds": n,
-                "n_converged": int(row["n_converged"]) if have else 0}
+                "n_converged": int(row["n_converged"]) if have else 0,
+                "n_collapsed": int(row["n_collapsed"]) if have else 0}
         disp = {"Algorithm": LABELS.get(key[0], key[0]), "Strategy": key[1],
                 "Reward": LABELS.get(key[2], key[2]), "Seeds": str(n)}
         for label, src, digits in columns:
@@ -216,22 +244,29 @@ def _config_table(name: str, caption: str, agg: pd.DataFrame, keys: list[Key],
             data.update({f"{src}{s}": v for s, v in zip(("", "_lo", "_hi"), vals,
                                                         strict=True)})
             disp[label] = fmt_ci(*vals, digits=digits)
-            if src == "conv_episode" and have:
-                disp[label] = f"{fmt_ci(*vals, digits=0)} ({data['n_converged']}/{n})"
+            if src == "conv_episode":
+                data.update({f"{m}{x}": float(row[f"{m}{x}"]) if have else math.nan
+                             for m in CONV_METRICS for x in ("", "_lo", "_hi")})
+                disp[label] = conv_cell(row, n) if have else disp[label]
         data_rows.append(data)
         disp_rows.append(disp)
     return Table(name, caption, pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
 def table4(agg: pd.DataFrame) -> Table:
-    """Table 4: algorithm × strategy, reward ``all`` — success, reached, average reward,
-    convergence episode, ours [95 % CI] beside the paper's."""
+    """Table 4: algorithm × strategy, reward ``all`` — success (the paper's, then split by
+    who acted: guide-led and policy-led training episodes, and the greedy success),
+    reached, average reward, convergence (or collapse) episode, ours [95 % CI] beside
+    the paper's."""
     paper = load_paper()
     keys = [(a, s, "all") for a in ALGOS for s in STRATEGIES]
     refs = [{**paper["table4"][a][s], "convergence": paper["convergence_dynamic"][a]
              if s == "dynamic" else None} for a, s, _ in keys]
     cols: list[Column] = [
         ("Success % (ours)", "success_pct", 1), ("Success % (paper)", "paper:success_rate", 2),
+        ("Success % guide-led (1-rate >= 0.5)", "success_guide_pct", 1),
+        ("Success % policy-led (1-rate < 0.5)", "success_policy_pct", 1),
+        ("Greedy success % (last eval)", "eval_success_last_pct", 1),
         ("Reached % (ours)", "reached_pct", 1),
         ("Avg reward (ours)", "mean_return", 1),
         ("Avg reward (paper)", "paper:average_reward", 2),
@@ -282,7 +317,8 @@ def eval_table(agg: pd.DataFrame) -> Table:
 def runs_table(data: GridData, per_run: pd.DataFrame) -> Table:
     """Every run aggregated, one row each (id, seed, episodes, source, key metrics)."""
     cols = ["run_name", "run_id", *CONFIG_KEYS, "seed", "episodes", "success_pct",
-            "reached_pct", "mean_return", "conv_episode", "conv_status"]
+            "reached_pct", "mean_return", "conv_episode", "conv_status", "collapse_episode",
+            "collapse_level"]
     d = per_run[cols].merge(data.runs[["run_id", "source"]], on="run_id", how="left")
     disp = pd.DataFrame({
         "Run": d["run_name"], "Run id": d["run_id"].str[:8], "Seed": d["seed"].astype(str),
@@ -290,7 +326,9 @@ def runs_table(data: GridData, per_run: pd.DataFrame) -> Table:
         "Success %": [fmt(v) for v in d["success_pct"]],
         "Reached %": [fmt(v) for v in d["reached_pct"]],
         "Avg reward": [fmt(v) for v in d["mean_return"]],
-        "Conv. episode": [fmt(v, 0) for v in d["conv_episode"]],
+        "Conv. episode": [fmt(c, 0) if math.isnan(e) else f"{e:.0f} (collapsed to {lv:.1f})"
+                          for c, e, lv in zip(d["conv_episode"], d["collapse_episode"],
+                                              d["collapse_level"], strict=True)],
         "Conv. status": d["conv_status"]})
     return Table("runs", "Runs aggregated", d, disp)
 

@@ -96,7 +96,12 @@ def test_designed_curves_give_the_expected_numbers(grid):
     # convergence episodes 45 and 55
     assert (dyn["conv_episode"], dyn["conv_episode_lo"], dyn["conv_episode_hi"]) == (
         50, 45, 55)
-    assert dyn["n_seeds"] == 2 and dyn["n_converged"] == 2
+    assert dyn["n_seeds"] == 2 and dyn["n_converged"] == 2 and dyn["n_collapsed"] == 0
+    # rate = e / 100: episodes 1-50 are guide-led (1 - rate >= 0.5), 51-100 policy-led;
+    # seed 0 succeeds from episode 41 (10 of 50 guide-led), seed 1 from 51 (0 of 50)
+    assert (dyn["success_guide_pct"], dyn["success_guide_pct_lo"],
+            dyn["success_guide_pct_hi"]) == (10, 0, 20)
+    assert dyn["success_policy_pct"] == 100 and dyn["eval_success_last_pct"] == 100
     rnd = t4.loc[("sac", "random")]
     assert rnd["n_seeds"] == 2 and rnd["mean_return"] == -5  # the +50 run is superseded
     assert rnd["n_converged"] == 0 and np.isnan(rnd["conv_episode"])
@@ -126,6 +131,12 @@ def test_claims(grid):
     gain = c.loc[("success_gain", "sac")]  # 55 - 0 points < 72.72
     assert (gain["ours"], gain["ours_lo"], gain["ours_hi"]) == (55, 50, 60)
     assert gain["verdict"] == "does not hold"
+    assert (gain["dynamic_success_guide_pct"], gain["dynamic_success_policy_pct"],
+            gain["dynamic_guide_share_pct"], gain["random_success_policy_pct"]) == (
+        10, 100, 50, 0)
+    assert gain["note"].startswith("success guide-led / policy-led (1 - rate >= / < 0.5): "
+                                   "dynamic 10.0 / 100.0 % (guide-led 50 % of episodes), "
+                                   "greedy 100.0 %; random 0.0 / 0.0 %")
     rew = c.loc[("reward_gain", "sac")]  # (5.5 - (-5)) / 5
     assert rew["ours"] == pytest.approx(2.1) and rew["verdict"] == "holds"
     assert (rew["ours_lo"], rew["ours_hi"]) == pytest.approx((2.0, 2.2))
@@ -176,7 +187,9 @@ def test_pdf_pages(grid):
     assert "Table 5: reward subsets" in text[1]
     assert "Figure 9: random vs dynamic" in text[2] and "Figure 10: reward" in text[2]
     assert "Headline claims: the paper beside" in text[3] and "does not hold" in text[3]
-    assert "Greedy evaluation" in text[3] and "Aggregates for few seeds" in text[4]
+    # the claims' success notes (split by who acted) push the greedy table to page 5
+    assert "guide-led / policy-led" in text[3]
+    assert "Greedy evaluation" in text[4] and "Aggregates for few seeds" in text[4]
     assert "IQM" in text[4] and "Figure H: Learner health" in text[5]
     assert "Appendix A: Runs aggregated" in text[6] and "nan_loss" in text[6]
     assert "Appendix B: Runs left out" in text[6] and "RUNNING" in text[6]

@@ -29,6 +29,10 @@ def frames() -> tuple[pd.DataFrame, pd.DataFrame]:
     per_run = pd.DataFrame([{"run_id": rid, "algo": "td3", "strategy": s, "reward": "all",
                              "seed": 0, "success_pct": ok, "mean_return": ok - 100.0,
                              "std_after": np.nan, "conv_episode": np.nan,
+                             "conv_status": "flat", "collapse_episode": np.nan,
+                             "collapse_level": np.nan, "success_guide_pct": np.nan,
+                             "success_policy_pct": ok, "guide_share_pct": 0.0,
+                             "eval_success_last_pct": np.nan,
                              "episodes": 10} for rid, s, _, ok, _ in rows])
     return per_run, runs
 
@@ -63,7 +67,7 @@ def test_the_claims_are_rechecked_under_each_reading_of_a_study() -> None:
     assert set(d["scope"]) == {"td3", "overall"}
     assert "std_reduction" not in set(d["claim"])
     overall = d[(d["claim"] == "success_gain") & (d["scope"] == "overall")]
-    assert list(overall["note"].str.endswith("(0 not measurable)")) == [True, True]
+    assert list(overall["note"].str.endswith("(0 collapsed, 0 not measurable)")) == [True, True]
     assert list(table.display.columns[:3]) == ["Study", "Reading", "Claim"]
 
 

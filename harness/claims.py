@@ -25,12 +25,13 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from harness.contract import harness_home
+from harness.contract import experiment_dir, harness_home
 
 
 def claims_dir(experiment: str) -> Path:
-    """Folder of the claim files of ``experiment``."""
-    return harness_home() / "claims" / experiment
+    """Folder of the claim files of ``experiment`` (a checked name: never outside
+    ``HARNESS_HOME``)."""
+    return experiment_dir(harness_home() / "claims", experiment)
 
 
 def _holder_text() -> str:

@@ -114,7 +114,7 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
                             mec="black", mew=0.6)
             drawn = True
         if drawn:
-            ax.legend(fontsize=6.5, loc="lower right")
+            ax.legend(fontsize=6.5, loc="best")  # not over a collapse marker
         else:
             ax.text(0.5, 0.5, "n/a (no finished runs)", ha="center", va="center",
                     transform=ax.transAxes)

@@ -279,7 +279,7 @@ class UR5DynamicObstacleEnv(gym.Env):
             "r_energy": float(terms["energy"]),
             "r_time": float(terms["time"]),
             "episode_return": float(self._return),
-            "success": 1.0 if self._return > 0 else 0.0,
+            "success": 1.0 if rewards.succeeded(self._return) else 0.0,
             "reached": 1.0 if self._reached else 0.0,
             "collided": 1.0 if self._collided else 0.0,
             "d_target": float(self._d_target),

@@ -135,3 +135,9 @@ def cap_reward(reward: float, episode_return: float, max_return: float) -> tuple
     if episode_return + reward >= max_return:
         return max_return - episode_return, True
     return reward, False
+
+
+def succeeded(episode_return: float) -> bool:
+    """The paper's success (§5.2): "when the reward exceeds 0, the trajectory planning task
+    is considered completed" — an episode whose return is above 0."""
+    return episode_return > 0

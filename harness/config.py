@@ -31,7 +31,8 @@ from pydantic_core import PydanticCustomError
 from harness.contract import short
 
 Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac"]
-Strategy = Literal["random", "dynamic"]
+# handover: the guide acts alone for the first steps of each episode (JSRL; docs/remedies.md)
+Strategy = Literal["random", "dynamic", "handover"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
 ProfileName = Literal["smoke", "quick", "standard", "paper"]
 # The paper's ambiguous readings (docs/readings.md).
@@ -46,7 +47,10 @@ ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac")
 PEER_ALGOS: tuple[str, ...] = ("sb3-ddpg", "sb3-td3", "sb3-sac")
 PEER_PREFIX = "sb3-"
 DEFAULT_ENV = "UR5DynamicObstacle-v0"  # the paper's env (envs/); env= names any other
-STRATEGIES: tuple[str, ...] = ("random", "dynamic")
+STRATEGIES: tuple[str, ...] = ("random", "dynamic", "handover")
+# Strategies in which the env's guide acts (the report treats handover like dynamic).
+GUIDED: tuple[str, ...] = ("dynamic", "handover")
+CriticNorm = Literal["none", "layernorm"]
 REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
 
 # Fields that change how a run is executed or recorded, not what it computes: they are
@@ -61,6 +65,13 @@ _UNSET_NOT_HASHED = frozenset({"alpha_min", "alpha_max"})
 # Fields left out of the hash at their default, so that the runs recorded before the
 # field existed keep their hash: ``env`` at the UR5 env.
 _DEFAULT_NOT_HASHED: dict[str, Any] = {"env": DEFAULT_ENV}
+# The schedule prefix and the remedies (docs/remedies.md): off by default, hashed only
+# when set, so every run recorded before they existed keeps its hash.
+REMEDY_DEFAULTS: dict[str, Any] = {
+    "critic_norm": "none", "bc_alpha": None, "bc_fade": False, "target_clip": False,
+    "bootstrap_guide": False, "warmup_steps": 0, "noise_after_blend": False,
+}
+_DEFAULT_NOT_HASHED |= {"schedule_episodes": None, **REMEDY_DEFAULTS}
 # The readings (docs/readings.md), each with the value that reproduces the code from
 # before the field existed. A reading is left out of the hash while it has that value, so
 # every run recorded before the field existed keeps its hash (and is resumed, not
@@ -195,6 +206,36 @@ class RunConfig(BaseModel):
         "simultaneous", description="'simultaneous' = every loss from the pre-update "
         "networks; 'critic_first' = critic step, then the actor loss on the updated critic")
 
+    schedule_episodes: Count | None = Field(
+        None, le=1_000_000, description="MAX_EPISODE of Eq. 4, the blend rate's denominator "
+        "(None: episodes); at least episodes, at most 1,000,000: with episodes 1000 and "
+        "schedule_episodes 5000 a run is exactly the first 1000 episodes of the paper's")
+
+    # Remedies for learning from the guide (docs/remedies.md): all off by default.
+    critic_norm: CriticNorm = Field(
+        "none", description="'layernorm': LayerNorm after each hidden layer of every critic "
+        "(RLPD, Ball et al. 2023)")
+    bc_alpha: Real | None = Field(
+        None, gt=0, le=100, description="TD3+BC's α (Fujimoto & Gu 2021; 2.5 there): the actor "
+        "loss becomes −λ Q(s, π(s)) + (π(s) − a)², λ = α / mean|Q|, a the stored action (SAC: "
+        "its mean action); None: off; in (0, 100]")
+    bc_fade: StrictBool = Field(
+        False, description="with bc_alpha: weigh the behaviour-cloning term by the guide's "
+        "share 1 − rate, so it fades with the guide")
+    target_clip: StrictBool = Field(
+        False, description="clip critic targets to the return's feasible range: the worst "
+        "per-step reward / (1 − γ) up to the return cap")
+    bootstrap_guide: StrictBool = Field(
+        False, description="IBRL (Hu et al. 2023): the critic target takes the larger of "
+        "Q'(s', π'(s')) and Q'(s', g(s')), g(s') the guide's action at s' (stored)")
+    warmup_steps: int = Field(
+        0, strict=True, ge=0, le=1_000_000, description="uniform-random actions for a member's "
+        "first N env steps, and no update before them (TD3's reference practice); 0 to "
+        "1,000,000")
+    noise_after_blend: StrictBool = Field(
+        False, description="DDPG/TD3: add the exploration noise after the blend (executed "
+        "noise σ) instead of inside the policy's action (executed noise rate · σ)")
+
     eval_every: Count = Field(100, le=1_000_000, description="greedy evaluation every K "
                               "episodes; 1 to 1,000,000")
     eval_episodes: Count = Field(5, le=1000, description="episodes per greedy evaluation; 1 "
@@ -250,6 +291,18 @@ class RunConfig(BaseModel):
         if self.batch_size > self.buffer_size:
             raise ValueError(f"batch_size: {self.batch_size} is more than buffer_size "
                              f"{self.buffer_size}")
+        if self.schedule_episodes is not None and self.schedule_episodes < self.episodes:
+            raise ValueError(f"schedule_episodes: {self.schedule_episodes} is less than "
+                             f"episodes {self.episodes} (the rate would pass 1)")
+        if self.noise_after_blend and self.algo.removeprefix(PEER_PREFIX) == "sac":
+            raise ValueError("noise_after_blend: DDPG and TD3 only (SAC explores by sampling "
+                             "its policy)")
+        if self.algo in PEER_ALGOS:
+            changed = [k for k, v in REMEDY_DEFAULTS.items() if getattr(self, k) != v]
+            if changed:
+                raise ValueError(f"{changed[0]}: not implemented by the sb3-* peers")
+        if self.bc_fade and self.bc_alpha is None:
+            raise ValueError("bc_fade: only with bc_alpha (the term it weighs)")
         if self.alpha_min is not None and self.alpha_max is not None \
                 and self.alpha_min > self.alpha_max:
             raise ValueError(f"alpha_min: {self.alpha_min} is more than alpha_max "
@@ -269,6 +322,11 @@ class RunConfig(BaseModel):
         if self.algo == "sac" and self.batch_size % 2:
             raise ValueError(f"batch_size: SAC needs an even batch, got {self.batch_size}")
         return self
+
+    @property
+    def max_episode(self) -> int:
+        """Eq. 4's MAX_EPISODE: ``schedule_episodes``, else ``episodes``."""
+        return self.schedule_episodes or self.episodes
 
     def applies(self, field: str) -> bool:
         """Whether ``field`` means something to this run's algorithm (``_ALGO_ONLY``)."""

@@ -65,9 +65,9 @@ def per_member(gens: Sequence[torch.Generator], active: Sequence[bool], shape: t
                ) -> torch.Tensor:
     """``[K, *shape]`` draws, member k's from its own generator; inactive members draw nothing.
 
-    ``kind`` is ``normal`` (standard normal floats) or ``index`` (integers in
-    ``[0, high[k])``). Inactive members get zeros and leave their generator untouched, so a
-    paused member's random stream is the one it would have alone.
+    ``kind`` is ``normal`` (standard normal floats), ``uniform`` (floats in [-1, 1)) or
+    ``index`` (integers in ``[0, high[k])``). Inactive members get zeros and leave their
+    generator untouched, so a paused member's random stream is the one it would have alone.
     """
     rows = []
     for k, (g, on) in enumerate(zip(gens, active, strict=True)):
@@ -76,6 +76,8 @@ def per_member(gens: Sequence[torch.Generator], active: Sequence[bool], shape: t
             rows.append(torch.zeros(shape, dtype=dtype, device=device))
         elif kind == "index":
             rows.append(torch.randint(0, max(int(high[k]), 1), shape, generator=g, device=device))
+        elif kind == "uniform":
+            rows.append(torch.rand(shape, generator=g, device=device) * 2 - 1)
         else:
             rows.append(torch.randn(shape, generator=g, device=device))
     return torch.stack(rows)

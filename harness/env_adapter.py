@@ -29,7 +29,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
-from harness.config import DEFAULT_ENV, PEER_ALGOS, RunConfig
+from harness.config import DEFAULT_ENV, GUIDED, PEER_ALGOS, RunConfig
 from harness.contract import short
 
 ENV_ID = DEFAULT_ENV
@@ -37,7 +37,8 @@ EVAL_SEED_OFFSET = 1_000_003  # evaluation scenarios never coincide with trainin
 GUIDE = "guide"
 SUCCESS = "is_success"  # the goal-conditioned envs' own success flag
 # RunConfig fields that only the UR5 env has (its reward subsets and readings).
-UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale")
+UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale", "bootstrap_guide",
+            "target_clip")
 ENV_PACKAGES: tuple[str, ...] = ("envs",)
 """The packages imported to register their env ids before an id is looked up: the
 project's own ``envs/``. An env id never names a module to import (``module:Id`` is
@@ -147,9 +148,9 @@ def check_env(config: RunConfig) -> None:
     The UR5 env is known and not built; another env is looked up in the registry
     (:func:`env_spec`), then probed once (:func:`probe`).
     """
-    if config.algo in PEER_ALGOS and config.strategy == "dynamic":
+    if config.algo in PEER_ALGOS and config.strategy in GUIDED:
         raise ValueError(f"strategy: {config.algo} has no guided action selection "
-                         "('dynamic'); use 'random'")
+                         f"({config.strategy!r}); use 'random'")
     if is_ur5(config):
         return
     env_spec(config.env)
@@ -158,9 +159,9 @@ def check_env(config: RunConfig) -> None:
             raise ValueError(f"{name}: {getattr(config, name)!r} is a setting of the UR5 env "
                              f"({DEFAULT_ENV}) only; {config.env} has none")
     found = probe(config.env, tuple(sorted(config.env_options.items())))
-    if config.strategy == "dynamic" and not found.guide:
-        raise ValueError(f"strategy: 'dynamic' blends in the env's guide (info['{GUIDE}']), "
-                         f"and {config.env} gives none; use 'random'")
+    if config.strategy in GUIDED and not found.guide:
+        raise ValueError(f"strategy: {config.strategy!r} blends in the env's guide "
+                         f"(info['{GUIDE}']), and {config.env} gives none; use 'random'")
 
 
 def episode_seed(seed: int, episode: int) -> int:

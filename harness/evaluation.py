@@ -3,9 +3,9 @@
 Evaluation scenarios are fixed per member: episode e of an evaluation is drawn from
 ``default_rng([seed + EVAL_SEED_OFFSET, e])``, apart from every training episode, and is
 the same at every evaluation, so evaluations of one run are comparable over training.
-What counts as a success is defined here once (:func:`succeeded`) for training rows and
-evaluations alike; on another env than the UR5 one, a success is the env's own
-``reached`` (``info["is_success"]``), absent (NaN) where it has none.
+What counts as a success is decided by one function (:func:`success_of`) for training
+rows and evaluations alike: the paper's (``envs.rewards.succeeded``) on the UR5 env; on
+another env, the env's own ``reached`` (``info["is_success"]``), NaN where it has none.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
+from envs.rewards import succeeded
 from harness.config import RunConfig
 from harness.env_adapter import (
     EVAL_SEED_OFFSET,
@@ -37,9 +38,11 @@ def at_rest(obs: np.ndarray, members: Sequence[int], act_dim: int) -> np.ndarray
     return np.zeros((len(obs), act_dim), dtype=np.float32)
 
 
-def succeeded(episode_return: float) -> bool:
-    """The paper's success (§5.2): the episode's return exceeds 0."""
-    return episode_return > 0
+def success_of(config: RunConfig, episode_return: float, reached: float) -> float:
+    """An episode's success, for training rows and evaluations alike: the paper's
+    (:func:`envs.rewards.succeeded`, return > 0) on the UR5 env, else the env's own
+    ``reached`` (NaN where it has none)."""
+    return float(succeeded(episode_return)) if is_ur5(config) else float(reached)
 
 
 class Evaluator:
@@ -101,8 +104,9 @@ class Evaluator:
                         live[i] = False
                         reached[i, e] = reached_of(self.configs[members[i]], info)
         return {m: {"reached_rate": float(reached[i].mean()),
-                    "success_rate": (float(np.mean([succeeded(r) for r in returns[i]]))
-                                     if is_ur5(self.configs[m]) else float(reached[i].mean())),
+                    "success_rate": float(np.mean([
+                        success_of(self.configs[m], r, d)
+                        for r, d in zip(returns[i], reached[i], strict=True)])),
                     "return": float(returns[i].mean())} for i, m in enumerate(members)}
 
     def close(self) -> None:

@@ -22,18 +22,15 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import pandas as pd
 import torch
 
 from harness.algos.base import gaussian_noise_schedule
 from harness.algos.td3 import NOISE_CLIP, POLICY_NOISE
 from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig
-from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
-from harness.env_adapter import is_ur5, make_gym_env, outcome_stats, reset_episode
-from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
-from harness.health import HealthMonitor
-from harness.population_env import OUTCOMES, STATS, TERMS
-from harness.trainer import DIAGNOSTICS, Member, MemberSink, _episode_metrics, resolve_device
+from harness.env_adapter import make_gym_env, outcome_stats, reset_episode
+from harness.population_env import STATS
+from harness.recorder import DIAGNOSTICS, EpisodeSums, Member, MemberSink, Recorder
+from harness.trainer import resolve_device
 
 INSTALL = "pip install -e '.[peers]'"
 
@@ -109,7 +106,6 @@ class PeerTrainer:
         self.cfg, self.sink = configs[0], sinks[0]
         self.on_episode, self.on_member_end = on_episode, on_member_end
         self.members = [Member()]
-        self.health = HealthMonitor(self.cfg)
 
     @classmethod
     def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
@@ -140,25 +136,24 @@ class PeerTrainer:
         act_dim = int(env.action_space.shape[0])
         cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[cfg.algo]
         self.model = cls("MlpPolicy", env, **sb3_kwargs(cfg, act_dim))
-        self.evaluator = Evaluator([cfg])
-        recorder = self
+        self.recorder = Recorder([cfg], [self.sink], self.members, self._greedy,
+                                 on_episode=self.on_episode, on_member_end=self.on_member_end)
+        self.sums = EpisodeSums([cfg])
+        peer = self
 
         class _Episodes(BaseCallback):
             def _on_step(self) -> bool:
-                return recorder._on_step(self.locals)
+                return peer._on_step(self.locals)
 
-        self._ret, self._len = 0.0, 0
-        self._terms = np.zeros(len(TERMS))
         try:
             self.model.learn(total_timesteps=cfg.episodes * cfg.max_steps,
                              callback=_Episodes(), log_interval=10**9, progress_bar=False)
         finally:
             self.model.get_env().close()
-            self.evaluator.close()
+            self.recorder.close()
         m = self.members[0]
         if m.status == "running":  # fewer steps than episodes × max_steps cannot happen
-            m.status, m.reason = "failed", f"stopped at episode {m.episode}"
-            self._end()
+            self.recorder.fail(0, f"stopped at episode {m.episode}")
         return self.members
 
     # -- per step, per episode ------------------------------------------------------------
@@ -175,14 +170,12 @@ class PeerTrainer:
         return float(model.action_noise._sigma[0])
 
     def _on_step(self, local: dict[str, Any]) -> bool:
-        info = local["infos"][0]
-        self._ret += float(local["rewards"][0])
-        self._len += 1
-        stats = outcome_stats(self.cfg, info, STATS)
-        self._terms += np.asarray(stats[:len(TERMS)], dtype=np.float64)
+        stats = outcome_stats(self.cfg, local["infos"][0], STATS)
+        self.sums.add(np.asarray(local["rewards"][:1]), np.asarray(stats)[None],
+                      np.ones(1, dtype=bool))
         if not local["dones"][0]:
             return True
-        self._end_episode(dict(zip(OUTCOMES, map(float, stats[len(TERMS):]), strict=True)))
+        self._end_episode()
         return self.members[0].status == "running"
 
     def _losses(self) -> dict[str, float]:
@@ -193,50 +186,16 @@ class PeerTrainer:
         out["buffer_fill"] = self.model.replay_buffer.size() / self.model.replay_buffer.buffer_size
         return out
 
-    def _end_episode(self, outcomes: dict[str, float]) -> None:
-        m, cfg, sink = self.members[0], self.cfg, self.sink
-        assert sink is not None
-        row = {"episode": m.episode, "return": self._ret, "length": float(self._len),
-               "rate": 1.0, "explore": self._explore(), **outcomes}
-        row["success"] = float(succeeded(self._ret)) if is_ur5(cfg) else row["reached"]
-        row.update(self._losses())
-        row.update(dict(zip(TERMS, map(float, self._terms), strict=True)))
-        self._ret, self._len = 0.0, 0
-        self._terms[:] = 0.0
-        m.rows.append(row)
-        sink.log_metrics(_episode_metrics(row), step=m.episode)
-        if self.health.observe(row):
-            sink.set_tags(self.health.tags())
-        if not all(math.isfinite(row[k]) for k in ("return", "explore")):
-            m.status, m.reason = "failed", f"non-finite return or α/σ at episode {m.episode}"
-            self._end()
+    def _end_episode(self) -> None:
+        m, cfg = self.members[0], self.cfg
+        row = self.sums.finish(0, 1.0, self._explore(), self._losses())
+        stop = self.recorder.episode_end(0, row)
+        if stop:
+            self.recorder.fail(0, stop)
             return
-        if m.episode % cfg.eval_every == 0 or m.episode == cfg.episodes:
-            result = self.evaluator.evaluate(self._greedy, [0])[0]
-            m.evals.append({"episode": m.episode, **result})
-            sink.log_metrics({f"eval/{n}": v for n, v in result.items()}, step=m.episode)
-            if self.health.observe_eval(m.evals[-1]):
-                sink.set_tags(self.health.tags())
-        if self.on_episode is not None:
-            self.on_episode(0, m.episode, row)
         if m.episode >= cfg.episodes:
-            sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
-            sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), EVAL_TABLE)
-            gif = greedy_gif(self._greedy, cfg, 0) if cfg.gif else None
-            if gif is not None:
-                sink.log_bytes(gif, GREEDY_GIF)
-            m.status = "finished"
-            self._end()
+            self.recorder.finish(0)
             return
         m.episode += 1
         if cfg.algo != "sb3-sac":  # ours' per-episode σ schedule
             self.model.action_noise._sigma[:] = gaussian_noise_schedule(cfg, m.episode)
-
-    def _end(self) -> None:
-        tags = self.health.tags()
-        assert self.sink is not None
-        self.sink.set_tags(tags)
-        if tags.get("health") == "unhealthy":
-            self.sink.log_text(self.health.report_md(), HEALTH_REPORT)
-        if self.on_member_end is not None:
-            self.on_member_end(0, self.members[0])

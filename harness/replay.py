@@ -20,15 +20,18 @@ FIELDS = {"obs": "obs_dim", "action": "act_dim", "reward": None, "terminated": N
 
 
 class MemberReplay:
-    """K ring buffers of (s, a, r, terminated, s') in shared tensors."""
+    """K ring buffers of (s, a, r, terminated, s') in shared tensors (and g(s'), the
+    guide's action at s', with ``next_guide``)."""
 
     def __init__(self, members: int, capacity: int, obs_dim: int, act_dim: int,
-                 device: torch.device | str) -> None:
+                 device: torch.device | str, next_guide: bool = False) -> None:
         dims = {"obs_dim": obs_dim, "act_dim": act_dim}
         self.k, self.capacity, self.device = members, capacity, torch.device(device)
+        # next_guide: the guide's action at s' (bootstrap_guide, docs/remedies.md)
+        fields = {**FIELDS, **({"next_guide": "act_dim"} if next_guide else {})}
         self.data = {name: torch.zeros((members, capacity, dims[d]) if d else (members, capacity),
                                        device=self.device)
-                     for name, d in FIELDS.items()}
+                     for name, d in fields.items()}
         self.size = torch.zeros(members, dtype=torch.long)  # on the CPU: read every update
         self.cursor = torch.zeros(members, dtype=torch.long)
 

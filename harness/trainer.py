@@ -23,11 +23,10 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from dataclasses import asdict
+from typing import Any
 
 import numpy as np
-import pandas as pd
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -37,45 +36,15 @@ from harness import checkpoint
 from harness.algos import LEARNERS, Learner
 from harness.checkpoint import CheckpointMismatch
 from harness.config import RunConfig, check_device
-from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
 from harness.ensemble import MaskedAdam, member_generators, per_member
-from harness.env_adapter import is_ur5
-from harness.evaluation import EVAL_COLUMNS, Evaluator, greedy_gif, succeeded
 from harness.exploration import blend, blend_rate
-from harness.health import HealthMonitor
-from harness.population_env import GUIDE, OUTCOMES, STATS, STATS_KEY, TERMS, MemberEnvs
+from harness.population_env import GUIDE, STATS, STATS_KEY, MemberEnvs
+from harness.recorder import DIAGNOSTICS, LOSSES, EpisodeSums, Member, MemberSink, Recorder
 from harness.replay import MemberReplay
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 LOSS_GROUPS = ("actor", "critic")  # the losses logged per episode
-# Learner diagnostics logged per episode (means over the member's updates in it); see
-# docs/mlflow_schema.md. ``grad_*`` are computed here, the rest by the learners.
-DIAGNOSTICS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic", "saturation",
-               "entropy")
-
-
-class MemberSink(Protocol):
-    """Where one member's record goes (``harness.tracking.RunTracker`` is one)."""
-
-    def log_metrics(self, metrics: dict[str, float], step: int) -> None: ...
-    def log_table(self, frame: pd.DataFrame, name: str) -> None: ...
-    def log_bytes(self, data: bytes, name: str) -> None: ...
-    def log_text(self, text: str, name: str) -> None: ...
-    def set_tags(self, tags: dict[str, str]) -> None: ...
-    def flush(self) -> None: ...
-    def heartbeat(self) -> None: ...
-
-
-@dataclass
-class Member:
-    """One member's bookkeeping (all of it goes into the checkpoint)."""
-
-    episode: int = 1  # the 1-based episode running now (or next, when paused)
-    status: str = "running"  # running | finished | failed | skipped
-    reason: str = ""
-    rows: list[dict[str, float]] = field(default_factory=list)
-    evals: list[dict[str, float]] = field(default_factory=list)
 
 
 def resolve_device(name: str) -> str:
@@ -103,14 +72,6 @@ def _member_problem(m: Any, cfg: RunConfig) -> str | None:
     return None
 
 
-def _episode_metrics(row: dict[str, float]) -> dict[str, float]:
-    out = {f"episode/{k}": row[k] for k in ("return", "success", "reached", "collided",
-                                            "d_target", "length", "rate", "explore")}
-    out["loss/actor"], out["loss/critic"] = row["loss_actor"], row["loss_critic"]
-    out.update({f"learner/{k}": row[k] for k in (*DIAGNOSTICS, "buffer_fill")})
-    return out
-
-
 class _PopulationPolicy(TensorDictModuleBase):
     """Exploratory action of each active member blended with its guide (Eq. 5), in [-1, 1].
 
@@ -128,13 +89,23 @@ class _PopulationPolicy(TensorDictModuleBase):
         t = self.trainer
         with torch.no_grad():
             obs = tensordict.get("observation").to(t.device)
-            noise = per_member(t.gens, t.active.tolist(), (t.learner.explore_noise_dim,),
-                               t.device)
+            active_list = t.active.tolist()
+            noise = per_member(t.gens, active_list, (t.learner.explore_noise_dim,), t.device)
+            guide = tensordict.get(GUIDE).to(t.device)
+            rate = t.step_rates().to(t.device).view(-1, 1)
             # One row per member: harness.ensemble.memberwise keeps a member's element-wise
             # results the same whatever K is.
-            action = t.learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
-            guide = tensordict.get(GUIDE).to(t.device)
-            action = blend(action, guide, t.rates.to(t.device).view(-1, 1))
+            if t.cfg.noise_after_blend:  # executed noise σ, not rate · σ (docs/remedies.md)
+                action = blend(t.learner.greedy(obs.unsqueeze(1))[:, 0], guide, rate)
+                action = (action + t.learner.sigma.view(-1, 1) * noise).clamp(-1.0, 1.0)
+            else:
+                action = t.learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
+                action = blend(action, guide, rate)
+            warm = t.active & (t.env_steps < t.cfg.warmup_steps)
+            if bool(warm.any()):  # uniform-random actions, executed as they are
+                uniform = per_member(t.gens, warm.tolist(), (t.learner.act_dim,), t.device,
+                                     kind="uniform")
+                action = torch.where(warm.to(t.device).view(-1, 1), uniform, action)
             active = t.active.to(t.device).view(-1, 1)
             finite = torch.isfinite(action).all(-1, keepdim=True)
             if not bool((finite | ~active).all()):
@@ -165,7 +136,6 @@ class Trainer:
         torch.set_num_threads(self.cfg.threads)
         self.device = torch.device(resolve_device(self.cfg.device))
         self.members = [Member() for _ in self.configs]
-        self.health = [HealthMonitor(c) for c in self.configs]
         self.gens = member_generators([c.seed for c in self.configs], self.device)
         # The specs of one env fix the networks' shapes.
         probe = MemberEnvs(self.configs[:1], [0])
@@ -176,8 +146,13 @@ class Trainer:
         self.optimizers = {g: MaskedAdam(p, lr=self.cfg.lr)
                            for g, p in self.learner.groups().items()}
         capacity = min(self.cfg.buffer_size, self.cfg.episodes * self.cfg.max_steps)
-        self.replay = MemberReplay(self.k, capacity, obs_dim, act_dim, self.device)
+        self.replay = MemberReplay(self.k, capacity, obs_dim, act_dim, self.device,
+                                   next_guide=self.cfg.bootstrap_guide)
         self.updates = torch.zeros(self.k, dtype=torch.long)
+        # Env steps per member, over the run and in the running episode (from the rows
+        # after a restore: checkpoints are taken at episode boundaries).
+        self.env_steps = torch.zeros(self.k, dtype=torch.long)
+        self.episode_steps = torch.zeros(self.k, dtype=torch.long)
         self.barrier = False
         self._paused: set[int] = set()
         self.pending_failures: list[tuple[int, str]] = []
@@ -260,10 +235,8 @@ class Trainer:
 
     def _restore_state(self, state: dict[str, Any]) -> None:
         self.members = [Member(**m) for m in state["members"]]
-        self.health = [HealthMonitor(c) for c in self.configs]
-        for monitor, member in zip(self.health, self.members, strict=True):
-            for row in member.rows:  # the verdict so far (its tags were set back then)
-                monitor.observe(row)
+        self.env_steps = torch.tensor([int(sum(r["length"] for r in m.rows))
+                                       for m in self.members], dtype=torch.long)
         self.learner.load_state_dict(state["learner"])
         for g, opt in self.optimizers.items():
             opt.load_state_dict(state["optimizers"][g])
@@ -284,17 +257,31 @@ class Trainer:
         self.active = torch.tensor([m.status == "running" for m in self.members])
         if self.barrier:
             self.active &= torch.tensor([k in self._paused for k in range(self.k)]).logical_not()
-        self.rates = torch.tensor([blend_rate(c.strategy, m.episode, c.episodes)
+        self.rates = torch.tensor([blend_rate(c.strategy, m.episode, c.max_episode)
                                    for c, m in zip(self.configs, self.members, strict=True)])
+        self.learner.rate = self.rates.to(self.device)
         for k, m in enumerate(self.members):
             self.learner.set_episode(k, m.episode)
+
+    def step_rates(self) -> torch.Tensor:
+        """Each member's blend rate at this step ``[K]``: the episode's (Eq. 4), or under
+        ``handover`` 0 (the guide alone) for the first round((1 − rate) · max_steps) steps
+        of the episode and 1 (the policy alone) after (JSRL; docs/remedies.md)."""
+        handover = [c.strategy == "handover" for c in self.configs]
+        if not any(handover):
+            return self.rates
+        h = torch.tensor([round((1.0 - float(r)) * c.max_steps)
+                          for r, c in zip(self.rates, self.configs, strict=True)])
+        policy = (self.episode_steps >= h).to(self.rates.dtype)
+        return torch.where(torch.tensor(handover), policy, self.rates)
 
     def _reset_loss_sums(self) -> None:
         self.means = _EpisodeMeans(self.k, self.device)
 
     # -- one update -----------------------------------------------------------------
     def _update(self) -> None:
-        can = self.active & (self.replay.size > self.cfg.batch_size)
+        can = self.active & (self.replay.size > self.cfg.batch_size) & (
+            self.env_steps >= self.cfg.warmup_steps)
         if not bool(can.any()):
             return
         self.updates += can.long()
@@ -349,7 +336,10 @@ class Trainer:
     def run(self) -> list[Member]:
         """Train every running member to its last episode; return the members."""
         env = MemberEnvs(self.configs, [m.episode - 1 for m in self.members])
-        self.evaluator = Evaluator(self.configs)
+        # The members' record; a restored member's health verdict so far is rebuilt from
+        # its rows (its tags were set back then).
+        self.recorder = Recorder(self.configs, self.sinks, self.members, self._greedy,
+                                 on_episode=self.on_episode, on_member_end=self.on_member_end)
         policy = _PopulationPolicy(self)
         env.active = self.active.numpy().copy()
         # The collector runs the policy once while it is built (to learn its outputs): that
@@ -361,15 +351,20 @@ class Trainer:
                               trust_policy=True)
         for g, state in zip(self.gens, streams, strict=True):
             g.set_state(state)
-        acc = _Accumulators(self.k)
+        acc = EpisodeSums(self.configs)
         try:
             for td in collector:
                 stepped = torch.from_numpy(env.active.copy())
                 td = td.reshape(self.k)
-                self.replay.add(_frame(td), stepped.to(self.device))
+                self.replay.add(_frame(td, self.replay), stepped.to(self.device))
+                self.env_steps += stepped.long()
+                self.episode_steps += stepped.long()
                 self._update()
-                acc.add(td, stepped)
+                nxt = td["next"]
+                acc.add(nxt["reward"].reshape(-1).cpu().numpy(), nxt[STATS_KEY].cpu().numpy(),
+                        stepped.numpy())
                 done = (td["next", "done"].reshape(-1).cpu() & stepped).nonzero().flatten()
+                self.episode_steps[done] = 0
                 for k in done.tolist():
                     self._end_episode(k, acc.finish(k, float(self.rates[k]),
                                                     self._explore_value(k), self._losses(k)))
@@ -381,7 +376,7 @@ class Trainer:
                 env.active = self.active.numpy().copy()
         finally:
             collector.shutdown()
-            self.evaluator.close()
+            self.recorder.close()
         return self.members
 
     def _explore_value(self, k: int) -> float:
@@ -389,7 +384,7 @@ class Trainer:
 
     def _losses(self, k: int) -> dict[str, float]:
         """The member's loss and diagnostic means over its episode (NaN: no update)."""
-        out = self.means.take(k, [f"loss_{g}" for g in LOSS_GROUPS] + list(DIAGNOSTICS))
+        out = self.means.take(k, [*LOSSES, *DIAGNOSTICS])
         out["buffer_fill"] = float(self.replay.size[k]) / self.replay.capacity
         return out
 
@@ -404,27 +399,11 @@ class Trainer:
 
     def _end_episode(self, k: int, row: dict[str, float]) -> None:
         m, cfg = self.members[k], self.configs[k]
-        row = {"episode": m.episode, **row}
-        if not is_ur5(cfg):  # the paper's success (return > 0) is the UR5 task's
-            row["success"] = row["reached"]
-        m.rows.append(row)
-        self.sinks[k].log_metrics(_episode_metrics(row), step=m.episode)
-        monitor = self.health[k]
-        if monitor.observe(row):  # a rule broke: say so in MLflow now, not at the end
-            self.sinks[k].set_tags(monitor.tags())
-            if monitor.stop_reason:
-                self.pending_failures.append((k, f"health: {monitor.stop_reason}"))
-        if m.episode % cfg.eval_every == 0 or m.episode == cfg.episodes:
-            result = self.evaluator.evaluate(self._greedy, [k])[k]
-            m.evals.append({"episode": m.episode, **result})
-            self.sinks[k].log_metrics({f"eval/{n}": v for n, v in result.items()},
-                                      step=m.episode)
-            if monitor.observe_eval(m.evals[-1]):
-                self.sinks[k].set_tags(monitor.tags())
-        if self.on_episode is not None:
-            self.on_episode(k, m.episode, row)
+        stop = self.recorder.episode_end(k, row)
+        if stop:
+            self.pending_failures.append((k, stop))
         if m.episode >= cfg.episodes:
-            self._finish(k)
+            self.recorder.finish(k)
             return
         if m.episode % cfg.checkpoint_every == 0 and self.save is not None:
             self.barrier = True
@@ -432,35 +411,9 @@ class Trainer:
         if self.barrier:
             self._paused.add(k)
 
-    def _finish(self, k: int) -> None:
-        """Write a member's tables (and GIF) and end it FINISHED."""
-        m, cfg, sink = self.members[k], self.configs[k], self.sinks[k]
-        sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
-        sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), EVAL_TABLE)
-        gif = greedy_gif(self._greedy, cfg, k) if cfg.gif else None
-        if gif is not None:
-            sink.log_bytes(gif, GREEDY_GIF)
-        self._record_health(k)
-        m.status = "finished"
-        if self.on_member_end is not None:
-            self.on_member_end(k, m)
-
-    def _record_health(self, k: int) -> None:
-        """The member's health verdict as tags, and ``health.md`` when a rule broke."""
-        monitor = self.health[k]
-        tags = monitor.tags()
-        self.sinks[k].set_tags(tags)
-        if tags.get("health") == "unhealthy":
-            self.sinks[k].log_text(monitor.report_md(), HEALTH_REPORT)
-
     def _fail_pending(self) -> None:
         for k, reason in self.pending_failures:
-            m = self.members[k]
-            if m.status == "running":
-                m.status, m.reason = "failed", reason
-                self._record_health(k)
-                if self.on_member_end is not None:
-                    self.on_member_end(k, m)
+            self.recorder.fail(k, reason)
         self.pending_failures = []
 
     def _maybe_checkpoint(self) -> None:
@@ -516,43 +469,14 @@ class _EpisodeMeans:
         return out
 
 
-def _frame(td: TensorDictBase) -> dict[str, torch.Tensor]:
-    """The stored transition (Algorithm 1, line 8: the executed action) of every member."""
+def _frame(td: TensorDictBase, replay: MemberReplay) -> dict[str, torch.Tensor]:
+    """The stored transition (Algorithm 1, line 8: the executed action) of every member,
+    and the guide's action at s' where the replay keeps it (``bootstrap_guide``)."""
     nxt = td["next"]
-    return {"obs": td["observation"], "action": td["action"],
+    extra = {"next_guide": nxt[GUIDE]} if "next_guide" in replay.data else {}
+    return {**extra, "obs": td["observation"], "action": td["action"],
             "reward": nxt["reward"].reshape(-1), "terminated": nxt["terminated"].reshape(-1),
             "next_obs": nxt["observation"]}
 
 
-class _Accumulators:
-    """Per-member sums over the running episode: return, length, reward terms."""
-
-    def __init__(self, k: int) -> None:
-        self.ret = np.zeros(k)
-        self.length = np.zeros(k, dtype=np.int64)
-        self.terms = np.zeros((k, len(TERMS)))
-        self.last = np.zeros((k, len(OUTCOMES)))
-
-    def add(self, td: TensorDictBase, stepped: torch.Tensor) -> None:
-        on = stepped.numpy()
-        nxt = td["next"]
-        stats = nxt[STATS_KEY].cpu().numpy().astype(np.float64)
-        self.ret[on] += nxt["reward"].reshape(-1).cpu().numpy().astype(np.float64)[on]
-        self.length[on] += 1
-        self.terms[on] += stats[on, :len(TERMS)]
-        self.last[on] = stats[on, len(TERMS):]
-
-    def finish(self, k: int, rate: float, explore: float,
-               losses: dict[str, float]) -> dict[str, float]:
-        ret = float(self.ret[k])
-        row = {"return": ret, "length": float(self.length[k]), "rate": rate,
-               "explore": explore, **dict(zip(OUTCOMES, map(float, self.last[k]), strict=True))}
-        row["success"] = float(succeeded(ret))
-        row.update(losses)
-        row.update(dict(zip(TERMS, map(float, self.terms[k]), strict=True)))
-        self.ret[k], self.length[k] = 0.0, 0
-        self.terms[k] = 0.0
-        return row
-
-
-assert STATS == TERMS + OUTCOMES  # the env's stats layout is what the accumulator reads
+assert STATS == EpisodeSums.LAYOUT  # the env's stats layout is what the sums read

@@ -18,6 +18,7 @@ from harness.grid import GridError, expand, parse_grid
 from harness.launch import run_grid
 from harness.planning import pack
 from harness.population_env import MemberEnvs
+from harness.recorder import DIAGNOSTICS
 from harness.train import check_population, train
 
 PENDULUM = dict(env="Pendulum-v1", strategy="random", max_steps=15)
@@ -34,9 +35,9 @@ def test_peer_run_leaves_the_same_record_as_ours(store: str, algo: str) -> None:
     assert run.data.tags["algo"] == algo
     assert run.data.tags["config_hash"] == config.config_hash()
     assert set(run.data.params) == set(own.data.params)
+    # One recorder writes both; SB3 exposes none of our learner diagnostics (NaN: unstored).
     assert set(run.data.metrics) == set(own.data.metrics) - {
-        f"learner/{k}" for k in ("q_batch", "q_policy", "td_error", "grad_actor",
-                                 "grad_critic", "saturation", "entropy")}
+        f"learner/{k}" for k in DIAGNOSTICS}
     history = client.get_metric_history(result.run_id, "episode/return")
     assert [m.step for m in history] == [1, 2, 3]
     assert [m.step for m in client.get_metric_history(result.run_id, "eval/return")] == [2, 3]

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from harness.config import RunConfig
+from harness.config import REMEDY_DEFAULTS, RunConfig
 from harness.ensemble import EnsembleMLP
 
 Batch = dict[str, torch.Tensor]  # obs, action [K,B,A], reward, terminated [K,B], next_obs
@@ -26,7 +26,7 @@ Batch = dict[str, torch.Tensor]  # obs, action [K,B,A], reward, terminated [K,B]
 SHARED_FIELDS = ("algo", "hidden", "batch_size", "buffer_size", "updates_per_step", "lr",
                  "tau", "gamma", "policy_delay", "sac_target_q", "sac_alpha", "update_order",
                  "episodes", "max_steps", "eval_every", "eval_episodes", "checkpoint_every",
-                 "gif", "device", "threads")
+                 "gif", "device", "threads", *REMEDY_DEFAULTS)
 
 
 def gaussian_noise_schedule(config: RunConfig, episode: int) -> float:
@@ -56,6 +56,9 @@ class Learner(nn.Module):
         self.gamma = configs[0].gamma
         self.hidden = configs[0].hidden
         self.register_buffer("sigma", torch.zeros(self.k))  # DDPG/TD3 exploration noise σ
+        # Each member's blend rate this episode (Eq. 4), set by the loop; bc_fade weighs the
+        # behaviour-cloning term by 1 − rate. Not state: it follows from the episode.
+        self.rate = torch.ones(self.k, device=self.device)
         # Diagnostics of the last losses() call: name → (group, [K] values), read and
         # cleared by the loop (q_batch, q_policy, td_error, saturation, entropy).
         self.stats: dict[str, tuple[str, torch.Tensor]] = {}

@@ -49,6 +49,23 @@ def memberwise(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> t
     return fn(rows)[:, :n].reshape(x.shape)
 
 
+LAYERNORM_EPS = 1e-5
+"""``nn.LayerNorm``'s default ε."""
+
+
+def layer_norm(h: torch.Tensor, gain: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """LayerNorm of each row of ``h [K·C, B, H]`` over its H units, with per-row-group
+    ``gain`` and ``shift`` ``[K·C, 1, H]``: ``nn.LayerNorm(H)`` of member k's own gain and bias.
+
+    ``F.layer_norm`` normalises each length-H row on its own (its mean, variance and
+    1/√(var + ε) read that row alone, the same kernel path for any number of rows); the
+    affine part is a multiply, then an add (each rounded once: no fused multiply-add that
+    a vector body and a scalar tail could round apart). So member k's numbers do not
+    depend on K (``tests/test_remedies.py`` checks it bitwise, values and gradients).
+    """
+    return F.layer_norm(h, h.shape[-1:], eps=LAYERNORM_EPS) * gain + shift
+
+
 def member_generators(seeds: Sequence[int], device: str | torch.device,
                       salt: int = 0) -> list[torch.Generator]:
     """One seeded ``torch.Generator`` per member (``salt`` separates independent streams)."""
@@ -91,17 +108,26 @@ class EnsembleMLP(nn.Module):
     ``[K, B, out]`` (C == 1). ``out_act`` is applied to the output (``tanh`` for a
     deterministic actor). ``detach=True`` evaluates with the parameters held fixed (the
     critic inside an actor loss).
+
+    ``norm=True`` puts a LayerNorm after each hidden layer, before its ReLU (Linear →
+    LayerNorm → ReLU, as RLPD's critics; ``critic_norm: layernorm``, docs/remedies.md):
+    each row normalised over its hidden units (ε = :data:`LAYERNORM_EPS`), then a
+    per-member gain and bias (initialised to 1 and 0, as ``nn.LayerNorm``). Gain and bias
+    sit in the flat row right after their layer's bias, so Adam, the soft target update
+    and checkpoints treat them as any other parameter; the linear layers draw the same
+    initial weights as without ``norm``. With ``norm=False`` the layout is the plain MLP's.
     """
 
     def __init__(self, members: int, in_features: int, out_features: int, hidden: int,
                  gens: Sequence[torch.Generator], copies: int = 1, out_act: str | None = None,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", norm: bool = False) -> None:
         super().__init__()
         if len(gens) != members:
             raise ValueError(f"{members} members need {members} generators, got {len(gens)}")
-        self.members, self.copies, self.out_act = members, copies, out_act
+        self.members, self.copies, self.out_act, self.norm = members, copies, out_act, norm
         self.dims = [in_features, hidden, hidden, out_features]
-        used = sum(i * o + o for i, o in pairwise(self.dims))
+        hidden_units = sum(self.dims[1:-1])
+        used = sum(i * o + o for i, o in pairwise(self.dims)) + (2 * hidden_units if norm else 0)
         # Each copy's block is padded to whole MEMBER_BLOCKs, so every member's row starts
         # and ends on a vector boundary: element-wise kernels (Adam, lerp) then treat a
         # member's elements the same way whatever K is.
@@ -117,27 +143,43 @@ class EnsembleMLP(nn.Module):
         cpu = torch.Generator()
         cpu.manual_seed(int(torch.randint(0, 2**62, (1,), generator=g, device=g.device)))
         parts = []
+        last = len(self.dims) - 2
         for _ in range(self.copies):
-            for i, o in pairwise(self.dims):
+            for n, (i, o) in enumerate(pairwise(self.dims)):
                 bound = 1.0 / math.sqrt(i)
                 parts.append((torch.rand(i * o + o, generator=cpu) * 2 - 1) * bound)
+                if self.norm and n < last:  # LayerNorm gain 1, bias 0 (no draw)
+                    parts += [torch.ones(o), torch.zeros(o)]
             parts.append(torch.zeros(self.per_copy - self._used))
         return torch.cat(parts).to(device)
+
+    def _views(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
+        """Per layer ``(weight, bias)``, or ``(weight, bias, gain, shift)`` for a normed
+        hidden layer: views of ``flat`` shaped ``[K·C, in, out]`` and ``[K·C, 1, out]``."""
+        k, c = flat.shape[0], flat.shape[1] // self.per_copy
+        per = flat.view(k, c, self.per_copy)
+        last = len(self.dims) - 2
+        out, offset = [], 0
+        for n, (i, o) in enumerate(pairwise(self.dims)):
+            sizes = [(i * o, i), (o, 1)] + ([(o, 1), (o, 1)] if self.norm and n < last else [])
+            views = []
+            for size, rows in sizes:
+                views.append(per[:, :, offset:offset + size].reshape(k * c, rows, o))
+                offset += size
+            out.append(tuple(views))
+        return out
 
     def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """``(weight [K·C, in, out], bias [K·C, 1, out])`` views of ``flat`` per layer.
 
         ``flat`` may hold the first C' < C copies only (``flat[:, :C' * per_copy]``).
         """
-        k, c = flat.shape[0], flat.shape[1] // self.per_copy
-        per = flat.view(k, c, self.per_copy)
-        out, offset = [], 0
-        for i, o in pairwise(self.dims):
-            w = per[:, :, offset:offset + i * o].reshape(k * c, i, o)
-            b = per[:, :, offset + i * o:offset + i * o + o].reshape(k * c, 1, o)
-            out.append((w, b))
-            offset += i * o + o
-        return out
+        return [(v[0], v[1]) for v in self._views(flat)]
+
+    def norms(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``(gain [K·C, 1, hidden], bias [K·C, 1, hidden])`` views of ``flat`` per hidden
+        layer's LayerNorm (empty without ``norm``)."""
+        return [(v[2], v[3]) for v in self._views(flat) if len(v) == 4]
 
     def apply_flat(self, flat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """The network with parameters ``flat`` (the live ones, a target copy, detached).
@@ -149,14 +191,16 @@ class EnsembleMLP(nn.Module):
             x = x.unsqueeze(1).expand(k, c, *x.shape[1:])
         batch = x.shape[-2]
         h = x.reshape(k * c, batch, x.shape[-1])
-        layers = self.layers(flat)
-        for n, (w, b) in enumerate(layers):
+        layers = self._views(flat)
+        for n, (w, b, *norm) in enumerate(layers):
             if w.shape[-1] == 1:
                 # A one-unit output (a critic's Q or V): a row-wise dot product is 2-4×
                 # faster than a batched matmul with N = 1, forward and backward.
                 h = (h * w.transpose(1, 2)).sum(-1, keepdim=True) + b
             else:
                 h = torch.baddbmm(b, h, w)
+            if norm:
+                h = layer_norm(h, *norm)
             if n < len(layers) - 1:
                 h = torch.relu(h)
         if self.out_act == "tanh":

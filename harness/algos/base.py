@@ -7,6 +7,12 @@ loss for non-finite values and step only the members that are due. The losses ar
 ones TorchRL's ``DDPGLoss``, ``TD3Loss`` and ``SACLoss(value_network=...)`` compute
 (``tests/test_learners.py`` checks them against those modules on the same parameters and
 batch); written out here so that one call covers K members at the plain-torch floor.
+
+The remedies (``docs/remedies.md``; off by default, shared by a population's members)
+change these losses in one place each: ``critic_norm`` the critics' bodies (:func:`mlp`),
+``target_clip`` the critic targets (:meth:`Learner.clip_target`), ``bc_alpha`` /
+``bc_fade`` the actor loss (:meth:`Learner.actor_objective`) and ``bootstrap_guide`` the
+bootstrap value (each algorithm's, with the guide's action ``batch["next_guide"]``).
 """
 
 from __future__ import annotations
@@ -18,8 +24,11 @@ from torch import nn
 
 from harness.config import REMEDY_DEFAULTS, RunConfig
 from harness.ensemble import EnsembleMLP
+from harness.health_rules import q_bounds
 
-Batch = dict[str, torch.Tensor]  # obs, action [K,B,A], reward, terminated [K,B], next_obs
+# obs, action [K,B,A], reward, terminated [K,B], next_obs; next_guide [K,B,A] (the guide's
+# action at s') where the replay keeps it (bootstrap_guide).
+Batch = dict[str, torch.Tensor]
 
 # Fields that must be equal across the members of a population: they fix the networks'
 # and the update's shapes, or the schedule the lock-step loop follows.
@@ -62,6 +71,15 @@ class Learner(nn.Module):
         # Diagnostics of the last losses() call: name → (group, [K] values), read and
         # cleared by the loop (q_batch, q_policy, td_error, saturation, entropy).
         self.stats: dict[str, tuple[str, torch.Tensor]] = {}
+        # The remedies (docs/remedies.md), equal across the members (SHARED_FIELDS).
+        first = configs[0]
+        self.critic_norm = first.critic_norm == "layernorm"
+        self.bc_alpha, self.bc_fade = first.bc_alpha, first.bc_fade
+        self.target_clip, self.bootstrap_guide = first.target_clip, first.bootstrap_guide
+        # target_clip's range per member: health_rules.q_bounds, the range of a sound Q.
+        bounds = torch.tensor([q_bounds(c) for c in configs], device=self.device).view(-1, 2)
+        self.register_buffer("q_lo", bounds[:, 0].clone(), persistent=False)  # from configs
+        self.register_buffer("q_hi", bounds[:, 1].clone(), persistent=False)
 
     # -- the interface the loop drives ------------------------------------------------
     def groups(self) -> dict[str, list[torch.Tensor]]:
@@ -96,6 +114,31 @@ class Learner(nn.Module):
     def after_step(self, group: str, mask: torch.Tensor) -> None:
         """Called after the optimiser step of ``group`` (SAC keeps α inside its bounds)."""
 
+    def clip_target(self, y: torch.Tensor) -> torch.Tensor:
+        """``target_clip``: each member's critic target ``y [K, B]`` clipped to its
+        [:attr:`q_lo`, :attr:`q_hi`]; ``y`` itself when the remedy is off."""
+        if not self.target_clip:
+            return y
+        return torch.clamp(y, self.q_lo.view(-1, 1), self.q_hi.view(-1, 1))
+
+    def actor_objective(self, q_pi: torch.Tensor, action_pi: torch.Tensor,
+                        batch: Batch) -> torch.Tensor:
+        """The ``[K]`` term of the actor loss that the critic gives, from ``q_pi [K, B]``
+        (Q at the policy's action ``action_pi [K, B, A]``; the critic held fixed).
+
+        Off: −mean Q. With ``bc_alpha`` (TD3+BC, Fujimoto & Gu 2021): −λ mean Q +
+        w mean (π(s) − a)², λ = α / mean |Q| (detached, over the member's batch), the
+        squared error averaged over batch and action dims as the reference code's
+        ``F.mse_loss``, a the stored (executed) action, w = 1 − rate with ``bc_fade``
+        (the member's blend rate this episode), else 1.
+        """
+        if self.bc_alpha is None:
+            return -q_pi.mean(-1)
+        lam = self.bc_alpha / q_pi.detach().abs().mean(-1)
+        bc = (action_pi - batch["action"]).pow(2).flatten(1).mean(-1)
+        weight = 1.0 - self.rate if self.bc_fade else 1.0
+        return -lam * q_pi.mean(-1) + weight * bc
+
     def set_episode(self, member: int, episode: int) -> None:
         """Per-episode exploration schedule of one member (DDPG/TD3 noise σ)."""
         self.sigma[member] = gaussian_noise_schedule(self.configs[member], episode)
@@ -129,7 +172,8 @@ class DeterministicActorCritic(Learner):
                  device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
         super().__init__(configs, obs_dim, act_dim, device)
         self.actor = mlp(self, obs_dim, act_dim, gens, out_act="tanh")
-        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=self.critics)
+        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=self.critics,
+                          norm=self.critic_norm)
         self.actor_target = target_copy(self.actor)
         self.critic_target = target_copy(self.critic)
 
@@ -152,10 +196,11 @@ class DeterministicActorCritic(Learner):
 
 
 def mlp(learner: Learner, in_features: int, out_features: int, gens: Sequence[torch.Generator],
-        copies: int = 1, out_act: str | None = None) -> EnsembleMLP:
-    """Three linear layers with two ReLUs (the paper's actor and critic bodies), stacked."""
+        copies: int = 1, out_act: str | None = None, norm: bool = False) -> EnsembleMLP:
+    """Three linear layers with two ReLUs (the paper's actor and critic bodies), stacked;
+    ``norm``: a LayerNorm before each ReLU (``critic_norm``)."""
     return EnsembleMLP(learner.k, in_features, out_features, learner.hidden, gens,
-                       copies=copies, out_act=out_act, device=learner.device)
+                       copies=copies, out_act=out_act, device=learner.device, norm=norm)
 
 
 def target_copy(net: EnsembleMLP) -> nn.Parameter:

@@ -29,6 +29,13 @@ class SAC(Learner):
       Q-critics (or their targets with ``sac_target_q``) held fixed.
     - actor loss: mean α log π(a|s) − min_i Q_i(s, a), a reparameterised, Q held fixed.
     - α loss (``sac_alpha: tuned``): mean −log α (log π + H̄), H̄ = −|A|; one α per member.
+
+    The remedies (docs/remedies.md): ``critic_norm`` normalises the Q-critics and V;
+    ``target_clip`` clips y and the V-target to ``health_rules.q_bounds`` (a soft value's
+    range); ``bc_alpha``: actor loss mean α log π − λ min_i Q_i + w (tanh(loc) − a)², on the
+    policy's mean action; ``bootstrap_guide``: y = r + γ(1−d) max(V'(s'), min_i Q_i(s', g(s')))
+    with the Q-critics the V-target reads (the replay keeps g(s'), not g(s), so the
+    V-target itself cannot take the guide's proposal).
     """
 
     name = "sac"
@@ -40,8 +47,8 @@ class SAC(Learner):
         self.tuned = getattr(configs[0], "sac_alpha", "tuned") == "tuned"
         self.target_entropy = -float(act_dim)
         self.actor = mlp(self, obs_dim, 2 * act_dim, gens)
-        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=2)
-        self.value = mlp(self, obs_dim, 1, gens)
+        self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=2, norm=self.critic_norm)
+        self.value = mlp(self, obs_dim, 1, gens, norm=self.critic_norm)
         self.value_target = target_copy(self.value)
         self.target_q = configs[0].sac_target_q
         if self.target_q:
@@ -116,11 +123,15 @@ class SAC(Learner):
         eps_v, eps_pi = noise.chunk(2, dim=-1)
         obs = batch["obs"]
         k, b = obs.shape[:2]
+        # The Q-critics that the V-target (and bootstrap_guide's proposal) read.
+        q_flat = self.critic_target if self.target_q else self.critic.flat.detach()
         if "critic" in groups:
             with torch.no_grad():
-                y = td_target(batch, self.value.apply_flat(self.value_target,
-                                                           batch["next_obs"]).squeeze(-1),
-                              self.gamma)
+                next_v = self.value.apply_flat(self.value_target, batch["next_obs"]).squeeze(-1)
+                if self.bootstrap_guide:
+                    next_v = torch.maximum(next_v, self._min_q(q_flat, batch["next_obs"],
+                                                               batch["next_guide"]))
+                y = self.clip_target(td_target(batch, next_v, self.gamma))
             halves = sa(obs, batch["action"]).view(k, 2, b // 2, -1)
             q = self.critic.apply_flat(self.critic.flat, halves).squeeze(-1)  # [K, 2, B/2]
             q_loss = (q - y.view(k, 2, b // 2)).pow(2).flatten(1).mean(-1)
@@ -129,8 +140,7 @@ class SAC(Learner):
                                       .mean(dim=(1, 2)))
             with torch.no_grad():
                 a_v, logp_v = self.sample(self.actor.flat.detach(), obs, eps_v)
-                q_flat = self.critic_target if self.target_q else self.critic.flat.detach()
-                v_target = self._min_q(q_flat, obs, a_v) - alpha * logp_v
+                v_target = self.clip_target(self._min_q(q_flat, obs, a_v) - alpha * logp_v)
             v = self.value(obs).squeeze(-1)
             out["critic"] = q_loss + (v - v_target).pow(2).mean(-1)
         if "actor" in groups or "alpha" in groups:
@@ -138,7 +148,12 @@ class SAC(Learner):
             a_pi, logp = self._squash(loc, scale, eps_pi)
             if "actor" in groups:
                 q_pi = self._min_q(self.critic.flat.detach(), obs, a_pi)
-                out["actor"] = (alpha * logp - q_pi).mean(-1)
+                if self.bc_alpha is None:  # as written before the remedy, bit for bit
+                    out["actor"] = (alpha * logp - q_pi).mean(-1)
+                else:  # TD3+BC on the mean action tanh(loc)
+                    mean_action = memberwise(torch.tanh, loc)
+                    out["actor"] = ((alpha * logp).mean(-1)
+                                    + self.actor_objective(q_pi, mean_action, batch))
                 self.stats["q_policy"] = ("actor", q_pi.detach().mean(-1))
                 self.stats["entropy"] = ("actor", -logp.detach().mean(-1))
                 squashed = memberwise(torch.tanh, loc.detach())

@@ -17,7 +17,10 @@ class TD3(DeterministicActorCritic):
 
     Critic loss Σ_i mean (Q_i(s,a) − y)², y = r + γ(1−d) min_i Q'_i(s', clip(μ'(s') + ε));
     actor loss −Q_1(s, μ(s)) with the critics held fixed; the actor and every target move
-    on each member's every ``policy_delay``-th update.
+    on each member's every ``policy_delay``-th update. The remedies (docs/remedies.md):
+    ``bootstrap_guide`` bootstraps from the larger of the clipped double-Q at the smoothed
+    target action and at the guide's action g(s') (no smoothing noise on g); ``target_clip``
+    clips y; ``bc_alpha`` adds TD3+BC's term to the actor loss.
     """
 
     name = "td3"
@@ -41,8 +44,13 @@ class TD3(DeterministicActorCritic):
                 smoothing = (noise * POLICY_NOISE).clamp(-NOISE_CLIP, NOISE_CLIP)
                 next_action = (self.actor.apply_flat(self.actor_target, batch["next_obs"])
                                + smoothing).clamp(-1.0, 1.0)
-                next_q = self.critic_values(self.critic_target, batch["next_obs"], next_action)
-                y = td_target(batch, next_q.min(dim=1).values, self.gamma)
+                next_q = self.critic_values(self.critic_target, batch["next_obs"],
+                                            next_action).min(dim=1).values
+                if self.bootstrap_guide:
+                    next_q = torch.maximum(next_q, self.critic_values(
+                        self.critic_target, batch["next_obs"], batch["next_guide"])
+                        .min(dim=1).values)
+                y = self.clip_target(td_target(batch, next_q, self.gamma))
             q = self.critic_values(self.critic.flat, batch["obs"], batch["action"])
             out["critic"] = (q - y.unsqueeze(1)).pow(2).mean(-1).sum(1)
             self.stats["q_batch"] = ("critic", q.detach()[:, 0].mean(-1))
@@ -51,7 +59,7 @@ class TD3(DeterministicActorCritic):
             a_pi = self.actor(batch["obs"])
             q1 = self.critic.first_copy(self.critic.flat.detach())  # Q_1 alone, as TorchRL
             q_pi = self.critic.apply_flat(q1, sa(batch["obs"], a_pi)).squeeze(-1)
-            out["actor"] = -q_pi.mean(-1)
+            out["actor"] = self.actor_objective(q_pi, a_pi, batch)
             self.stats["q_policy"] = ("actor", q_pi.detach().mean(-1))
             self.stats["saturation"] = ("actor", saturation(a_pi.detach()))
         return out

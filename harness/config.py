@@ -343,7 +343,8 @@ class RunConfig(BaseModel):
                 if k not in NOT_HASHED and self.applies(k)
                 and not (k in _LEGACY_READINGS and v == _LEGACY_READINGS[k])
                 and not (k in _UNSET_NOT_HASHED and v is None)
-                and not (k in _DEFAULT_NOT_HASHED and v == _DEFAULT_NOT_HASHED[k])}
+                and not (k in _DEFAULT_NOT_HASHED and v == _DEFAULT_NOT_HASHED[k])
+                and not (k == "schedule_episodes" and v == self.episodes)}  # = the default
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 

@@ -34,6 +34,14 @@ COMMAND_FILE = "command.txt"
 GREEDY_GIF = "greedy_episode.gif"
 TRACEBACK_FILE = "traceback.txt"
 HEALTH_REPORT = "health.md"
+#: the columns of EVAL_TABLE (and the ``eval/<column>`` metrics): the greedy policy's
+#: reached/success rates and return on the fixed evaluation scenarios, and two baselines
+#: on the same scenarios, computed once per run: an arm at rest (``rest_return``) and the
+#: env's guide acting alone (``guide_*``; NaN where the env has no guide)
+EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return", "rest_return",
+                "guide_return", "guide_reached_rate", "guide_success_rate")
+#: metrics logged once when a run ends (``onset/<name>``; harness/onsets.py)
+ONSET_PREFIX = "onset/"
 
 # Tags (beyond ``mlflow.runName``): identity, provenance, liveness, outcome.
 TAG_CONFIG_HASH = "config_hash"

@@ -11,6 +11,7 @@ another env, the env's own ``reached`` (``info["is_success"]``), NaN where it ha
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Callable, Sequence
 
 import gymnasium as gym
@@ -20,6 +21,7 @@ from envs.rewards import succeeded
 from harness.config import RunConfig
 from harness.env_adapter import (
     EVAL_SEED_OFFSET,
+    GUIDE,
     is_ur5,
     make_gym_env,
     reached_of,
@@ -27,9 +29,8 @@ from harness.env_adapter import (
 )
 
 Policy = Callable[[np.ndarray, Sequence[int]], np.ndarray]  # (obs [n, obs], members) → [n, act]
-#: ``rest_return``: the return of the action 0 (the centre of the action box: an arm at
-#: rest) on the same scenarios, the baseline of the health rule ``worse_than_rest``
-EVAL_COLUMNS = ["episode", "reached_rate", "success_rate", "return", "rest_return"]
+GUIDE_ALONE: Policy | None = None
+"""The policy argument of :meth:`Evaluator._play` that executes the env's guide alone."""
 
 
 def at_rest(obs: np.ndarray, members: Sequence[int], act_dim: int) -> np.ndarray:
@@ -51,37 +52,42 @@ class Evaluator:
     def __init__(self, configs: Sequence[RunConfig]) -> None:
         self.configs = list(configs)
         self._envs: dict[int, gym.Env] = {}
-        self._rest: dict[int, float] = {}
+        self._baselines: dict[int, dict[str, float]] = {}
 
     def _env(self, member: int) -> gym.Env:
         if member not in self._envs:
             self._envs[member] = make_gym_env(self.configs[member])
         return self._envs[member]
 
-    def rest_return(self, member: int) -> float:
-        """The mean return of an arm at rest (:func:`at_rest`) on the member's evaluation
-        scenarios; computed once, in an env of its own (the evaluation env's state, hence
-        the greedy evaluations, are untouched)."""
-        if member not in self._rest:
+    def baselines(self, member: int) -> dict[str, float]:
+        """What two fixed policies score on the member's evaluation scenarios, computed
+        once, in envs of their own (the evaluation env's state, hence the greedy
+        evaluations, are untouched): ``rest_return``, an arm at rest (:func:`at_rest`), the
+        health rule ``worse_than_rest``'s baseline; and ``guide_return``,
+        ``guide_reached_rate``, ``guide_success_rate``, the env's guide acting alone (rate
+        0; NaN where the env gives no guide), what the policy is measured against."""
+        if member not in self._baselines:
             env = make_gym_env(self.configs[member])
             try:
                 dim = int(np.prod(env.action_space.shape))
-                self._rest[member] = self._play(
-                    lambda obs, ms: at_rest(obs, ms, dim), [member], {member: env}
-                )[member]["return"]
+                rest = self._play(lambda obs, ms: at_rest(obs, ms, dim), [member],
+                                  {member: env})[member]
+                guide = self._play(GUIDE_ALONE, [member], {member: env})[member]
             finally:
                 env.close()
-        return self._rest[member]
+            self._baselines[member] = {"rest_return": rest["return"],
+                                       **{f"guide_{k}": v for k, v in guide.items()}}
+        return self._baselines[member]
 
     def evaluate(self, policy: Policy, members: Sequence[int]) -> dict[int, dict[str, float]]:
         """Greedy episodes for ``members`` in lock-step; per member reached/success/return
-        and the at-rest baseline's return (``rest_return``)."""
+        and the baselines (:meth:`baselines`)."""
         out = self._play(policy, members, {m: self._env(m) for m in members})
         for m, result in out.items():
-            result["rest_return"] = self.rest_return(m)
+            result.update(self.baselines(m))
         return out
 
-    def _play(self, policy: Policy, members: Sequence[int], by_member: dict[int, gym.Env]
+    def _play(self, policy: Policy | None, members: Sequence[int], by_member: dict[int, gym.Env]
               ) -> dict[int, dict[str, float]]:
         members = list(members)
         episodes = self.configs[members[0]].eval_episodes
@@ -89,16 +95,25 @@ class Evaluator:
         reached = np.zeros((len(members), episodes))
         for e in range(episodes):
             envs = [by_member[m] for m in members]
-            obs = np.stack([reset_episode(env, self.configs[m],
-                                          self.configs[m].seed + EVAL_SEED_OFFSET, e,
-                                          first=True)[0]
-                            for env, m in zip(envs, members, strict=True)])
+            starts = [reset_episode(env, self.configs[m], self.configs[m].seed + EVAL_SEED_OFFSET,
+                                    e, first=True)
+                      for env, m in zip(envs, members, strict=True)]
+            obs = np.stack([o for o, _ in starts])
+            infos = [info for _, info in starts]
+            if policy is GUIDE_ALONE and any(GUIDE not in info for info in infos):
+                nan = math.nan
+                return {m: {"return": nan, "reached_rate": nan, "success_rate": nan}
+                        for m in members}
             live = np.ones(len(members), dtype=bool)
             while live.any():
                 idx = np.flatnonzero(live)
-                actions = policy(obs[idx], [members[i] for i in idx])
+                if policy is GUIDE_ALONE:
+                    actions = np.stack([infos[i][GUIDE] for i in idx])
+                else:
+                    actions = policy(obs[idx], [members[i] for i in idx])
                 for j, i in enumerate(idx):
                     obs[i], r, term, trunc, info = envs[i].step(actions[j])
+                    infos[i] = info
                     returns[i, e] += r
                     if term or trunc:
                         live[i] = False

@@ -19,9 +19,18 @@ import numpy as np
 import pandas as pd
 
 from harness.config import RunConfig
-from harness.contract import EPISODES_TABLE, EVAL_TABLE, GREEDY_GIF, HEALTH_REPORT
-from harness.evaluation import EVAL_COLUMNS, Evaluator, Policy, greedy_gif, success_of
+from harness.contract import (
+    EPISODES_TABLE,
+    EVAL_COLUMNS,
+    EVAL_TABLE,
+    GREEDY_GIF,
+    HEALTH_REPORT,
+    ONSET_PREFIX,
+)
+from harness.evaluation import Evaluator, Policy, greedy_gif, success_of
 from harness.health import HealthMonitor
+from harness.health_rules import q_bounds
+from harness.onsets import from_rows
 from harness.population_env import OUTCOMES, TERMS
 
 # Learner diagnostics logged per episode (means over the member's updates in it); see
@@ -157,7 +166,7 @@ class Recorder:
         """Phase *member end*, FINISHED: the member's tables, GIF and health verdict."""
         m, cfg, sink = self.members[k], self.configs[k], self._sink(k)
         sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
-        sink.log_table(pd.DataFrame(m.evals, columns=EVAL_COLUMNS), EVAL_TABLE)
+        sink.log_table(pd.DataFrame(m.evals, columns=list(EVAL_COLUMNS)), EVAL_TABLE)
         gif = greedy_gif(self.greedy, cfg, k) if cfg.gif else None
         if gif is not None:
             sink.log_bytes(gif, GREEDY_GIF)
@@ -172,7 +181,11 @@ class Recorder:
             self._end(k)
 
     def _end(self, k: int) -> None:
-        monitor, sink = self.health[k], self._sink(k)
+        monitor, sink, m = self.health[k], self._sink(k), self.members[k]
+        found = from_rows(m.rows, m.evals, q_bounds(self.configs[k])[1])
+        metrics = {f"{ONSET_PREFIX}{n}": v for n, v in found.items() if math.isfinite(v)}
+        if metrics:
+            sink.log_metrics(metrics, step=m.episode)
         tags = monitor.tags()
         sink.set_tags(tags)
         if tags.get("health") == "unhealthy":

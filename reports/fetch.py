@@ -27,6 +27,7 @@ from mlflow.tracking import MlflowClient
 from harness.contract import (  # the names the writer uses
     EPISODE_PREFIX,
     EPISODES_TABLE,
+    EVAL_COLUMNS,
     EVAL_PREFIX,
     EVAL_TABLE,
     LEARNER_PREFIX,
@@ -48,7 +49,6 @@ LEARNER_COLUMNS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic
                    "saturation", "entropy", "buffer_fill")
 EPISODE_COLUMNS = ("episode", "return", "success", "reached", "collided", "d_target",
                    "rate", "explore", "loss_actor", "loss_critic", *LEARNER_COLUMNS)
-EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return", "rest_return")
 #: metric key → column, for the fallback when an artifact is missing
 EPISODE_METRICS = {**{f"{EPISODE_PREFIX}{c}": c for c in EPISODE_COLUMNS[1:8]},
                    f"{LOSS_PREFIX}actor": "loss_actor", f"{LOSS_PREFIX}critic": "loss_critic",

@@ -32,7 +32,7 @@ def fresh_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 SLOW_FILES = frozenset({
     "test_archive.py", "test_cli_report.py", "test_concurrency.py", "test_input_limits.py",
     "test_launch.py", "test_launch_ray.py", "test_learning.py", "test_population.py",
-    "test_report.py", "test_store.py", "test_train.py",
+    "test_guided_loop.py", "test_report.py", "test_store.py", "test_train.py",
 })
 # Files whose other tests are pure: only these tests are slow (tests already marked
 # `@pytest.mark.slow` in their file need no entry).

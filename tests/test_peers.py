@@ -14,8 +14,10 @@ from pydantic import ValidationError
 
 from harness import peers
 from harness.config import make_config
+from harness.contract import ONSET_PREFIX
 from harness.grid import GridError, expand, parse_grid
 from harness.launch import run_grid
+from harness.onsets import ONSETS
 from harness.planning import pack
 from harness.population_env import MemberEnvs
 from harness.recorder import DIAGNOSTICS
@@ -36,8 +38,14 @@ def test_peer_run_leaves_the_same_record_as_ours(store: str, algo: str) -> None:
     assert run.data.tags["config_hash"] == config.config_hash()
     assert set(run.data.params) == set(own.data.params)
     # One recorder writes both; SB3 exposes none of our learner diagnostics (NaN: unstored).
-    assert set(run.data.metrics) == set(own.data.metrics) - {
+    # The onsets are logged where they happened (which depends on how each run went).
+    def kept(keys: set[str]) -> set[str]:
+        return {k for k in keys if not k.startswith(ONSET_PREFIX)}
+
+    assert kept(set(run.data.metrics)) == kept(set(own.data.metrics)) - {
         f"learner/{k}" for k in DIAGNOSTICS}
+    for metrics in (run.data.metrics, own.data.metrics):
+        assert set(metrics) - kept(set(metrics)) <= {f"{ONSET_PREFIX}{k}" for k in ONSETS}
     history = client.get_metric_history(result.run_id, "episode/return")
     assert [m.step for m in history] == [1, 2, 3]
     assert [m.step for m in client.get_metric_history(result.run_id, "eval/return")] == [2, 3]

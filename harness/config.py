@@ -233,8 +233,9 @@ class RunConfig(BaseModel):
         "first N env steps, and no update before them (TD3's reference practice); 0 to "
         "1,000,000")
     noise_after_blend: StrictBool = Field(
-        False, description="DDPG/TD3: add the exploration noise after the blend (executed "
-        "noise σ) instead of inside the policy's action (executed noise rate · σ)")
+        False, description="add the exploration's deviation from the greedy action after "
+        "the blend, at full weight (DDPG/TD3: executed noise σ instead of rate · σ; SAC: its "
+        "sample's deviation from tanh of its mean)")
 
     eval_every: Count = Field(100, le=1_000_000, description="greedy evaluation every K "
                               "episodes; 1 to 1,000,000")
@@ -294,9 +295,6 @@ class RunConfig(BaseModel):
         if self.schedule_episodes is not None and self.schedule_episodes < self.episodes:
             raise ValueError(f"schedule_episodes: {self.schedule_episodes} is less than "
                              f"episodes {self.episodes} (the rate would pass 1)")
-        if self.noise_after_blend and self.algo.removeprefix(PEER_PREFIX) == "sac":
-            raise ValueError("noise_after_blend: DDPG and TD3 only (SAC explores by sampling "
-                             "its policy)")
         if self.algo in PEER_ALGOS:
             changed = [k for k, v in REMEDY_DEFAULTS.items() if getattr(self, k) != v]
             if changed:

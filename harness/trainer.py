@@ -95,11 +95,13 @@ class _PopulationPolicy(TensorDictModuleBase):
             rate = t.step_rates().to(t.device).view(-1, 1)
             # One row per member: harness.ensemble.memberwise keeps a member's element-wise
             # results the same whatever K is.
-            if t.cfg.noise_after_blend:  # executed noise σ, not rate · σ (docs/remedies.md)
-                action = blend(t.learner.greedy(obs.unsqueeze(1))[:, 0], guide, rate)
-                action = (action + t.learner.sigma.view(-1, 1) * noise).clamp(-1.0, 1.0)
+            action = t.learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
+            if t.cfg.noise_after_blend:
+                # The exploration's deviation from the greedy action at full weight after
+                # the blend (DDPG/TD3: σ noise, not rate · σ; SAC: its sample's), docs/remedies.md
+                greedy = t.learner.greedy(obs.unsqueeze(1))[:, 0]
+                action = (blend(greedy, guide, rate) + (action - greedy)).clamp(-1.0, 1.0)
             else:
-                action = t.learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
                 action = blend(action, guide, rate)
             warm = t.active & (t.env_steps < t.cfg.warmup_steps)
             if bool(warm.any()):  # uniform-random actions, executed as they are

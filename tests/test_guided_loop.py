@@ -130,16 +130,12 @@ def test_the_noise_goes_inside_or_after_the_blend(after: bool) -> None:
     with torch.no_grad():
         pi = t.learner.actor(obs.unsqueeze(1))[:, 0]
     rate = torch.tensor([[0.25]])
-    if after:  # executed noise σ
-        expected = (blend(pi, guide, rate) + 0.3 * noise).clamp(-1, 1)
+    explored = (pi + 0.3 * noise).clamp(-1, 1)
+    if after:  # the noise at full weight: executed noise σ (up to the clamp)
+        expected = (blend(pi, guide, rate) + (explored - pi)).clamp(-1, 1)
     else:  # executed noise rate · σ
-        expected = blend((pi + 0.3 * noise).clamp(-1, 1), guide, rate)
+        expected = blend(explored, guide, rate)
     assert torch.allclose(out, expected, atol=1e-6)
-
-
-def test_noise_after_the_blend_is_refused_for_sac_in_one_line() -> None:
-    with pytest.raises(ValueError, match=r"noise_after_blend: DDPG and TD3 only"):
-        make_config("sac", "smoke", noise_after_blend=True)
 
 
 class _Sink:

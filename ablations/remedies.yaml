@@ -2,7 +2,8 @@
 # where it comes from): Table 4's dynamic configurations (reward all), with no remedy
 # (the paper's method) and with each remedy alone, 3 seeds. The studies pin every other
 # remedy at its default. 9 arms x 3 algorithms x 3 seeds: 81 runs.
-# The standard profile (500 episodes x 300 steps, width 64); the warm-up is 10,000 steps
+# The standard profile (500 episodes x 300 steps, width 64): ~12 M member-steps, hours on
+# 2 cores (remedies_early.yaml is its first 60 episodes). The warm-up is 10,000 steps
 # (TD3's reference practice: 10^4 to 2.5 x 10^4).
 name: remedies
 profile: standard

@@ -225,6 +225,8 @@ def ours(learner: Learner, batch: Batch,
 
 def setup(algo: str, overrides: dict[str, Any], reward_scale: float = 1.0
           ) -> tuple[Learner, Batch, torch.Tensor]:
+    """A perturbed learner of MEMBERS with ``overrides``, distinct blend rates, a batch and
+    the update's standard normals."""
     gen = torch.Generator().manual_seed(7)
     learner = build(algo, **overrides)
     perturb(learner, gen)

@@ -21,9 +21,7 @@ other.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
-import re
 import shutil
 import time
 from collections.abc import Callable, Iterable
@@ -33,72 +31,33 @@ from typing import Any, Literal
 
 import pandas as pd
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, ValidationError
 
-from harness.config import RunConfig
-from harness.contract import (
-    CONFIG_FILE,
-    TAG_CONFIG_HASH,
-    TAG_GRID_RUN,
-    TAG_PARENT_RUN,
-    atomic_write,
-    check_experiment_name,
-    short,
+from harness.config import ENV_PREFIX, RunConfig
+from harness.contract import CONFIG_FILE, TAG_CONFIG_HASH, TAG_GRID_RUN, TAG_PARENT_RUN, short
+from harness.export_manifest import (
+    FORMAT,
+    HASH_PATTERN,
+    MANIFEST,
+    ArchiveError,
+    Manifest,
+    _Entry,
+    first_error,
+    read_manifest,
+    write_manifest,
 )
 
-FORMAT = "harness-export/1"
-MANIFEST = "manifest.json"
 RUN_FILE, METRICS_FILE, ARTIFACTS_DIR = "run.json", "metrics.parquet", "artifacts"
 METRIC_COLUMNS = ("key", "step", "value", "timestamp")
 TAG_IMPORTED_FROM = "imported_from"  # the export's source line and when it was imported
 TAG_IMPORTED_RUN_ID = "imported_run_id"  # the run's id in the store it was exported from
+# On a run while an import writes it (its config hash); removed once the run is whole.
+# A run that has it and no config_hash tag is what a killed import left.
+TAG_IMPORTING = "harness.importing"
 # Tags naming runs of the source store (the grid run that created or trained a run).
-_SOURCE_ONLY_TAGS = (TAG_PARENT_RUN, TAG_GRID_RUN)
-_HASH = re.compile(r"[0-9a-f]{12}")
-
-
-class ArchiveError(ValueError):
-    """An export or import that cannot be done; the message is one line."""
-
-
-class _Entry(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-    config_hash: str
-    run_name: str
-    source: str  # a line a person reads: which store, which commit, when
-    files: dict[str, str]  # path relative to the run's folder → sha256
-
-    @field_validator("config_hash")
-    @classmethod
-    def _hash(cls, value: str) -> str:
-        if not _HASH.fullmatch(value):
-            raise ValueError(f"{short(value)} is not a config hash (12 hex digits)")
-        return value
-
-
-class Manifest(BaseModel):
-    """``manifest.json``: what an export holds and where each run came from."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-    format: str
-    experiment: str
-    left_out: list[str] = []  # artifact names not exported (e.g. greedy_episode.gif)
-    runs: list[_Entry]
-
-    @field_validator("experiment")
-    @classmethod
-    def _experiment(cls, value: str) -> str:
-        return check_experiment_name(value, "experiment")
-
-    @field_validator("runs")
-    @classmethod
-    def _unique(cls, runs: list[_Entry]) -> list[_Entry]:
-        seen: set[str] = set()
-        for entry in runs:
-            if entry.config_hash in seen:
-                raise ValueError(f"{entry.config_hash} is listed twice")
-            seen.add(entry.config_hash)
-        return runs
+_SOURCE_ONLY_TAGS = (TAG_PARENT_RUN, TAG_GRID_RUN, TAG_IMPORTING)
+# Tags whose value is a run id: an imported run keeps one only if it names a run there.
+_RUN_TAGS = (TAG_PARENT_RUN, TAG_GRID_RUN, "mlflow.rootRunId")
 
 
 class RunRecord(BaseModel):
@@ -134,36 +93,6 @@ def _files(folder: Path) -> dict[str, str]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def _write_json(path: Path, data: Any) -> None:
-    text = json.dumps(data, indent=1, sort_keys=True) + "\n"
-    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
-
-
-def _first_error(exc: ValidationError, where: Path) -> ArchiveError:
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"]) or "value"
-    message = str(err["ctx"]["error"]) if err["type"] == "value_error" else err["msg"]
-    return ArchiveError(f"{where}: {loc}: {message}")
-
-
-def read_manifest(folder: Path) -> Manifest:
-    """The manifest of the export in ``folder``, checked against the schema."""
-    path = folder / MANIFEST
-    if not path.is_file():
-        raise ArchiveError(f"{folder}: not an export (no {MANIFEST})")
-    try:
-        data = json.loads(path.read_bytes())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ArchiveError(f"{path}: not JSON ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        found = data.get("format") if isinstance(data, dict) else data
-        raise ArchiveError(f"{path}: format: {short(found)} is not {FORMAT!r}")
-    try:
-        return Manifest.model_validate(data)
-    except ValidationError as exc:
-        raise _first_error(exc, path) from None
-
-
 def _chosen(runs: list[Any], mlflow_client: Any) -> Any:
     """The FINISHED run the report would read of one configuration: the latest to end
     (``reports.fetch``: end time, then start time, then run id)."""
@@ -196,7 +125,7 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
     have = {e.config_hash for e in manifest.runs}
     for stale in out.iterdir():  # what a killed export left: a run written, not listed
         if stale.is_dir() and stale.name not in have and (
-                stale.name.startswith(".partial-") or _HASH.fullmatch(stale.name)):
+                stale.name.startswith(".partial-") or HASH_PATTERN.fullmatch(stale.name)):
             shutil.rmtree(stale)
     mlflow_client = client(tracking_uri)
     done = []
@@ -224,7 +153,7 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
         os.replace(partial, out / key)
         manifest.runs.append(entry)
         manifest.runs.sort(key=lambda e: e.config_hash)
-        _write_json(out / MANIFEST, manifest.model_dump())
+        write_manifest(out / MANIFEST, manifest)
         done.append(key)
         if on_run is not None:
             on_run(record.run_name)
@@ -349,12 +278,13 @@ def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, 
         try:
             record = RunRecord.model_validate_json((base / RUN_FILE).read_bytes())
         except ValidationError as exc:
-            raise _first_error(exc, base / RUN_FILE) from None
+            raise first_error(exc, base / RUN_FILE) from None
         config_path = base / ARTIFACTS_DIR / CONFIG_FILE
         try:
-            config = RunConfig(**yaml.safe_load(config_path.read_text(encoding="utf-8")))
+            written = yaml.safe_load(config_path.read_text(encoding="utf-8"))
+            config = RunConfig(**written)
         except ValidationError as exc:
-            raise _first_error(exc, config_path) from None
+            raise first_error(exc, config_path) from None
         except (yaml.YAMLError, TypeError, UnicodeDecodeError) as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ArchiveError(f"{config_path}: {first}") from None
@@ -367,28 +297,113 @@ def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, 
                 f"{base}: config hash {entry.config_hash} is not its config's "
                 f"({recomputed}, tag {record.tags.get(TAG_CONFIG_HASH)}): it was exported "
                 "by code that hashes this config differently, or edited")
+        _check_params(record, config, set(written), base / RUN_FILE)
         runs.append((entry, record, _check_metrics(base / METRICS_FILE)))
     return runs
 
 
+def _check_params(record: RunRecord, config: RunConfig, written: set[str],
+                  where: Path) -> None:
+    """``run.json``'s params are its config's flat params, and its tags that name a
+    config field (``algo``, ``seed``, …) carry that field's value.
+
+    A field of today's code that ``config.yaml`` does not name (the config was written
+    before the field existed, so it has its default) may be missing from the params.
+    """
+    flat = config.flat_params()
+    for kind, values in (("params", record.params), ("tags", record.tags)):
+        for key, value in sorted(values.items()):
+            if key not in flat:
+                if kind == "tags":
+                    continue
+                raise ArchiveError(f"{where}: params: {short(key)} is not a field of "
+                                   f"its {CONFIG_FILE}")
+            if value != flat[key]:
+                raise ArchiveError(f"{where}: {kind}.{key}: {short(value)} is not its "
+                                   f"{CONFIG_FILE}'s {short(flat[key])}")
+    missing = sorted(k for k in set(flat) - set(record.params) if k in written
+                     or k.startswith(ENV_PREFIX))
+    if missing:
+        raise ArchiveError(f"{where}: params.{missing[0]}: missing (its {CONFIG_FILE} "
+                           f"has {short(flat[missing[0]])})")
+
+
+def _references(runs: list[tuple[_Entry, RunRecord, pd.DataFrame]],
+                tracking_uri: str) -> dict[str, set[str]]:
+    """The tags of each run that name another run, checked: a tag naming a run of this
+    store is kept; one naming a run of the export (by its id in the source store, which
+    this store does not have) is left out, as ``harness export`` leaves such tags out;
+    one naming no run of either is refused. Returns the tags to leave out, per config
+    hash. Reads the store only when a tag needs it, and creates nothing."""
+    from harness.tracking import client, store_exists
+
+    exported = {r.tags.get(TAG_IMPORTED_RUN_ID) for _, r, _ in runs} - {None}
+    drop: dict[str, set[str]] = {}
+    for entry, record, _ in runs:
+        for tag in _RUN_TAGS:
+            value = record.tags.get(tag)
+            if value is None:
+                continue
+            if value in exported:
+                drop.setdefault(entry.config_hash, set()).add(tag)
+            elif not (store_exists(tracking_uri) and _run_exists(client(tracking_uri), value)):
+                raise ArchiveError(
+                    f"{entry.config_hash}/{RUN_FILE}: tags.{tag}: {short(value)} names no "
+                    "run of the export or of this store")
+    return drop
+
+
+def _run_exists(mlflow_client: Any, run_id: str) -> bool:
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return mlflow_client.get_run(run_id).info.lifecycle_stage == "active"
+    except MlflowException:
+        return False
+
+
+def _clear_partial(experiment: str, tracking_uri: str, claims: Any) -> None:
+    """Delete what killed imports left: runs still carrying :data:`TAG_IMPORTING` and
+    no config hash, each ended as KILLED first, so no RUNNING run stays behind. A run
+    another import writes now is left alone (that import holds its claim)."""
+    from harness.tracking import client, existing_runs
+
+    mlflow_client = client(tracking_uri)
+    for run in existing_runs(experiment, tracking_uri).get("", []):
+        key = run.tags.get(TAG_IMPORTING)
+        if not key:
+            continue
+        claims.claim([key])
+        if key in claims.held:
+            if run.status == "RUNNING":
+                mlflow_client.set_terminated(run.run_id, status="KILLED")
+            mlflow_client.delete_run(run.run_id)
+            claims.release(key)
+
+
 def import_runs(folder: Path, tracking_uri: str,
-                on_run: Callable[[str], object] | None = None) -> Outcome:
+                on_run: Callable[[str], object] | None = None,
+                warn: Callable[[str], object] | None = None) -> Outcome:
     """Create in the store every run of the export in ``folder`` that it lacks.
 
-    All files are verified first: a damaged or edited export creates nothing. A
-    configuration with a FINISHED or RUNNING run in the store, or claimed by a grid
-    training it now, is left as it is. ``on_run(run_name)`` is called as each run is
-    created (a progress bar).
+    All files are verified first (the manifest's own checksum, each file's, each run's
+    params against its config; ``warn`` hears of a manifest without a checksum): a
+    damaged or edited export creates nothing. A configuration with a FINISHED or RUNNING
+    run in the store, or claimed by a grid training it now, is left as it is; what a
+    killed import left is deleted first, so importing again finishes its job.
+    ``on_run(run_name)`` is called as each run is created (a progress bar).
     """
-    from harness.claims import Claims
-    from harness.tracking import ensure_experiment, existing_runs, restore_run
-
-    manifest = read_manifest(folder)
+    manifest = read_manifest(folder, warn)
     runs = _checked(folder, manifest)
+    from harness.claims import Claims
+    from harness.tracking import client, ensure_experiment, existing_runs, restore_run
+
+    drop = _references(runs, tracking_uri)
     exp_id = ensure_experiment(manifest.experiment, tracking_uri)
     claims = Claims(manifest.experiment)
     done, kept = [], []
     try:
+        _clear_partial(manifest.experiment, tracking_uri, claims)
         for entry, record, metrics in runs:
             key = entry.config_hash
             claims.claim([key])  # no grid trains it, no other import writes it meanwhile
@@ -402,12 +417,15 @@ def import_runs(folder: Path, tracking_uri: str,
                               metrics["timestamp"].astype(int), metrics["step"].astype(int),
                               strict=True))
             stamp = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
-            restore_run(exp_id, tracking_uri, run_name=record.run_name,
-                        tags=record.tags | {TAG_IMPORTED_FROM: f"{entry.source}; imported "
-                                            f"{stamp}"},
-                        params=record.params, metrics=points,
-                        artifacts=folder / key / ARTIFACTS_DIR, status=record.status,
-                        start_time=record.start_time, end_time=record.end_time)
+            tags = {k: v for k, v in record.tags.items() if k not in drop.get(key, ())}
+            run_id = restore_run(
+                exp_id, tracking_uri, run_name=record.run_name,
+                tags=tags | {TAG_IMPORTED_FROM: f"{entry.source}; imported {stamp}",
+                             TAG_IMPORTING: key},
+                params=record.params, metrics=points,
+                artifacts=folder / key / ARTIFACTS_DIR, status=record.status,
+                start_time=record.start_time, end_time=record.end_time)
+            client(tracking_uri).delete_tag(run_id, TAG_IMPORTING)  # whole now
             claims.release(key)
             done.append(key)
             if on_run is not None:

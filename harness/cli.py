@@ -213,7 +213,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_import(args: argparse.Namespace) -> int:
-    from harness.archive import ArchiveError, import_runs
+    # The manifest (format, own checksum, schema) before pandas, MLflow or torch load.
+    from harness.export_manifest import ArchiveError, read_manifest
+
+    try:
+        read_manifest(Path(args.folder), warn=lambda line: print(line, file=sys.stderr))
+    except ArchiveError as exc:
+        return _fail(str(exc))
+    from harness.archive import import_runs
     from harness.tracking import resolve_tracking_uri
 
     bar = _RunBar(f"import {args.folder}", args.no_progress)

@@ -24,6 +24,7 @@ from harness.archive import (
     import_runs,
 )
 from harness.cli import main as cli_main
+from harness.export_manifest import CHECKSUM_FIELD, manifest_digest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -120,6 +121,25 @@ def _damaged_copy(exported: dict[str, Path], tmp_path: Path) -> tuple[Path, Path
     return copy, run_dir
 
 
+def _save(copy: Path, manifest: dict) -> None:
+    """Write ``manifest`` with its own checksum fixed up, as a careful forger would: the
+    checks behind the manifest's must still catch what was changed."""
+    manifest[CHECKSUM_FIELD] = manifest_digest(manifest)
+    (copy / MANIFEST).write_text(json.dumps(manifest))
+
+
+def _edit_run_json(copy: Path, run_dir: Path, edit) -> None:
+    """Apply ``edit`` to the run's ``run.json`` and fix up every checksum over it."""
+    record = json.loads((run_dir / "run.json").read_text())
+    edit(record)
+    (run_dir / "run.json").write_text(json.dumps(record))
+    manifest = json.loads((copy / MANIFEST).read_text())
+    entry = next(e for e in manifest["runs"] if e["config_hash"] == run_dir.name)
+    entry["files"]["run.json"] = hashlib.sha256((run_dir / "run.json").read_bytes()
+                                                ).hexdigest()
+    _save(copy, manifest)
+
+
 def test_import_of_a_damaged_export_creates_nothing(exported: dict[str, Path], store: str,
                                                     tmp_path: Path) -> None:
     copy, run_dir = _damaged_copy(exported, tmp_path)
@@ -139,7 +159,7 @@ def test_import_refuses_a_run_whose_config_is_not_its_hash(exported: dict[str, P
     manifest = json.loads((copy / MANIFEST).read_text())
     entry = next(e for e in manifest["runs"] if e["config_hash"] == run_dir.name)
     entry["files"]["artifacts/config.yaml"] = hashlib.sha256(config.read_bytes()).hexdigest()
-    (copy / MANIFEST).write_text(json.dumps(manifest))
+    _save(copy, manifest)
     with pytest.raises(ArchiveError, match=rf"config hash {run_dir.name} is not its config's"):
         import_runs(copy, store)
     assert not Path(store.removeprefix("sqlite:///")).exists()
@@ -153,7 +173,7 @@ def test_export_adds_what_the_folder_lacks_and_refuses_other_folders(
     copy, run_dir = _damaged_copy(exported, tmp_path)
     manifest = json.loads((copy / MANIFEST).read_text())
     manifest["runs"] = [e for e in manifest["runs"] if e["config_hash"] != run_dir.name]
-    (copy / MANIFEST).write_text(json.dumps(manifest))
+    _save(copy, manifest)
     # What a killed export leaves: a run renamed into place but not yet in the manifest,
     # and another one half written.
     (run_dir / "artifacts" / "episodes.parquet").write_bytes(b"half")
@@ -207,7 +227,7 @@ def test_import_refuses_a_hostile_export_and_creates_nothing(
         entry = next(e for e in manifest["runs"] if e["config_hash"] == run_dir.name)
         entry["files"]["run.json"] = hashlib.sha256((run_dir / "run.json").read_bytes()
                                                     ).hexdigest()
-    (copy / MANIFEST).write_text(json.dumps(manifest))
+    _save(copy, manifest)
     with pytest.raises(ArchiveError, match=re.escape(fragment.format(h=run_dir.name))):
         import_runs(copy, store)
     assert not Path(store.removeprefix("sqlite:///")).exists()
@@ -278,4 +298,148 @@ def test_grid_no_gif_without_export_is_refused_in_a_fresh_process(tmp_path: Path
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1] == (
         "error: --no-gif: only with --export DIR (it says what the export leaves out)")
+    assert not (tmp_path / "home").exists()
+
+
+@pytest.mark.parametrize("field,edit,fragment", [
+    ("algo", lambda r: r["params"].update(algo="ZZZ"),
+     "run.json: params.algo: 'ZZZ' is not its config.yaml's"),
+    ("lr", lambda r: r["params"].pop("lr"), "run.json: params.lr: missing"),
+    ("extra", lambda r: r["params"].update(backdoor="1"),
+     "run.json: params: 'backdoor' is not a field of its config.yaml"),
+    ("tag", lambda r: r["tags"].update(seed="9"),
+     "run.json: tags.seed: '9' is not its config.yaml's '0'"),
+])
+def test_import_refuses_run_json_that_is_not_its_config(
+        exported: dict[str, Path], store: str, tmp_path: Path, field: str, edit,
+        fragment: str) -> None:
+    # Every checksum fixed up: only the comparison with config.yaml can see the edit.
+    copy, run_dir = _damaged_copy(exported, tmp_path)
+    _edit_run_json(copy, run_dir, edit)
+    with pytest.raises(ArchiveError, match=re.escape(f"{run_dir.name}/{fragment}")):
+        import_runs(copy, store)
+    assert not Path(store.removeprefix("sqlite:///")).exists()
+
+
+def test_export_signs_its_manifest_and_import_refuses_an_edited_one(
+        exported: dict[str, Path], store: str, tmp_path: Path,
+        capsys: pytest.CaptureFixture) -> None:
+    copy, _ = _damaged_copy(exported, tmp_path)
+    manifest = json.loads((copy / MANIFEST).read_text())
+    assert manifest[CHECKSUM_FIELD] == manifest_digest(manifest)  # written by the export
+    manifest["runs"][0]["run_name"] = "someone-else"
+    (copy / MANIFEST).write_text(json.dumps(manifest))  # the checksum left as it was
+    assert cli_main(["import", str(copy), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: {copy / MANIFEST}: sha256: not that of its content (edited or damaged "
+        "since the export)")
+    assert not Path(store.removeprefix("sqlite:///")).exists()
+
+
+def test_import_of_an_export_without_a_manifest_checksum_warns_and_imports(
+        exported: dict[str, Path], store: str, tmp_path: Path,
+        capsys: pytest.CaptureFixture) -> None:
+    # What exports written before manifests carried a checksum look like
+    # (exports/standard among them).
+    copy, _ = _damaged_copy(exported, tmp_path)
+    manifest = json.loads((copy / MANIFEST).read_text())
+    del manifest[CHECKSUM_FIELD]
+    (copy / MANIFEST).write_text(json.dumps(manifest))
+    assert cli_main(["import", str(copy), "--no-progress"]) == 0
+    out, err = capsys.readouterr()
+    assert [line for line in err.splitlines() if "warning" in line] == [
+        f"warning: {copy / MANIFEST}: no sha256 of its own (written before manifests "
+        "carried one); its runs' files are checked all the same"]
+    assert "3 run(s) created" in out and len(_runs(store)) == 3
+
+
+def test_import_refuses_a_tag_naming_a_run_that_does_not_exist(
+        exported: dict[str, Path], store: str, tmp_path: Path) -> None:
+    copy, run_dir = _damaged_copy(exported, tmp_path)
+    _edit_run_json(copy, run_dir,
+                   lambda r: r["tags"].update({"mlflow.parentRunId": "f" * 32}))
+    with pytest.raises(ArchiveError, match=re.escape(
+            f"{run_dir.name}/run.json: tags.mlflow.parentRunId: '{'f' * 32}' names no run "
+            "of the export or of this store")):
+        import_runs(copy, store)
+    assert not Path(store.removeprefix("sqlite:///")).exists()
+    # The same tag naming a run the store has is kept.
+    assert import_runs(exported["export"], store).done
+    key = run_dir.name
+    parent = next(r.info.run_id for k, r in _runs(store).items() if k != key)
+    _edit_run_json(copy, run_dir, lambda r: r["tags"].update({"mlflow.parentRunId": parent}))
+    client = MlflowClient(tracking_uri=store)
+    client.delete_run(_runs(store)[key].info.run_id)
+    assert import_runs(copy, store).done == [key]
+    assert _runs(store)[key].data.tags["mlflow.parentRunId"] == parent
+
+
+_DIES_WRITING_SECOND_RUN = """
+import os, signal, sys
+from mlflow.tracking import MlflowClient
+from harness.cli import main
+real, calls = MlflowClient.log_artifacts, []
+def dying(self, *args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:  # the second run: created, params and metrics logged
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real(self, *args, **kwargs)
+MlflowClient.log_artifacts = dying
+sys.exit(main(["import", sys.argv[1], "--no-progress"]))
+"""
+
+
+def test_a_killed_import_leaves_no_running_run_and_a_reimport_finishes_it(
+        exported: dict[str, Path], store: str, tmp_path: Path,
+        capsys: pytest.CaptureFixture) -> None:
+    from mlflow.entities import ViewType
+
+    home = Path(store.removeprefix("sqlite:///")).parent
+    killed = subprocess.run([sys.executable, "-c", _DIES_WRITING_SECOND_RUN,
+                             str(exported["export"])], capture_output=True, text=True,
+                            cwd=ROOT, timeout=300,
+                            env={"HARNESS_HOME": str(home), "PATH": "/usr/bin:/bin"})
+    assert killed.returncode == -9, killed.stderr
+    client = MlflowClient(tracking_uri=store)
+    exp = client.get_experiment_by_name("carried").experiment_id
+    left = client.search_runs([exp])
+    assert sorted(r.info.status for r in left) == ["FINISHED", "RUNNING"]  # what a kill leaves
+    assert cli_main(["import", str(exported["export"]), "--no-progress"]) == 0
+    assert "2 run(s) created, 1 left" in capsys.readouterr().out
+    active = client.search_runs([exp])
+    assert len(active) == 3 and {r.info.status for r in active} == {"FINISHED"}
+    assert sorted(r.data.tags["config_hash"] for r in active) == sorted(_runs(store))
+    assert not any("harness.importing" in r.data.tags for r in active)
+    every = client.search_runs([exp], run_view_type=ViewType.ALL)
+    assert "RUNNING" not in {r.info.status for r in every} and len(every) == 4
+
+
+_REFUSES_LIGHTLY = """
+import sys
+from harness.cli import main
+code = main(["import", sys.argv[1]])
+heavy = sorted(m for m in ("torch", "mlflow", "pybullet", "pandas") if m in sys.modules)
+print(" ".join(heavy) or "none")
+sys.exit(code)
+"""
+
+
+@pytest.mark.parametrize("case", ["missing", "edited"])
+def test_import_refusal_in_a_fresh_process_loads_no_heavy_module(
+        exported: dict[str, Path], tmp_path: Path, case: str) -> None:
+    folder = tmp_path / "gone"
+    message = f"error: {folder}: not an export (no manifest.json)"
+    if case == "edited":
+        folder, _ = _damaged_copy(exported, tmp_path)
+        manifest = json.loads((folder / MANIFEST).read_text())
+        manifest["experiment"] = "other"
+        (folder / MANIFEST).write_text(json.dumps(manifest))
+        message = f"error: {folder / MANIFEST}: sha256: not that of its content"
+    done = subprocess.run([sys.executable, "-c", _REFUSES_LIGHTLY, str(folder)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=60,
+                          env={"HARNESS_HOME": str(tmp_path / "home"), "PATH": "/usr/bin:/bin"})
+    assert done.returncode == 2
+    assert done.stdout.strip() == "none"  # refused before torch, MLflow, PyBullet, pandas
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert done.stderr.startswith(message)
     assert not (tmp_path / "home").exists()

@@ -213,8 +213,9 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
         except Exception as exc:
             return _store_error(uri, exc)
         todo = [p.spec for p in planned if p.action in ("start", "resume")]
-        print(_plan_text(grid, planned, orphans,
-                         pack(grid.name, todo, k, n_workers, [p.spec for p in planned])))
+        populations = pack(grid.name, todo, k, n_workers, [p.spec for p in planned])
+        print(_plan_text(grid, planned, orphans, populations))
+        print(_estimate_text(grid, planned, populations, k, n_workers))
         return 0
     stop = _Stop()
     claims = Claims(grid.name)
@@ -234,6 +235,60 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
             if pool is not None:
                 pool.close()  # a no-op when the run closed it already
             claims.close()  # only now: the workers are gone
+
+
+#: Where committed exports live: ``exports/<grid name>/`` of this checkout.
+EXPORTS_DIR = Path(__file__).resolve().parent.parent / "exports"
+HOURS_WARNING_S = 3600.0  # a dry run warns when the grid's rest takes longer here
+
+
+def _export_line(grid: Grid, hashes: set[str]) -> str:
+    """How many of the grid's runs the committed export ``exports/<name>/`` holds."""
+    from harness.archive import ArchiveError, read_manifest
+
+    folder = EXPORTS_DIR / grid.name
+    with suppress(ValueError):  # shown as the command a user types in the checkout
+        folder = folder.relative_to(Path.cwd())
+    if not (folder / "manifest.json").is_file():
+        return f"export: none committed ({folder} has no manifest.json)"
+    try:
+        manifest = read_manifest(folder)
+    except ArchiveError as exc:
+        return f"export: {folder}: unreadable ({exc})"
+    held = len(hashes & {e.config_hash for e in manifest.runs})
+    return (f"export: {folder} holds {held} of the grid's {len(hashes)} runs "
+            f"(`harness import {folder}` adds them to the store; `harness grid` does not)")
+
+
+def _estimate_text(grid: Grid, planned: list[Planned], populations: list[Population],
+                   k: int | None, workers: int) -> str:
+    """Member-steps and the estimated wall time per study and for the grid's rest, the
+    committed export's count, and a warning when the rest is hours or days of work."""
+    from harness.planning import MACHINE_FACTOR, estimate_s, member_steps
+
+    todo = [p.spec for p in planned if p.action in ("start", "resume")]
+    every = [p.spec for p in planned]
+    lines = [f"estimate: the cost model (harness/planning.py) × {MACHINE_FACTOR:g}, the "
+             f"slowdown measured on this 2-core machine (docs/profiles.md), on {workers} "
+             "worker(s):"]
+    for name in grid.studies:
+        mine = [s for s in todo if name in s.studies]
+        steps = member_steps([s.config for s in every if name in s.studies])
+        costs = [p.cost for p in pack(grid.name, mine, k, workers, every)] if mine else []
+        lines.append(f"  study {name}: {member_steps([s.config for s in mine]):,} of "
+                     f"{steps:,} member-steps to do, ≈ {_duration(estimate_s(costs, workers))}"
+                     " alone")
+    total = estimate_s([p.cost for p in populations], workers)
+    lines.append(f"  grid {grid.name}: {member_steps([s.config for s in todo]):,} "
+                 f"member-steps to do in {len(populations)} population(s), "
+                 f"≈ {_duration(total)}")
+    lines.append(_export_line(grid, {s.config_hash for s in every}))
+    if total >= HOURS_WARNING_S:
+        scale = "days" if total >= 86400 else "hours"
+        lines.append(f"warning: the rest of grid {grid.name} is {scale} of work on this "
+                     f"machine (≈ {_duration(total)} on {workers} worker(s)); see "
+                     "docs/profiles.md for a cluster or a smaller profile")
+    return "\n".join(lines)
 
 
 def _store_error(uri: str, exc: Exception) -> int:
@@ -354,6 +409,130 @@ def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Out
               file=sys.stderr)
 
 
+#: A plain progress line this often (seconds) when stderr is not a terminal (CI, nohup).
+PLAIN_EVERY_S = 15.0
+#: The bar's width on a terminal whose width is not known.
+FIXED_WIDTH = 100
+
+
+def _duration(seconds: float) -> str:
+    """``42s``, ``3m05s``, ``2h07m``, ``3d04h``."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    if s < 86400:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
+
+
+def _episodes_by_run(experiment: str, hashes: set[str], uri: str) -> dict[str, int]:
+    """Config hash → episodes recorded by its newest run (its ``progress`` tag)."""
+    from harness import tracking
+
+    out = {}
+    for key, runs in tracking.existing_runs(experiment, uri).items():
+        if key in hashes and runs:
+            newest = max(runs, key=lambda r: r.start_time)
+            with suppress(ValueError):  # a hand-edited tag: no progress, not a crash
+                out[key] = int(newest.tags.get("progress", "0") or 0)
+    return out
+
+
+class _Progress:
+    """The grid's progress on stderr: a tqdm bar on a terminal (its width, else
+    :data:`FIXED_WIDTH`), else a plain line every :data:`PLAIN_EVERY_S` seconds.
+
+    Both show episodes done, ep/s (from the first second: episodes since the start over
+    the time since the start) and an ETA: the remaining cost of each population
+    (:func:`harness.planning.population_cost` × the fraction of its episodes not yet
+    done), spread over the workers (:func:`harness.planning.makespan`), times how much
+    slower than the model this grid runs: measured (the model's work done since the
+    start over the wall time, per busy worker) once any is done, before that
+    :data:`harness.planning.MACHINE_FACTOR`.
+    """
+
+    def __init__(self, desc: str, populations: list[Population], workers: int,
+                 enabled: bool, every_s: float = PLAIN_EVERY_S) -> None:
+        self.desc, self.workers, self.enabled, self.every_s = desc, workers, enabled, every_s
+        self.populations = populations
+        self.total = sum(s.config.episodes for p in populations for s in p.specs)
+        self.episodes: dict[str, int] = {}
+        self._start: dict[str, int] | None = None  # episodes at the first poll (resumed)
+        self.t0, self._printed = time.time(), 0.0
+        self.bar: Any = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            try:
+                width = os.get_terminal_size(sys.stderr.fileno()).columns or FIXED_WIDTH
+            except (OSError, ValueError):
+                width = FIXED_WIDTH
+            self.bar = tqdm(total=self.total, desc=desc, unit="ep", file=sys.stderr,
+                            ncols=width, bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                            "{n_fmt}/{total_fmt} ep [{elapsed}, {postfix}]")
+
+    def _fractions(self) -> list[float]:
+        return [min(1.0, sum(self.episodes.get(s.config_hash, 0) for s in p.specs)
+                    / max(1, sum(s.config.episodes for s in p.specs)))
+                for p in self.populations]
+
+    def rate(self) -> float:
+        """Episodes a second since the start (0.0 before the first)."""
+        start = self._start or {}
+        got = sum(n - start.get(k, 0) for k, n in self.episodes.items())
+        return max(0, got) / max(1.0, time.time() - self.t0)
+
+    def eta_s(self) -> float:
+        """Seconds left by the cost model, calibrated by the rate measured so far."""
+        from harness.planning import MACHINE_FACTOR, makespan
+
+        frac = self._fractions()
+        start = self._start or {}
+        before = [min(1.0, sum(start.get(s.config_hash, 0) for s in p.specs)
+                      / max(1, sum(s.config.episodes for s in p.specs)))
+                  for p in self.populations]
+        done = sum(p.cost * (f - b) for p, f, b in zip(self.populations, frac, before,
+                                                        strict=True))
+        left = [p.cost * (1.0 - f) for p, f in zip(self.populations, frac, strict=True)
+                if f < 1.0]
+        busy = min(self.workers, len(left) or 1)
+        elapsed = time.time() - self.t0
+        factor = busy * elapsed / done if done > 0 and elapsed > 5 else MACHINE_FACTOR
+        return makespan(left, self.workers) * factor
+
+    def show(self, extra: str, force: bool = False) -> None:
+        """Refresh the bar, or print a plain line when one is due (or ``force``)."""
+        if not self.enabled:
+            return
+        if self._start is None:
+            self._start = dict(self.episodes)
+        n = sum(self.episodes.values())
+        stats = f"{self.rate():.2f} ep/s, ETA {_duration(self.eta_s())}, {extra}"
+        if self.bar is not None:
+            self.bar.n = n
+            self.bar.set_postfix_str(stats, refresh=True)
+            return
+        if force or time.time() - self._printed >= self.every_s:
+            self._printed = time.time()
+            pct = 100.0 * n / max(1, self.total)
+            print(f"{self.desc}: {n}/{self.total} ep ({pct:.0f}%), elapsed "
+                  f"{_duration(time.time() - self.t0)}, {stats}", file=sys.stderr, flush=True)
+
+    def write(self, line: str) -> None:
+        """A message line that does not break the bar."""
+        if self.bar is not None:
+            self.bar.write(line, file=sys.stderr)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        """End the bar (the last plain line is the caller's ``show(force=True)``)."""
+        if self.bar is not None:
+            self.bar.close()
+
+
 def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[Job],
              outcomes: dict[str, Outcome], uri: str, progress: bool, stop: _Stop,
              parent: str, after: Callable[[Iterable[str]], str] | None = None) -> bool:
@@ -363,16 +542,12 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
     Returns whether a worker process died or the driver was stopped (its runs may then
     be orphans in the store).
     """
-    from tqdm import tqdm
-
     from harness import tracking
 
     todo = [s for p in populations for s in p.specs]
-    episodes = sum(s.config.episodes for s in todo)
     failed = finished = 0
     died = False
-    bar = tqdm(total=episodes, desc=f"grid {grid.name}", unit="ep", file=sys.stderr,
-               disable=not progress, dynamic_ncols=True)
+    bar = _Progress(f"grid {grid.name}", populations, pool.workers, progress)
     last_poll, last_beat = [0.0], [time.time()]
 
     def on_tick(running: int, force: bool = False) -> None:
@@ -386,9 +561,9 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
             return
         last_poll[0] = time.time()
         with suppress(MlflowException):
-            bar.n = tracking.episodes_done(grid.name, {s.config_hash for s in todo}, uri)
-        bar.set_postfix(populations=running, runs_done=f"{finished}/{len(todo)}",
-                        failed=failed, refresh=True)
+            bar.episodes = _episodes_by_run(grid.name, {s.config_hash for s in todo}, uri)
+        bar.show(f"populations {running}, runs {finished}/{len(todo)} done, {failed} failed",
+                 force=force)
 
     def on_done(i: int, result: JobResult) -> None:
         nonlocal failed, died, finished
@@ -400,21 +575,19 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
             failed += member.status != "FINISHED"
             if member.status != "FINISHED":
                 bar.write(f"{spec.run_name}: {member.status}: {member.reason.splitlines()[0]}"
-                          if member.reason else f"{spec.run_name}: {member.status}",
-                          file=sys.stderr)
+                          if member.reason else f"{spec.run_name}: {member.status}")
         if after is not None:
             line = after([s.config_hash for s, m in zip(populations[i].specs, result.members,
                                                          strict=True) if m.status == "FINISHED"])
             if line:
-                bar.write(line, file=sys.stderr)
+                bar.write(line)
 
     interrupted = False
     try:
         _schedule(pool, jobs, min(pool.workers, len(jobs)), on_done, on_tick, stop)
     except KeyboardInterrupt:  # no handler (not the main thread): leave them for a rerun
         interrupted = True
-        bar.write("interrupted: the populations in flight are left for a rerun to resume",
-                  file=sys.stderr)
+        bar.write("interrupted: the populations in flight are left for a rerun to resume")
         for spec in todo:
             outcomes.setdefault(spec.config_hash, Outcome(spec, "KILLED", reason="interrupted"))
     finally:

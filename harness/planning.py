@@ -152,6 +152,25 @@ def population_cost(configs: list[RunConfig]) -> float:
     return cfg.episodes * cfg.max_steps * frame
 
 
+#: How much slower than :func:`population_cost` this 2-core machine trains (measured,
+#: docs/profiles.md): session 6, a TD3 population of 5 at the standard profile, 4.2 ms a
+#: member-step where the model gives 1.09 ms (3.9×); session 5, a SAC population of 8,
+#: 35 ms a frame where it gives ≈ 10 ms (3.5×). The model's constants were measured on
+#: an idle machine at the quick profile. Estimates before a grid (``--dry-run``) multiply
+#: the model by this; the ETA during a grid replaces it by the rate measured then.
+MACHINE_FACTOR = 3.7
+
+
+def member_steps(configs: list[RunConfig]) -> int:
+    """Env steps the runs take at most (episodes × max_steps, summed over the runs)."""
+    return sum(c.episodes * c.max_steps for c in configs)
+
+
+def estimate_s(costs: list[float], workers: int, factor: float = MACHINE_FACTOR) -> float:
+    """Wall seconds of populations of model ``costs`` on ``workers`` on this machine."""
+    return makespan(costs, workers) * factor
+
+
 def makespan(costs: list[float], workers: int) -> float:
     """Longest-first greedy schedule of ``costs`` on ``workers``: when the last one ends."""
     loads = [0.0] * max(workers, 1)

@@ -156,6 +156,7 @@ def _execute(job: Job) -> JobResult:
         os.environ.setdefault(var, "1")
     t0 = time.time()
     try:
+        _quiet_pybullet()
         import torch
 
         torch.set_num_threads(1)
@@ -174,10 +175,19 @@ def _execute(job: Job) -> JobResult:
                           for _ in job.configs])
 
 
+def _quiet_pybullet() -> None:
+    """Import PyBullet (through ``envs.env``) once per process with its banner silenced:
+    ``pybullet build time: …`` on fd 2 would break the driver's progress line."""
+    from harness.config import env_module
+
+    env_module()
+
+
 def warm_up() -> int:
     """Import what a population needs (torch, TorchRL, PyBullet, MLflow); this pid."""
     for var in _ONE_THREAD:
         os.environ.setdefault(var, "1")
+    _quiet_pybullet()
     import harness.train  # noqa: F401
 
     return os.getpid()

@@ -267,7 +267,39 @@ def test_a_busy_store_while_polling_progress_does_not_end_the_driver(
     def busy(*_args: object, **_kw: object) -> int:
         raise MlflowException("(sqlite3.OperationalError) database is locked")
 
-    monkeypatch.setattr(tracking, "episodes_done", busy)
+    from harness import launch
+
+    monkeypatch.setattr(launch, "_episodes_by_run", busy)
     path = tiny_grid(tmp_path / "g.yaml", algos=("ddpg",))
     assert run_grid(path, workers=1, progress=True) == 0
     assert len(_finished_by_hash(store, "tiny")) == 1
+
+
+def test_dry_run_estimates_each_study_and_counts_the_committed_export(
+        store: str, capsys: pytest.CaptureFixture) -> None:
+    assert main_grid([str(REPO / "ablations" / "standard.yaml"), "--dry-run",
+                      "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "estimate: the cost model (harness/planning.py) × " in out
+    assert "docs/profiles.md" in out
+    for study in ("table4", "table5"):
+        assert f"  study {study}: " in out and "member-steps to do, ≈ " in out
+    assert "exports/standard holds 84 of the grid's 84 runs" in out
+    assert "warning: the rest of grid standard is hours of work on this machine" in out
+
+
+def test_progress_on_a_pipe_prints_lines_with_an_eta_and_no_pybullet_banner(
+        store: str, tmp_path: Path) -> None:
+    """stderr to a pipe (not a terminal, no width): plain progress lines, each whole."""
+    path = tiny_grid(tmp_path / "g.yaml", algos=("ddpg",))
+    proc = subprocess.run([sys.executable, "-m", "harness.cli", "grid", str(path),
+                           "--workers", "1"], cwd=REPO, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    progress = [line for line in lines if line.startswith("grid tiny: ")]
+    assert progress, proc.stderr
+    assert all(" ep/s, ETA " in line for line in progress), progress
+    assert progress[-1].startswith("grid tiny: 2/2 ep (100%)"), progress
+    assert "?ep/s" not in proc.stderr
+    assert not any("pybullet build time" in line for line in lines), proc.stderr

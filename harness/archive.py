@@ -4,23 +4,24 @@ A study longer than a session, or one to share with a colleague, outlives the st
 ran in only if its runs can leave it. An export is a plain folder (``docs/sharing.md``)::
 
     manifest.json                   format, experiment, when, from which commit; per run
-                                    its config hash, name, and the sha256 of each file
+                                    its config hash, name, and the sha256 of each file;
+                                    the sha256 of all that (harness/export_manifest.py)
     <config_hash>/run.json          name, status, start/end time, tags, params
     <config_hash>/metrics.parquet   every metric point (key, step, value, timestamp)
     <config_hash>/artifacts/…       the run's artifacts (episodes.parquet, eval.parquet, …)
 
 Exporting into a folder that holds an export of the same experiment adds the runs it
 lacks (each run is written aside and renamed into place, then the manifest is replaced,
-so a killed export leaves a valid, smaller export). Importing checks every file's sha256
-and every run's config hash (recomputed from its ``config.yaml``) before it creates
-anything, skips configurations the store has FINISHED already, and so a grid resumed on
-the new store redoes nothing the export holds; the report reads imported runs like any
-other.
+so a killed export leaves a valid, smaller export). Importing checks the manifest's own
+checksum, every file's sha256, every run's config hash (recomputed from its
+``config.yaml``) and params, and that tags naming runs name runs that exist, before it
+creates anything; it deletes what a killed import left, skips configurations the store
+has FINISHED already, and so a grid resumed on the new store redoes nothing the export
+holds; the report reads imported runs like any other.
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import time
@@ -36,18 +37,22 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from harness.config import ENV_PREFIX, RunConfig
 from harness.contract import CONFIG_FILE, TAG_CONFIG_HASH, TAG_GRID_RUN, TAG_PARENT_RUN, short
 from harness.export_manifest import (
+    ARTIFACTS_DIR,
     FORMAT,
     HASH_PATTERN,
     MANIFEST,
+    METRICS_FILE,
+    RUN_FILE,
     ArchiveError,
     Manifest,
     _Entry,
+    check_tree,
     first_error,
     read_manifest,
+    run_files,
     write_manifest,
 )
 
-RUN_FILE, METRICS_FILE, ARTIFACTS_DIR = "run.json", "metrics.parquet", "artifacts"
 METRIC_COLUMNS = ("key", "step", "value", "timestamp")
 TAG_IMPORTED_FROM = "imported_from"  # the export's source line and when it was imported
 TAG_IMPORTED_RUN_ID = "imported_run_id"  # the run's id in the store it was exported from
@@ -78,19 +83,6 @@ class Outcome:
 
     done: list[str]
     kept: list[str]
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def _files(folder: Path) -> dict[str, str]:
-    return {p.relative_to(folder).as_posix(): _sha256(p)
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def _chosen(runs: list[Any], mlflow_client: Any) -> Any:
@@ -149,7 +141,7 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
         for name in manifest.left_out:
             (partial / ARTIFACTS_DIR / name).unlink(missing_ok=True)
         entry = _Entry(config_hash=key, run_name=record.run_name, source=source,
-                       files=_files(partial))
+                       files=run_files(partial))
         os.replace(partial, out / key)
         manifest.runs.append(entry)
         manifest.runs.sort(key=lambda e: e.config_hash)
@@ -225,34 +217,6 @@ class ExportAfterPopulation:
                 f"{len(outcome.kept)} there already")
 
 
-def _check_tree(base: Path, entry: _Entry, where: Path) -> None:
-    """Every file of the run's folder listed with its sha256; nothing else in it."""
-    listed = set(entry.files)
-    if base.is_symlink() or not base.is_dir():
-        raise ArchiveError(f"{base}: not a folder (listed in the manifest)")
-    for root, dirs, files in os.walk(base):  # symlinks are not followed, and refused
-        for name in dirs + files:
-            path = Path(root) / name
-            rel = path.relative_to(base).as_posix()
-            if path.is_symlink():
-                raise ArchiveError(f"{path}: a symbolic link (an export holds plain files)")
-            if name in files and rel not in listed:
-                raise ArchiveError(f"{path}: not in the manifest")
-    for rel, digest in entry.files.items():
-        path = base / rel
-        if ".." in Path(rel).parts or Path(rel).is_absolute():
-            raise ArchiveError(f"{where}: {entry.config_hash}: file {short(rel)} leads "
-                               "outside the run's folder")
-        if not path.is_file():
-            raise ArchiveError(f"{path}: missing (listed in the manifest)")
-        if _sha256(path) != digest:
-            raise ArchiveError(f"{path}: sha256 differs from the manifest's "
-                               "(changed or damaged since the export)")
-    for needed in (RUN_FILE, METRICS_FILE, f"{ARTIFACTS_DIR}/{CONFIG_FILE}"):
-        if needed not in listed:
-            raise ArchiveError(f"{base}: {needed} is not in the manifest")
-
-
 def _check_metrics(path: Path) -> pd.DataFrame:
     try:
         frame = pd.read_parquet(path)
@@ -274,7 +238,7 @@ def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, 
     runs = []
     for entry in manifest.runs:
         base = folder / entry.config_hash
-        _check_tree(base, entry, folder / MANIFEST)
+        check_tree(base, entry, folder / MANIFEST)
         try:
             record = RunRecord.model_validate_json((base / RUN_FILE).read_bytes())
         except ValidationError as exc:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -22,12 +23,13 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-from harness.contract import atomic_write, check_experiment_name, short
+from harness.contract import CONFIG_FILE, atomic_write, check_experiment_name, short
 
 FORMAT = "harness-export/1"
 MANIFEST = "manifest.json"
 CHECKSUM_FIELD = "sha256"
 HASH_PATTERN = re.compile(r"[0-9a-f]{12}")
+RUN_FILE, METRICS_FILE, ARTIFACTS_DIR = "run.json", "metrics.parquet", "artifacts"
 
 
 class ArchiveError(ValueError):
@@ -125,3 +127,44 @@ def write_manifest(path: Path, manifest: Manifest) -> None:
     data[CHECKSUM_FIELD] = manifest_digest(data)
     text = json.dumps(data, indent=1, sort_keys=True) + "\n"
     atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def run_files(folder: Path) -> dict[str, str]:
+    return {p.relative_to(folder).as_posix(): sha256_of(p)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def check_tree(base: Path, entry: _Entry, where: Path) -> None:
+    """Every file of the run's folder listed with its sha256; nothing else in it."""
+    listed = set(entry.files)
+    if base.is_symlink() or not base.is_dir():
+        raise ArchiveError(f"{base}: not a folder (listed in the manifest)")
+    for root, dirs, files in os.walk(base):  # symlinks are not followed, and refused
+        for name in dirs + files:
+            path = Path(root) / name
+            rel = path.relative_to(base).as_posix()
+            if path.is_symlink():
+                raise ArchiveError(f"{path}: a symbolic link (an export holds plain files)")
+            if name in files and rel not in listed:
+                raise ArchiveError(f"{path}: not in the manifest")
+    for rel, digest in entry.files.items():
+        path = base / rel
+        if ".." in Path(rel).parts or Path(rel).is_absolute():
+            raise ArchiveError(f"{where}: {entry.config_hash}: file {short(rel)} leads "
+                               "outside the run's folder")
+        if not path.is_file():
+            raise ArchiveError(f"{path}: missing (listed in the manifest)")
+        if sha256_of(path) != digest:
+            raise ArchiveError(f"{path}: sha256 differs from the manifest's "
+                               "(changed or damaged since the export)")
+    for needed in (RUN_FILE, METRICS_FILE, f"{ARTIFACTS_DIR}/{CONFIG_FILE}"):
+        if needed not in listed:
+            raise ArchiveError(f"{base}: {needed} is not in the manifest")

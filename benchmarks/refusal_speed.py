@@ -1,0 +1,76 @@
+"""Wall time of a refusal: each command on bad input, in a fresh process, median of 5.
+
+    .venv/bin/python benchmarks/refusal_speed.py
+
+Each case runs ``python -m harness.cli …`` in a fresh interpreter (what a user's shell
+does) with ``HARNESS_HOME`` in a temporary folder, checks that it exits 2 with one
+``error:`` line and created nothing, and prints the median wall and CPU time of 5 runs. The
+figures are wall time: on a loaded machine they grow with the load (say the load with
+them); ``os.getloadavg()`` is printed first.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REPEATS = 5
+
+
+def _cases(tmp: Path) -> dict[str, list[str]]:
+    """Command lines with bad input, by the command they exercise."""
+    edited = tmp / "edited"
+    edited.mkdir()
+    (edited / "manifest.json").write_text(json.dumps(
+        {"format": "harness-export/1", "experiment": "x", "runs": [], "sha256": "0" * 64}))
+    return {
+        "grid (missing file)": ["grid", str(tmp / "nope.yaml")],
+        "run (unknown field)": ["run", "--algo", "ddpg", "--set", "nosuchfield=1"],
+        "import (missing folder)": ["import", str(tmp / "nope")],
+        "import (edited manifest)": ["import", str(edited)],
+        "report (missing file)": ["report", str(tmp / "nope.yaml")],
+    }
+
+
+def _cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _once(args: list[str], home: Path) -> tuple[float, float]:
+    """Wall and CPU seconds of one refusal of ``harness <args>``."""
+    env = {"HARNESS_HOME": str(home), "PATH": os.environ.get("PATH", "/usr/bin:/bin")}
+    start, cpu = time.perf_counter(), _cpu()
+    done = subprocess.run([sys.executable, "-m", "harness.cli", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+    wall = time.perf_counter() - start
+    lines = done.stderr.strip().splitlines()
+    if done.returncode != 2 or not lines or not lines[-1].startswith("error: "):
+        raise SystemExit(f"{args}: exit {done.returncode}, stderr {done.stderr[-300:]!r}")
+    if home.exists():
+        raise SystemExit(f"{args}: created {home}")
+    return wall, _cpu() - cpu
+
+
+def main() -> None:
+    """Print the median wall time of each refusal."""
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, args in _cases(Path(tmp)).items():
+            runs = [_once(args, Path(tmp) / "home") for _ in range(REPEATS)]
+            walls, cpus = [w for w, _ in runs], [c for _, c in runs]
+            print(f"{name:26s} wall median {statistics.median(walls):.2f} s "
+                  f"(min {min(walls):.2f}, max {max(walls):.2f}), "
+                  f"CPU median {statistics.median(cpus):.2f} s")
+
+
+if __name__ == "__main__":
+    main()

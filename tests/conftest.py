@@ -48,6 +48,7 @@ SLOW_TESTS = {
                            "test_pdf_is_byte_identical_when_built_twice"},
     "test_report_readings.py": {
         "test_a_grid_with_a_readings_study_keeps_table4_to_the_default_reading"},
+    "test_remedies.py": {"test_a_member_learns_exactly_what_it_learns_alone_with_the_remedy"},
     "test_report_validation.py": {"test_validation_page_from_ours_and_sb3_runs",
                                   "test_no_page_without_peer_runs"},
     "test_selection.py": {

@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -76,11 +77,15 @@ def test_member_equals_alone_on_each_instruction_set_the_cpu_has(capability: str
                             "torch.backends.cpu.get_cpu_capability())"],
                            env=env, capture_output=True, text=True, check=True)
     assert probe.stdout.strip().lower() == capability
+    # With them, the remedy with element-wise kernels of its own (LayerNorm) per algorithm.
+    remedies = Path(__file__).with_name("test_remedies.py")
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                           f"{__file__}::test_a_member_learns_exactly_what_it_learns_alone"],
+                           f"{__file__}::test_a_member_learns_exactly_what_it_learns_alone",
+                           f"{remedies}::test_a_member_learns_exactly_what_it_learns_alone_with"
+                           "_the_remedy", "-k", "alone and not with_the_remedy or layernorm"],
                           env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-3000:]
-    assert re.search(r"\b6 passed\b", done.stdout), done.stdout[-500:]
+    assert re.search(r"\b9 passed\b", done.stdout), done.stdout[-500:]
 
 
 def test_members_that_end_episodes_at_different_steps_still_match_alone(store: str) -> None:

@@ -276,6 +276,58 @@ def _stop_group(proc: subprocess.Popen) -> None:
         time.sleep(0.2)  # the server's workers leave after their master
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Keeps the epilogs' lines; adds ``(default: X)`` to an option that has a default
+    its help does not already state (not for flags, None or suppressed help)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (not any(action.default is x for x in (None, False, argparse.SUPPRESS))
+                and action.default != []
+                and "default" not in text and action.option_strings):
+            text += " (default: %(default)s)"
+        return text
+
+
+ENVIRONMENT = """environment:
+  HARNESS_HOME          local state: mlflow.db, checkpoints, claims (default: ./runs
+                        of the current directory)
+  MLFLOW_TRACKING_URI   the MLflow store (default sqlite:///$HARNESS_HOME/mlflow.db)"""
+EXIT_ARGS = "  2  invalid arguments, grid or store (nothing was changed)"
+
+
+def _epilog(*statuses: str) -> str:
+    """``exit statuses:`` (one ``N  meaning`` line each, then exit 2) and the variables."""
+    return "exit statuses:\n" + "\n".join([*statuses, EXIT_ARGS]) + "\n\n" + ENVIRONMENT
+
+
+def _profiles_text() -> str:
+    """Each profile's budget: episodes × steps, width, batch, buffer, evaluations."""
+    from harness.config import RunConfig
+
+    lines = ["profiles (docs/profiles.md; any field with --set):"]
+    for name in ("smoke", "quick", "standard", "paper"):
+        f = {k: PROFILES[name].get(k, RunConfig.model_fields[k].default) for k in (
+            "episodes", "max_steps", "hidden", "batch_size", "buffer_size", "eval_every",
+            "eval_episodes")}
+        lines.append(f"  {name:9} {f['episodes']} episodes x {f['max_steps']} steps, width "
+                     f"{f['hidden']}, batch {f['batch_size']}, buffer {f['buffer_size']:,}, "
+                     f"eval every {f['eval_every']} ({f['eval_episodes']} episodes)")
+    return "\n".join(lines)
+
+
+def _cmd_fields(args: argparse.Namespace) -> int:
+    from harness.config import RunConfig
+
+    if args.profile is not None and args.profile not in PROFILES:
+        return _fail(f"--profile: unknown profile {args.profile!r}")
+    budget = PROFILES.get(args.profile or "", {})
+    for name, info in RunConfig.model_fields.items():
+        default = budget.get(name, "(required)" if info.is_required() else info.default)
+        print(f"{name} = {default!r}\n    {info.description or ''}")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line: ``error: <prog>: <message>`` (exit 2)."""
 
@@ -284,26 +336,50 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="harness", description=__doc__)
-    sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    parser = _Parser(prog="harness", description=__doc__, formatter_class=_Help,
+                     epilog=ENVIRONMENT)
+    sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser,
+                                metavar="COMMAND", help="one of:")
 
-    run = sub.add_parser("run", help="train one configuration")
-    run.add_argument("--algo", required=True, choices=ALGOS)
-    run.add_argument("--strategy", default="dynamic", choices=STRATEGIES)
-    run.add_argument("--reward", default="all", choices=REWARD_SUBSETS)
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--profile", default="quick", choices=sorted(PROFILES))
-    run.add_argument("--episodes", type=int)
-    run.add_argument("--max-steps", dest="max_steps", type=int)
-    run.add_argument("--device", help="cpu, cuda, cuda:N or auto")
+    def add(name: str, text: str, description: str, epilog: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=text, description=description, epilog=epilog,
+                              formatter_class=_Help)
+
+    run = add("run", "train one configuration",
+              "Train one configuration (a profile's budget plus overrides), tracked in "
+              "MLflow; a configuration already FINISHED there is not trained again.",
+              _profiles_text() + "\n\n" + _epilog("  0  the run FINISHED",
+                                                   "  1  it FAILED or was KILLED"))
+    run.add_argument("--algo", required=True, choices=ALGOS, help="DRL algorithm (required)")
+    run.add_argument("--strategy", default="dynamic", choices=STRATEGIES,
+                     help="action selection: the guided blend (dynamic) or the learner "
+                     "with noise alone (random)")
+    run.add_argument("--reward", default="all", choices=REWARD_SUBSETS,
+                     help="reward subset of Eq. 6 (Table 5)")
+    run.add_argument("--seed", type=int, default=0,
+                     help="fixes env, networks and exploration; 0 to 2**32 - 1")
+    run.add_argument("--profile", default="quick", choices=sorted(PROFILES),
+                     help="budget profile (listed below)")
+    run.add_argument("--episodes", type=int,
+                     help="episodes of training (default: the profile's)")
+    run.add_argument("--max-steps", dest="max_steps", type=int,
+                     help="steps per episode (default: the profile's)")
+    run.add_argument("--device", help="cpu, cuda, cuda:N or auto (default: cpu)")
     run.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                     help="override any run-config field (repeatable)")
+                     help="override any run-config field, value read as YAML (repeatable; "
+                     "`harness fields` lists the fields, their meaning and defaults)")
     run.add_argument("--experiment", default="adhoc", help="MLflow experiment name")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--command", help=argparse.SUPPRESS)
     run.set_defaults(func=_cmd_run)
 
-    grid = sub.add_parser("grid", help="run an ablation grid (resumable)")
+    grid = add("grid", "run an ablation grid (resumable)",
+               "Train every run of a grid YAML not FINISHED in the store, packed into "
+               "populations on a local process pool or Ray, under one MLflow grid run; a "
+               "rerun resumes what was stopped (docs/grids.md).",
+               _epilog("  0  every run of the grid (of the selection) is FINISHED",
+                       "  1  a run failed or was killed, the grid was stopped "
+                       "(SIGTERM/SIGINT), or a run is still running elsewhere"))
     grid.add_argument("file", metavar="FILE", help="grid YAML, e.g. ablations/quick.yaml")
     grid.add_argument("--workers", type=int, default=None,
                       help="processes in parallel (default: CPU count; on Ray: the "
@@ -318,14 +394,18 @@ def _parser() -> argparse.ArgumentParser:
                       help="run only the runs with this value on an axis of the grid "
                       "(repeatable: one axis's values are alternatives, several axes must "
                       "all hold; e.g. --where algo=sac --where seed=0)")
-    grid.add_argument("--backend", choices=("local", "ray"), default="local")
+    grid.add_argument("--backend", choices=("local", "ray"), default="local",
+                      help="local: a process pool on this machine; ray: tasks on a Ray "
+                      "cluster (--ray-address)")
     grid.add_argument("--ray-address", default=None,
                       help="Ray cluster address (e.g. auto, ray://host:10001); default local Ray")
     grid.add_argument("--dry-run", action="store_true",
-                      help="list what would run (and in which population); change nothing")
+                      help="list what would run (and in which population), the estimated "
+                      "time per study and the committed export's runs; change nothing")
     grid.add_argument("--stale-after", type=float, default=120.0, metavar="SECONDS",
                       help="a RUNNING run of another host is an orphan after this heartbeat age")
-    grid.add_argument("--no-progress", action="store_true", help="no progress bar")
+    grid.add_argument("--no-progress", action="store_true",
+                      help="no progress (a bar on a terminal, else a line every 15 s)")
     grid.add_argument("--export", metavar="DIR", default=None,
                       help="after each population, add its FINISHED runs to the export DIR "
                       "(as harness export does; docs/sharing.md)")
@@ -339,7 +419,8 @@ def _parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="rebuild the paper's tables and figures",
                             description="Rebuild the paper's tables, figures, claims and "
                             "report.pdf from the store; name the grid's configurations "
-                            "that have no FINISHED run.", epilog=EXIT_CODES)
+                            "that have no FINISHED run.", formatter_class=_Help,
+                            epilog=EXIT_CODES + "\n\n" + ENVIRONMENT)
     report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
     report.add_argument("--out", help="output folder (default reports/<grid name>)")
     report.add_argument("--exclude-unhealthy", action="store_true",
@@ -350,7 +431,8 @@ def _parser() -> argparse.ArgumentParser:
     export = sub.add_parser("export", help="copy a grid's FINISHED runs into a folder",
                             description="Write the FINISHED run the report reads (the "
                             "latest to end) of each of the grid's configurations to FOLDER "
-                            "(docs/sharing.md); runs FOLDER holds already are kept.")
+                            "(docs/sharing.md); runs FOLDER holds already are kept.",
+                            formatter_class=_Help, epilog=_epilog("  0  exported"))
     export.add_argument("file", metavar="FILE", help="grid YAML (its name is the experiment)")
     export.add_argument("--out", required=True, metavar="FOLDER", help="export folder")
     export.add_argument("--no-gif", action="store_true",
@@ -361,14 +443,27 @@ def _parser() -> argparse.ArgumentParser:
     imp = sub.add_parser("import", help="add an export's runs to the store",
                          description="Verify an export (checksums, config hashes) and "
                          "create its runs in the store, skipping configurations FINISHED "
-                         "or RUNNING there or claimed by a grid (docs/sharing.md).")
+                         "or RUNNING there or claimed by a grid (docs/sharing.md).",
+                         formatter_class=_Help, epilog=_epilog("  0  imported"))
     imp.add_argument("folder", metavar="FOLDER", help="a folder written by harness export")
     imp.add_argument("--no-progress", action="store_true", help="no progress bar")
     imp.set_defaults(func=_cmd_import)
 
-    ui = sub.add_parser("ui", help="open the MLflow UI on the project's store (127.0.0.1)")
-    ui.add_argument("--port", type=int, default=5000)
+    ui = add("ui", "open the MLflow UI on the project's store (127.0.0.1)",
+             "Serve the MLflow UI on 127.0.0.1 for the store and print each experiment's "
+             "runs table; Ctrl-C (or SIGTERM) stops the server and its workers.",
+             "exit statuses:\n  0  stopped by Ctrl-C or SIGTERM\n  N  the MLflow "
+             "server's own exit status\n\n" + ENVIRONMENT)
+    ui.add_argument("--port", type=int, default=5000, help="port on 127.0.0.1")
     ui.set_defaults(func=_cmd_ui)
+
+    fields = add("fields", "list the run-config fields (for --set and grid overrides)",
+                 "List every RunConfig field with its default and what it means "
+                 "(harness/config.py); with --profile, the profile's value where it sets "
+                 "one.", _profiles_text() + "\n\n" + _epilog("  0  listed"))
+    fields.add_argument("--profile", choices=sorted(PROFILES),
+                        help="show this profile's values (default: the paper's, Table 3)")
+    fields.set_defaults(func=_cmd_fields)
     return parser
 
 

@@ -14,7 +14,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from harness.config import RunConfig
+from harness.config import DEFAULT_ENV, RunConfig
 from harness.health_rules import (
     DIAGNOSTICS,
     EXPECTED_WITH,
@@ -27,7 +27,8 @@ from harness.health_rules import (
 )
 
 __all__ = ["DIAGNOSTICS", "EXPECTED_WITH", "RETURN_CAP", "RULES", "SHOWN", "HealthMonitor",
-           "Rule", "Violation", "check_rules", "q_bounds", "scan", "step_reward_floor"]
+           "Rule", "Violation", "check_rules", "q_bounds", "scan", "step_reward_floor",
+           "worst_return"]
 
 #: The columns shown in ``health.md`` at a rule's first episode.
 SHOWN: tuple[str, ...] = ("return", "explore", "rate", *DIAGNOSTICS)
@@ -59,6 +60,20 @@ def _fmt(x: float) -> str:
     return "n/a" if math.isnan(x) else f"{x:.4g}"
 
 
+def worst_return(config: RunConfig) -> float:
+    """The size of the most negative return an episode can have: ``max_steps`` × the
+    most negative per-step reward of its subset (0 for another env than the UR5 one)."""
+    if config.env != DEFAULT_ENV:
+        return 0.0
+    return config.max_steps * abs(step_reward_floor(config.reward))
+
+
+def _not_improving(rule: Rule, window: list[tuple[int, float]]) -> bool:
+    """The window's last value is no better than its first (lower for ``below``)."""
+    first, last = window[0][1], window[-1][1]
+    return last <= first if rule.check == "below" else last >= first
+
+
 class HealthMonitor:
     """Applies :data:`RULES` (those of the run's algorithm) episode by episode."""
 
@@ -68,6 +83,8 @@ class HealthMonitor:
         low, high = q_bounds(config)
         self._base = {"const": 1.0, "alpha_init": config.alpha_init, "return_cap": high,
                       "q_floor": low}
+        self._worst = worst_return(config)  # the most negative return an episode can have
+        self._window: dict[str, list[tuple[int, float]]] = {}  # rule → (episode, value)
         self._first: dict[str, float] = {}
         self._streak: dict[str, tuple[int, int]] = {}  # rule → (length, first episode)
         self._broken: list[Violation] = []
@@ -90,7 +107,7 @@ class HealthMonitor:
             return rule.factor * base if base > 0 else math.nan
         if rule.bound == "rest_return":  # the evaluation row's own baseline, less margin
             rest = _num(row or {}, "rest_return")
-            return rest - rule.factor * abs(rest)
+            return rest - max(rule.factor * abs(rest), rule.worst_fraction * self._worst)
         return rule.factor * self._base[rule.bound]
 
     def _non_finite(self, row: Mapping[str, float]) -> tuple[float, str] | None:
@@ -159,7 +176,10 @@ class HealthMonitor:
             n, since = self._streak.get(rule.name, (0, episode))
             n, since = (n + 1, since if n else episode) if breaks else (0, episode)
             self._streak[rule.name] = (n, since)
-            if n >= rule.episodes:
+            window = self._window.setdefault(rule.name, [])  # the streak's last rows
+            window[:] = [*window, (episode, value)][-rule.episodes:] if breaks else []
+            if n >= rule.episodes and (not rule.falling or _not_improving(rule, window)):
+                since = window[0][0]
                 new.append(self._violation(rule, row, episode, value, col, since))
                 self._done.add(rule.name)
         self._broken += new
@@ -181,6 +201,8 @@ class HealthMonitor:
             unit = "evaluations after episodes" if rule.source == "eval" else "episodes"
             if rule.episodes > 1:
                 msg += f" in each of the {rule.episodes} {unit} {since}-{episode}"
+            if rule.falling:
+                msg += ", not improving"
         shown = ("return", "rest_return", "reached_rate") if rule.source == "eval" else SHOWN
         self._values[rule.name] = {c: _num(row, c) for c in shown if c in row}
         if rule.action == "stop" and self._stop is None:
@@ -221,7 +243,8 @@ class HealthMonitor:
         for r in self._rules:
             t = ("inf, or NaN where computed" if r.check == "non_finite" else
                  f"{r.factor:g} x first value" if r.bound == "first" else
-                 f"return at rest - {r.factor:g} x its size" if r.bound == "rest_return" else
+                 f"return at rest - max({r.factor:g} x its size, {r.worst_fraction:g} x "
+                 f"{_fmt(self._worst)}), not improving" if r.bound == "rest_return" else
                  _fmt(self._threshold(r)))
             lines.append(f"| {r.name} | {', '.join(r.columns)} | {r.check} | {t} | "
                          f"{r.episodes} | {r.action} |")

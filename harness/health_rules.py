@@ -59,11 +59,14 @@ class Rule:
     ``episodes`` consecutive episodes that have a value (NaN neither counts nor resets).
     ``source``: the rows it reads, the training episodes' (``episode``) or the greedy
     evaluations' (``eval``: ``episodes`` then counts evaluations). Bound ``rest_return``
-    is not a product: the threshold is ``rest − factor × |rest|`` with ``rest`` the
-    evaluation row's own ``rest_return`` (an arm at rest on the same scenarios,
-    :class:`harness.evaluation.Evaluator`), so with factor 1 a return below it is worse
-    than rest by more than the rest return's own size (twice as negative when it is
-    negative), whatever its sign.
+    is not a product: the threshold is ``rest − max(factor × |rest|, worst_fraction ×
+    worst)`` with ``rest`` the evaluation row's own ``rest_return`` (an arm at rest on
+    the same scenarios, :class:`harness.evaluation.Evaluator`) and ``worst`` the most
+    negative return an episode can have (``max_steps`` × :func:`step_reward_floor`'s
+    size), so the margin scales with the episode length at every budget. ``falling``:
+    the rule also needs the value not to improve over the ``episodes`` rows of the
+    streak (the last no better than the first), so a policy that is still learning is
+    not flagged however low it starts.
     """
 
     name: str
@@ -76,6 +79,8 @@ class Rule:
     action: Action = "tag"
     algos: tuple[str, ...] = ALL_ALGOS
     source: Source = "episode"
+    worst_fraction: float = 0.0
+    falling: bool = False
 
 
 RULES: tuple[Rule, ...] = (
@@ -96,12 +101,14 @@ RULES: tuple[Rule, ...] = (
          "the bounds for 20 episodes in a row: a bang-bang policy (all joints at full "
          "speed), its tanh saturated and its gradient vanishing"),
     Rule("worse_than_rest", ("return",), "below", "rest_return", 1.0, episodes=3,
-         source="eval",
+         source="eval", worst_fraction=0.25, falling=True,
          meaning="at 3 greedy evaluations in a row the learned policy (no guide, no "
          "noise) does worse than an arm held at rest on the same scenarios, by more than "
-         "the rest return's size: not a policy that has not learned yet (an untrained "
-         "policy's small actions score about the rest return) but one that learned to "
-         "do worse than doing nothing, such as all joints at full speed"),
+         "the rest return's size and a quarter of the worst possible return, and is not "
+         "improving (the third no better than the first): not a policy that has not "
+         "learned yet (an untrained policy's small actions score about the rest return) "
+         "nor one still climbing, but one that learned to do worse than doing nothing, "
+         "such as all joints at full speed"),
     Rule("non_finite", tuple(EXPECTED_WITH), "non_finite", "const", 1.0, action="stop",
          meaning="a diagnostic is inf, or NaN where the update computed it: the "
          "networks hold non-finite numbers and nothing after this is meaningful"),
@@ -121,6 +128,10 @@ def check_rules(rules: Iterable[Rule]) -> tuple[Rule, ...]:
                    f"factor must be finite and > 0, got {r.factor}"
                    if not (math.isfinite(r.factor) and r.factor > 0) else
                    f"unknown algo in {r.algos}" if set(r.algos) - set(ALL_ALGOS) else
+                   f"worst_fraction must be in [0, 1], got {r.worst_fraction}"
+                   if not 0.0 <= r.worst_fraction <= 1.0 else
+                   "worst_fraction is a margin of bound rest_return only"
+                   if r.worst_fraction and r.bound != "rest_return" else
                    f"source {r.source!r} is not one of {SOURCES}" if r.source not in SOURCES
                    else "bound rest_return reads evaluation rows (source eval)"
                    if (r.bound == "rest_return") != (r.source == "eval") else

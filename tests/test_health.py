@@ -26,6 +26,7 @@ from harness.health import (
     q_bounds,
     scan,
     step_reward_floor,
+    worst_return,
 )
 from harness.train import train
 from reports.build import build_report
@@ -170,6 +171,45 @@ def test_worse_than_rest_needs_three_evaluations_below_the_margin() -> None:
     _, found = scan(make_config("td3", "smoke"), rows[:3],
                     [evaluation(e, 10.0, 150.0) for e in (1, 2, 3)])
     assert found == []
+
+
+def test_an_improving_policy_below_rest_is_not_flagged_at_the_quick_budget() -> None:
+    """Issue 26: a random-strategy quick run (30-step episodes, rest ≈ −4) climbing from
+    −45 to −18 was flagged by the margin |rest| alone (threshold −8)."""
+    config = make_config("td3", "quick", strategy="random")
+    assert worst_return(config) == pytest.approx(30 * abs(step_reward_floor("all")))
+    rows = [updated(e) for e in range(1, 201)]
+    climbing = [-45.0, -40.0, -36.0, -30.0, -27.0, -24.0, -22.0, -20.0, -19.0, -18.0]
+    _, found = scan(config, rows, [evaluation(20 * (i + 1), r, -4.0)
+                                   for i, r in enumerate(climbing)])
+    assert found == []
+    # Within noise of rest (below −8 but inside a quarter of the worst return), flat.
+    noisy = [-12.0, -15.0, -11.0, -16.0, -14.0, -13.0, -17.0, -12.0, -15.0, -16.0]
+    _, found = scan(config, rows, [evaluation(20 * (i + 1), r, -4.0)
+                                   for i, r in enumerate(noisy)])
+    assert found == []
+
+
+def test_a_policy_far_below_rest_and_falling_is_flagged_at_every_budget() -> None:
+    quick = make_config("td3", "quick", strategy="random")
+    rows = [updated(e) for e in range(1, 201)]
+    falling = [-20.0, -30.0, -40.0, -45.0, -50.0, -55.0]
+    _, found = scan(quick, rows, [evaluation(20 * (i + 1), r, -4.0)
+                                  for i, r in enumerate(falling)])
+    v = only(found)
+    threshold = -4.0 - 0.25 * worst_return(quick)  # ≈ −25.7: the worst return's quarter
+    assert (v.rule, v.episode, v.threshold) == ("worse_than_rest", 80, threshold)
+    assert "evaluations after episodes 40-80, not improving" in v.message
+    # The standard profile (300 steps, rest −88): threshold −88 − 217 ≈ −305.
+    standard = make_config("td3", "standard")
+    rows = [updated(e) for e in range(1, 501)]
+    _, found = scan(standard, rows, [evaluation(e, r) for e, r in
+                                     ((50, -600.0), (100, -500.0), (150, -400.0),  # climbs
+                                      (200, -420.0), (250, -450.0))])
+    v = only(found)
+    assert (v.episode, v.value) == (250, -450.0)
+    assert v.threshold == pytest.approx(-88.0 - 0.25 * worst_return(standard))
+    assert "evaluations after episodes 150-250" in v.message
 
 
 def test_the_rest_baseline_is_the_action_zero_and_leaves_evaluations_alone() -> None:

@@ -19,9 +19,11 @@ from reports import (
     EXIT_CODES,
     aggregates,
     completeness,
+    mechanism,
     metrics,
     pdf_report,
     readings,
+    remedies,
     validation,
 )
 from reports.claims import claims_table
@@ -284,7 +286,10 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     extra = aggregates.report_tables(data, paper, per_run)
     by_reading = readings.claims_by_reading(data, per_run, health, exclude_unhealthy)
     extra += [by_reading] if by_reading is not None else []
-    for t in [*tables, complete, *extra]:
+    # onsets and greedy vs guide vs rest of every run; the remedies page where they exist
+    frame = mechanism.run_frame(data, per_run)
+    mech, cures = mechanism.report_tables(frame), remedies.report_tables(data, frame, health)
+    for t in [*tables, complete, *extra, *mech, *cures]:
         write_table(t, out_dir)
     summary = _summary(data, grid_name, commit, profile, window,
                        _health_line(health, excluded),
@@ -292,7 +297,8 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     with matplotlib.rc_context(RC):  # ours vs SB3, only where the grid has sb3-* runs
         val_md, val_section = validation.page(data, out_dir, window)
     (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables, complete)
-                                       + "".join("\n" + to_markdown(t) for t in extra)
+                                       + "".join("\n" + to_markdown(t)
+                                                 for t in [*extra, *mech, *cures])
                                        + val_md)
     pdf_path = out_dir / "report.pdf"
     with matplotlib.rc_context(RC):
@@ -303,7 +309,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
             fig.savefig(out_dir / f"{name}.pdf", metadata=PDF_METADATA)
         pdf_report.write(pdf_path, pdf_report.Contents(
             grid_name, summary, tables, complete, extra, panels, series, HEALTH_TITLE,
-            window, val_section))
+            window, val_section, mech, cures))
     return Report(pdf_path, done)
 
 

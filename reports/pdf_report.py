@@ -3,13 +3,14 @@
 Title page: provenance and definitions, the claims' overall verdicts, the completeness
 of the grid (and the missing configurations). Then Tables 4 and 5, Figures 9 and 10,
 the claims with their verdicts, the greedy evaluation, the aggregates for few seeds and
-the extra axes, the health figure; the appendices list the runs aggregated, the runs
-left out and the health of every run.
+the extra axes, the mechanism (onsets; greedy policy vs guide alone vs rest), the
+remedies page (where the grid has remedies), the health figure; the appendices list the
+runs aggregated, the runs left out and the health of every run.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from reports.figures import PDF_METADATA, Curve, SeedSeries, curves_figure, health_figure
@@ -41,6 +42,10 @@ class Contents:
     window: int | None = None
     #: ours vs SB3 (:func:`reports.validation.page`), only for a grid with peer runs
     validation: tuple[Table, dict[str, list[Curve]]] | None = None
+    #: the onsets and greedy vs guide vs rest (:func:`reports.mechanism.report_tables`)
+    mechanism: list[Table] = field(default_factory=list)
+    #: verdicts, outcomes, onsets per remedy (:func:`reports.remedies.report_tables`)
+    remedies: list[Table] = field(default_factory=list)
 
 
 def verdicts(claims: Table) -> list[tuple[str, str]]:
@@ -53,12 +58,23 @@ def verdicts(claims: Table) -> list[tuple[str, str]]:
     return out
 
 
+def remedy_verdicts(table: Table) -> list[tuple[str, str]]:
+    """Each remedy and its verdict line (the ``remedies_verdicts`` table's rows)."""
+    d = table.display
+    return [(row["Remedy"], "the policy learns to reach the target alone: "
+             + row["The policy learns to reach the target alone"])
+            for _, row in d.iterrows()]
+
+
 def _title_page(doc: Document, c: Contents) -> None:
     doc.title_block("UR5 DRL ablation report", f"grid {c.grid_name}")
     doc.heading("Provenance and definitions", 12)
     doc.fields(c.summary)
     doc.heading("Claims: overall verdicts (details: the claims table)", 12)
     doc.fields([(v, t) for t, v in verdicts(c.tables[2])])
+    if c.remedies:
+        doc.heading("Remedies: verdicts (details: the remedies page)", 12)
+        doc.fields(remedy_verdicts(c.remedies[0]))
     doc.heading("Completeness", 12)
     if len(c.completeness.display):
         doc.table(c.completeness)
@@ -87,6 +103,15 @@ def write(path: Path, c: Contents) -> None:
     doc.heading("Greedy evaluation and aggregates")
     for t in (greedy, *(t for t in c.extra if t.name != BY_READING)):
         doc.table(t)
+    if c.mechanism:
+        doc.heading("Mechanism: onsets, and who reaches the target")
+        for t in c.mechanism:
+            doc.table(t)
+    if c.remedies:
+        doc.heading("Remedies: does the policy learn to reach the target alone?")
+        doc.fields(remedy_verdicts(c.remedies[0]))
+        for t in c.remedies:
+            doc.table(t)
     if c.validation is not None:
         table, panels = c.validation
         doc.heading("Validation: ours against stable-baselines3")

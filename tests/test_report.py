@@ -174,11 +174,12 @@ def test_two_reports_are_byte_identical(grid):
 def test_pdf_pages(grid):
     reader = PdfReader(grid["pdf1"])
     text = [p.extract_text() for p in reader.pages]
-    # title (portrait); Tables 4-5; Figures 9-10; claims; greedy eval + aggregates;
-    # health figure; appendices A-C (portrait: the run tables fit unwrapped)
-    assert len(reader.pages) == 7
+    # title (portrait); Tables 4-5; Figures 9-10; claims; greedy eval + aggregates and
+    # the mechanism's onsets; its attribution table; health figure; appendices A-C
+    # (portrait: the run tables fit unwrapped)
+    assert len(reader.pages) == 8
     wide = [p.mediabox.width > p.mediabox.height for p in reader.pages]
-    assert wide == [False, True, True, True, True, True, False]
+    assert wide == [False, True, True, True, True, True, True, False]
     assert "tiny" in text[0] and "c0ffee" in text[0] and "smoke" in text[0]
     assert "1 failed" in text[0] and "1 unfinished" in text[0]
     assert "completeness not checked (no grid given" in text[0]
@@ -190,10 +191,12 @@ def test_pdf_pages(grid):
     # the claims' success notes (split by who acted) push the greedy table to page 5
     assert "guide-led / policy-led" in text[3]
     assert "Greedy evaluation" in text[4] and "Aggregates for few seeds" in text[4]
-    assert "IQM" in text[4] and "Figure H: Learner health" in text[5]
-    assert "Appendix A: Runs aggregated" in text[6] and "nan_loss" in text[6]
-    assert "Appendix B: Runs left out" in text[6] and "RUNNING" in text[6]
-    assert "Appendix C: Learner health per run" in text[6]
+    assert "IQM" in text[4] and "Mechanism: onsets" in text[4]
+    assert "Who reaches the target" in text[5] and "Figure H: Learner health" in text[6]
+    assert "Remedies" not in "".join(text)  # no run has a remedy on
+    assert "Appendix A: Runs aggregated" in text[7] and "nan_loss" in text[7]
+    assert "Appendix B: Runs left out" in text[7] and "RUNNING" in text[7]
+    assert "Appendix C: Learner health per run" in text[7]
 
 
 def test_history_fallback_and_cache(store, tmp_path):

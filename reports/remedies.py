@@ -1,0 +1,205 @@
+"""The remedies page: which remedy lets the greedy policy reach the target alone.
+
+Shown when some run of the grid has a remedy on (``docs/remedies.md``): a field of
+``harness.config.REMEDY_DEFAULTS`` off its default in the run's params, or strategy
+``handover``; the grid's name plays no part. Each guided run (strategy other than
+``random``) is labelled by its remedies (:func:`remedy_of`: ``none``, ``layernorm``,
+``bc``, ``bc_fade``, ``target_clip``, ``bootstrap_guide``, ``warmup``,
+``noise_after_blend``, ``handover``, several joined by ``+``). Per remedy × algorithm:
+
+- ``remedies``: at the last evaluation, the greedy policy's reached % and return against
+  the IK guide alone and the arm at rest; training success (all, guide-led, policy-led:
+  :func:`reports.metrics.success_split`); health; and the verdict;
+- ``remedies_onsets``: the onsets of :mod:`reports.mechanism`;
+- ``remedies_verdicts``: one line per remedy, *the policy learns to reach the target
+  alone: yes / no* (:data:`RULE`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+from harness.config import REMEDY_DEFAULTS, RunConfig
+from reports.fetch import GridData
+from reports.health import UNHEALTHY, RunHealth, run_config
+from reports.mechanism import groups, mean_cell, onset_stats, side_by_side_stats
+from reports.tables import ALGOS, LABELS, NA, Table, fmt_ci
+
+#: the remedies in the order of the remedies grid's studies
+ORDER = ("none", "layernorm", "bc", "bc_fade", "target_clip", "bootstrap_guide", "warmup",
+         "noise_after_blend", "handover")
+#: the greedy policy's reached % (last evaluation, mean over seeds) at which it learns
+REACH = 50.0
+RULE = ("yes when the greedy policy reaches the target in at least half of the "
+        "evaluation episodes at the last evaluation (mean over seeds >= 50 %)")
+YES, NO, NOT_MEASURED = "yes", "no", "n/a (no evaluation)"
+OUTCOME = (("eval_reached_last_pct", "Greedy reached %", 1),
+           ("eval_return_last", "Greedy return", 1),
+           ("guide_reached_pct", "Guide alone reached %", 1),
+           ("guide_return", "Guide alone return", 1),
+           ("rest_return", "Rest return", 1))
+TRAINING = (("success_pct", "Training success %", 1),
+            ("success_guide_pct", "Success % guide-led", 1),
+            ("success_policy_pct", "Success % policy-led", 1))
+
+
+def remedy_of(config: RunConfig) -> str:
+    """The run's remedies as one label (``none`` when every remedy is off)."""
+    off = {k: getattr(config, k) for k, d in REMEDY_DEFAULTS.items()
+           if getattr(config, k) != d}
+    names = []
+    for key, value in off.items():
+        if key == "bc_fade":  # named with bc_alpha, the term it weighs
+            continue
+        if key == "bc_alpha":
+            name = "bc_fade" if off.get("bc_fade") else "bc"
+            names.append(name if value == 2.5 else f"{name}(alpha={value:g})")
+        elif key == "critic_norm":
+            names.append(str(value))
+        elif key == "warmup_steps":
+            names.append("warmup")
+        else:
+            names.append(key if value is True else f"{key}={value}")
+    if config.strategy == "handover":
+        names.append("handover")
+    return "+".join(names) or "none"
+
+
+def remedy_labels(data: GridData, frame: pd.DataFrame) -> pd.Series:
+    """Each run's :func:`remedy_of` (its config rebuilt from its params), by row."""
+    runs = data.runs.set_index("run_id")
+    return pd.Series([remedy_of(run_config(data.params.get(rid, {}), runs.loc[rid]))
+                      for rid in frame["run_id"]], index=frame.index, dtype=object)
+
+
+def has_remedies(labels: pd.Series) -> bool:
+    """Whether any run has a remedy on (the page is shown)."""
+    return bool((labels != "none").any())
+
+
+def verdict(mean_reached_pct: float) -> str:
+    """:data:`RULE` on the mean over seeds of the last evaluation's reached %."""
+    if math.isnan(mean_reached_pct):
+        return NOT_MEASURED
+    return YES if mean_reached_pct >= REACH else NO
+
+
+def _health_cell(grp: pd.DataFrame, health: dict[str, RunHealth]) -> tuple[int, str]:
+    bad = [health[r] for r in grp["run_id"] if r in health and health[r].verdict == UNHEALTHY]
+    rules = sorted({rule for h in bad for rule in h.rules})
+    cell = f"{len(bad)}/{len(grp)} unhealthy" + (f" ({', '.join(rules)})" if rules else "")
+    return len(bad), cell
+
+
+def _remedy_rank(label: str) -> tuple[int, str]:
+    return (ORDER.index(label), "") if label in ORDER else (len(ORDER), label)
+
+
+def _guided(frame: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
+    out = frame.assign(remedy=labels)
+    return out[out["strategy"] != "random"]
+
+
+def _keys(frame: pd.DataFrame) -> list[str]:
+    return ["algo", *(["reward"] if frame["reward"].nunique() > 1 else [])]
+
+
+def _rows(frame: pd.DataFrame) -> list[tuple[str, tuple, pd.DataFrame]]:
+    """(remedy, key values, runs) in remedy order, then the paper's order."""
+    keys = _keys(frame)
+    out = []
+    for remedy in sorted(frame["remedy"].unique(), key=_remedy_rank):
+        mine = frame[frame["remedy"] == remedy]
+        out += [(remedy, values, grp) for values, grp in groups(mine, keys)]
+    return out
+
+
+def _key_cells(keys: list[str], remedy: str, values: tuple) -> tuple[dict, dict]:
+    data = {"remedy": remedy, **dict(zip(keys, values, strict=True))}
+    disp = {"Remedy": remedy, **{k.capitalize() if k != "algo" else "Algorithm":
+                                 LABELS.get(v, v) for k, v in zip(keys, values, strict=True)}}
+    return data, disp
+
+
+def remedies_table(frame: pd.DataFrame, health: dict[str, RunHealth]) -> Table:
+    """Per remedy × algorithm: the last evaluation's greedy policy vs guide alone vs
+    rest, training success (all, by who acted), health and the verdict (``frame``:
+    :func:`reports.mechanism.run_frame` with a ``remedy`` column, guided runs only)."""
+    keys = _keys(frame)
+    data_rows, disp_rows = [], []
+    for remedy, values, grp in _rows(frame):
+        data, disp = _key_cells(keys, remedy, values)
+        out_d, out_s = side_by_side_stats(grp, OUTCOME)
+        train_d, train_s = side_by_side_stats(grp, TRAINING)
+        n_bad, hcell = _health_cell(grp, health)
+        says = verdict(out_d["eval_reached_last_pct"])
+        data_rows.append({**data, "n_runs": len(grp), **out_d, **train_d,
+                          "n_unhealthy": n_bad, "learns": says})
+        disp_rows.append({**disp, "Runs": str(len(grp)), **out_s, **train_s,
+                          "Health": hcell, "Learns to reach alone": says})
+    return Table("remedies", "Remedies: the greedy policy at the last evaluation against "
+                 "the IK guide alone and the arm at rest, training success, health; mean "
+                 f"[95 % CI] over seeds. Learns to reach alone: {RULE}",
+                 pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
+
+
+def onsets_table(frame: pd.DataFrame) -> Table:
+    """Per remedy × algorithm: the onsets (:func:`reports.mechanism.onset_stats`)."""
+    keys = _keys(frame)
+    data_rows, disp_rows = [], []
+    for remedy, values, grp in _rows(frame):
+        data, disp = _key_cells(keys, remedy, values)
+        on_d, on_s = onset_stats(grp)
+        data_rows.append({**data, "n_runs": len(grp), **on_d})
+        disp_rows.append({**disp, "Runs": str(len(grp)), **on_s})
+    return Table("remedies_onsets", "Remedies: the onsets per remedy and algorithm, mean "
+                 "[95 % CI] over the runs where each happened (k/n runs)",
+                 pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
+
+
+def verdicts_table(frame: pd.DataFrame) -> Table:
+    """One row per remedy: *learns to reach the target alone* yes (for which
+    algorithms) / no, with each algorithm's greedy reached % [95 % CI] and its verdict.
+    A remedy is ``yes`` when it is for at least one algorithm."""
+    algos = [a for a in ALGOS if a in set(frame["algo"])]
+    algos += sorted(set(frame["algo"]) - set(algos))
+    data_rows, disp_rows = [], []
+    for remedy in sorted(frame["remedy"].unique(), key=_remedy_rank):
+        mine = frame[frame["remedy"] == remedy]
+        data: dict = {"remedy": remedy}
+        disp: dict = {"Remedy": remedy}
+        yes = []
+        for algo in algos:
+            runs = mine[mine["algo"] == algo]
+            (est, lo, hi), _ = mean_cell(runs["eval_reached_last_pct"].to_numpy(float), 1)
+            says = verdict(est) if len(runs) else NA
+            yes += [LABELS.get(algo, algo)] if says == YES else []
+            data |= {f"{algo}_reached_pct": est, f"{algo}_reached_pct_lo": lo,
+                     f"{algo}_reached_pct_hi": hi, f"{algo}_learns": says,
+                     f"{algo}_n_runs": len(runs)}
+            sure = " (whole interval >= 50 %)" if says == YES and lo >= REACH else ""
+            data[f"{algo}_interval_clears"] = bool(sure)
+            disp[f"{LABELS.get(algo, algo)}: greedy reached % (runs)"] = (
+                f"{fmt_ci(est, lo, hi)} ({len(runs)}): {says}{sure}" if len(runs) else NA)
+        measured = [data[f"{a}_learns"] for a in algos if data[f"{a}_learns"] in (YES, NO)]
+        data["learns"] = YES if yes else NO if measured else NOT_MEASURED
+        disp["The policy learns to reach the target alone"] = (
+            f"yes ({', '.join(yes)})" if yes else data["learns"])
+        data_rows.append(data)
+        disp_rows.append(disp)
+    return Table("remedies_verdicts", f"Remedies: the verdicts ({RULE}; the interval is "
+                 "the 95 % bootstrap CI over seeds)", pd.DataFrame(data_rows),
+                 pd.DataFrame(disp_rows))
+
+
+def report_tables(data: GridData, frame: pd.DataFrame, health: dict[str, RunHealth]
+                  ) -> list[Table]:
+    """The remedies page's tables (verdicts, outcomes, onsets), or none when no run has
+    a remedy on. ``frame``: :func:`reports.mechanism.run_frame`."""
+    labels = remedy_labels(data, frame)
+    if not has_remedies(labels):
+        return []
+    guided = _guided(frame, labels)
+    return [verdicts_table(guided), remedies_table(guided, health), onsets_table(guided)]

@@ -62,23 +62,26 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
     return "\n".join(lines)
 
 
-def _label(p: Planned, orphans: list[str]) -> str:
+def _label(p: Planned, orphans: list[str], real: bool = False) -> str:
+    """The action column: what a dry run would do, or (``real``) what the grid did."""
     at = ("" if p.episodes_done is None
           else f", episode {p.episodes_done}/{p.spec.config.episodes}")
     if p.action == "resume":
-        return ("would resume (orphan" if p.run_id in orphans else "would resume (KILLED") + \
-            f"{at})"
+        verb = "resumed" if real else "would resume"
+        return f"{verb} ({'orphan' if p.run_id in orphans else 'KILLED'}{at})"
     if p.action == "busy":
         return ("running elsewhere (skipped" + (f"{at})" if at else ")")
                 + (f" claimed by {p.holder}" if p.holder else ""))
-    return {"start": "would start", "done": "done (FINISHED)"}[p.action]
+    return {"start": "started" if real else "would start", "done": "done (FINISHED)"}[p.action]
 
 
 def _plan_text(grid: Grid, planned: list[Planned], orphans: list[str],
                populations: list[Population], marked: bool = False) -> str:
+    """The plan table and its summary line: a dry run's (what would be done) or, when
+    ``marked``, a real grid's ``plan.txt`` (what was started, orphans marked)."""
     where = {s.config_hash: f"P{i}" for i, p in enumerate(populations) for s in p.specs}
     rows = [[p.spec.run_name, p.spec.config_hash, ",".join(p.spec.studies),
-             _label(p, orphans), where.get(p.spec.config_hash, "-") if p.action in
+             _label(p, orphans, marked), where.get(p.spec.config_hash, "-") if p.action in
              ("start", "resume") else "-", p.run_id] for p in planned]
     table = _table(rows, ["run", "config_hash", "studies", "action", "population",
                           "mlflow run"])
@@ -90,7 +93,8 @@ def _plan_text(grid: Grid, planned: list[Planned], orphans: list[str],
         got = sum(p.episodes_done or 0 for p in busy)
         total = sum(p.spec.config.episodes for p in busy)
         busy_text = f"{len(busy)} running elsewhere ({got:,} of {total:,} episodes), "
-    return (f"{table}\ngrid {grid.name}: {len(planned)} runs: {done} done, {todo} to run in "
+    return (f"{table}\ngrid {grid.name}: {len(planned)} runs: {done} done, {todo} "
+            f"{'started' if marked else 'to run'} in "
             f"{len(populations)} population(s) "
             f"({', '.join(p.label for p in populations) or 'none'}), "
             + busy_text

@@ -303,3 +303,10 @@ def test_progress_on_a_pipe_prints_lines_with_an_eta_and_no_pybullet_banner(
     assert progress[-1].startswith("grid tiny: 2/2 ep (100%)"), progress
     assert "?ep/s" not in proc.stderr
     assert not any("pybullet build time" in line for line in lines), proc.stderr
+    client = MlflowClient(store)
+    exp = client.get_experiment_by_name("tiny")
+    parent = [r for r in client.search_runs([exp.experiment_id])
+              if r.data.tags.get("harness.kind") == "grid"]
+    plan_txt = tracking.read_artifact_text(client, parent[0].info.run_id, "plan.txt")
+    assert "would" not in plan_txt and " started " in plan_txt  # what was done
+    assert "1 runs: 0 done, 1 started in 1 population(s)" in plan_txt

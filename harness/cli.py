@@ -131,14 +131,15 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.grid import GridError, load_grid
+
+    try:  # a bad grid is refused before MLflow and the report's modules are imported
+        grid = load_grid(args.file)
+    except GridError as exc:
+        return _fail(str(exc))
     from harness.tracking import attach_report, git_commit, resolve_tracking_uri, store_exists
     from reports.build import make_report
     from reports.completeness import expected_runs, stderr_lines
 
-    try:
-        grid = load_grid(args.file)
-    except GridError as exc:
-        return _fail(str(exc))
     out = Path(args.out) if args.out else Path("reports") / grid.name
     uri = resolve_tracking_uri()
     if not store_exists(uri):  # reading must not create an empty store

@@ -469,13 +469,14 @@ class _Progress:
         if enabled and sys.stderr.isatty():
             from tqdm import tqdm
 
-            try:
-                width = os.get_terminal_size(sys.stderr.fileno()).columns or FIXED_WIDTH
+            try:  # a terminal may report 0 x 0: tqdm then draws nothing at all
+                size = os.get_terminal_size(sys.stderr.fileno())
             except (OSError, ValueError):
-                width = FIXED_WIDTH
+                size = os.terminal_size((0, 0))
             self.bar = tqdm(total=self.total, desc=desc, unit="ep", file=sys.stderr,
-                            ncols=width, bar_format="{desc}: {percentage:3.0f}%|{bar}| "
-                            "{n_fmt}/{total_fmt} ep [{elapsed}, {postfix}]")
+                            ncols=size.columns or FIXED_WIDTH, nrows=size.lines or 24,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                            "{n_fmt}/{total_fmt} ep [{elapsed}{postfix}]")
 
     def _fractions(self) -> list[float]:
         return [min(1.0, sum(self.episodes.get(s.config_hash, 0) for s in p.specs)

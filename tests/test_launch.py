@@ -310,3 +310,30 @@ def test_progress_on_a_pipe_prints_lines_with_an_eta_and_no_pybullet_banner(
     plan_txt = tracking.read_artifact_text(client, parent[0].info.run_id, "plan.txt")
     assert "would" not in plan_txt and " started " in plan_txt  # what was done
     assert "1 runs: 0 done, 1 started in 1 population(s)" in plan_txt
+
+
+def test_the_bar_draws_on_a_terminal_that_reports_no_size(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A terminal of 0 x 0 (some terminals, `script`): tqdm alone drew nothing at all."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    from harness import launch
+    from harness.planning import Population, population_cost
+
+    spec = expand(parse_grid(yaml.safe_load(tiny_grid(tmp_path / "g.yaml").read_text())))[0]
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 0, 0, 0, 0))
+    with os.fdopen(slave, "w") as tty:
+        monkeypatch.setattr(sys, "stderr", tty)
+        bar = launch._Progress("grid tiny", [Population([spec], cost=population_cost(
+            [spec.config]))], workers=1, enabled=True)
+        bar.episodes = {spec.config_hash: 1}
+        bar.show("runs 0/1 done")
+        bar.close()
+    text = os.read(master, 65536).decode(errors="replace")
+    os.close(master)
+    assert "grid tiny:  50%|" in text and "1/2 ep" in text, text
+    assert " ep/s, ETA " in text and ", , " not in text, text

@@ -8,6 +8,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Any
@@ -343,8 +344,8 @@ def _parser() -> argparse.ArgumentParser:
                                 metavar="COMMAND", help="one of:")
 
     def add(name: str, text: str, description: str, epilog: str) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=text, description=description, epilog=epilog,
-                              formatter_class=_Help)
+        return sub.add_parser(name, help=text, description=textwrap.fill(description, 79),
+                              epilog=epilog, formatter_class=_Help)
 
     run = add("run", "train one configuration",
               "Train one configuration (a profile's budget plus overrides), tracked in "
@@ -380,7 +381,7 @@ def _parser() -> argparse.ArgumentParser:
                "rerun resumes what was stopped (docs/grids.md).",
                _epilog("  0  every run of the grid (of the selection) is FINISHED",
                        "  1  a run failed or was killed, the grid was stopped "
-                       "(SIGTERM/SIGINT), or a run is still running elsewhere"))
+                       "(SIGTERM/SIGINT),\n     or a run is still running elsewhere"))
     grid.add_argument("file", metavar="FILE", help="grid YAML, e.g. ablations/quick.yaml")
     grid.add_argument("--workers", type=int, default=None,
                       help="processes in parallel (default: CPU count; on Ray: the "
@@ -421,7 +422,7 @@ def _parser() -> argparse.ArgumentParser:
                             description="Rebuild the paper's tables, figures, claims and "
                             "report.pdf from the store; name the grid's configurations "
                             "that have no FINISHED run.", formatter_class=_Help,
-                            epilog=EXIT_CODES + "\n\n" + ENVIRONMENT)
+                            epilog=textwrap.fill(EXIT_CODES, 79) + "\n\n" + ENVIRONMENT)
     report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
     report.add_argument("--out", help="output folder (default reports/<grid name>)")
     report.add_argument("--exclude-unhealthy", action="store_true",

@@ -98,12 +98,18 @@ def config_keys(frame: pd.DataFrame) -> list[str]:
     return [*CONFIG_KEYS, *varying]
 
 
+def _order(col: str, value: str) -> tuple[bool, tuple[int, float, str]]:
+    """Sort key of a value: an extra axis at its field's default first, then the paper's
+    order (algorithms, strategies, rewards), numbers numerically, then text."""
+    off = col.startswith(AXIS_PREFIX) and value != _default(col)
+    return off, _rank(col, value)
+
+
 def groups(frame: pd.DataFrame, keys: Sequence[str]) -> list[tuple[tuple, pd.DataFrame]]:
-    """``frame`` grouped by ``keys``, in the paper's order (algorithms, strategies,
-    rewards), then numbers numerically, then text."""
+    """``frame`` grouped by ``keys``, in the order of :func:`_order`."""
     grouped = frame.groupby(list(keys), sort=False)
     return sorted(((k if isinstance(k, tuple) else (k,), g) for k, g in grouped),
-                  key=lambda kv: [_rank(c, str(v)) for c, v in zip(keys, kv[0], strict=True)])
+                  key=lambda kv: [_order(c, str(v)) for c, v in zip(keys, kv[0], strict=True)])
 
 
 def onset_cell(values: np.ndarray, digits: int) -> tuple[tuple[float, float, float], int, str]:

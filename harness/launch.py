@@ -463,6 +463,7 @@ class _Progress:
         self.populations = populations
         self.total = sum(s.config.episodes for p in populations for s in p.specs)
         self.episodes: dict[str, int] = {}
+        self.ended: set[int] = set()  # populations whose job returned (any status)
         self._start: dict[str, int] | None = None  # episodes at the first poll (resumed)
         self.t0, self._printed = time.time(), 0.0
         self.bar: Any = None
@@ -478,8 +479,9 @@ class _Progress:
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| "
                             "{n_fmt}/{total_fmt} ep [{elapsed}{postfix}]")
 
-    def _fractions(self) -> list[float]:
-        return [min(1.0, sum(self.episodes.get(s.config_hash, 0) for s in p.specs)
+    def _fractions(self, episodes: Mapping[str, int]) -> list[float]:
+        """The share of each population's episodes in ``episodes``."""
+        return [min(1.0, sum(episodes.get(s.config_hash, 0) for s in p.specs)
                     / max(1, sum(s.config.episodes for s in p.specs)))
                 for p in self.populations]
 
@@ -493,15 +495,12 @@ class _Progress:
         """Seconds left by the cost model, calibrated by the rate measured so far."""
         from harness.planning import MACHINE_FACTOR, makespan
 
-        frac = self._fractions()
-        start = self._start or {}
-        before = [min(1.0, sum(start.get(s.config_hash, 0) for s in p.specs)
-                      / max(1, sum(s.config.episodes for s in p.specs)))
-                  for p in self.populations]
-        done = sum(p.cost * (f - b) for p, f, b in zip(self.populations, frac, before,
+        now, before = self._fractions(self.episodes), self._fractions(self._start or {})
+        done = sum(p.cost * (f - b) for p, f, b in zip(self.populations, now, before,
                                                         strict=True))
-        left = [p.cost * (1.0 - f) for p, f in zip(self.populations, frac, strict=True)
-                if f < 1.0]
+        left = [p.cost * (1.0 - f) for i, (p, f) in enumerate(zip(self.populations, now,
+                                                                  strict=True))
+                if f < 1.0 and i not in self.ended]  # an ended population has none left
         busy = min(self.workers, len(left) or 1)
         elapsed = time.time() - self.t0
         factor = busy * elapsed / done if done > 0 and elapsed > 5 else MACHINE_FACTOR
@@ -573,6 +572,7 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
     def on_done(i: int, result: JobResult) -> None:
         nonlocal failed, died, finished
         died = died or result.worker_died
+        bar.ended.add(i)
         for spec, member in zip(populations[i].specs, result.members, strict=True):
             outcomes[spec.config_hash] = Outcome(spec, member.status, member.wall_s,
                                                  member.reason, member.run_id)

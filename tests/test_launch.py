@@ -157,7 +157,7 @@ def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
     out, err = capsys.readouterr()
     # The progress bar (stderr): episodes, runs done/total, failed; the failure as one line.
     assert "grid tiny: " in err and "ep/s" in err
-    assert "runs_done=2/2" in err and "failed=1" in err
+    assert "runs 2/2 done, 1 failed" in err and "ETA 0s" in err  # none left to run
     assert f"{bad.run_name}: FAILED: " in err
     assert f"{good.run_name}  {good.config_hash}  FINISHED" in out
     assert f"{bad.run_name}   {bad.config_hash}  FAILED" in out

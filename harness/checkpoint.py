@@ -129,9 +129,16 @@ def mismatch(expected: Any, found: Any, where: str = "",
 
 def remove(path: Path) -> None:
     """Delete a population's checkpoint, manifest and folder (once no member is left to
-    resume); a folder holding anything else is kept."""
+    resume); a folder holding anything else is kept.
+
+    The temporary files of this folder's own atomic writes go too: a worker killed (kill
+    -9) while it wrote a checkpoint leaves one, and the folder would outlive its runs.
+    """
     path.unlink(missing_ok=True)
     (path.parent / MANIFEST).unlink(missing_ok=True)
+    for name in (path.name, MANIFEST):  # contract.atomic_write's <name>XXXX.tmp
+        for stale in path.parent.glob(f"{name}*.tmp"):
+            stale.unlink(missing_ok=True)
     try:
         path.parent.rmdir()
     except OSError:  # not empty (someone else's file) or already gone

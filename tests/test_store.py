@@ -73,3 +73,23 @@ def test_an_old_store_whose_default_writes_outside_is_refused(fresh_home: Path) 
                                          r"/elsewhere/mlruns/0, outside .*: use another "
                                          r"--experiment name$"):
         ensure_experiment("Default")
+
+
+def test_a_finished_population_leaves_no_folder_even_after_a_write_was_killed(
+        fresh_home: Path) -> None:
+    # A worker killed (kill -9) inside checkpoint.save leaves atomic_write's temporary file;
+    # the rerun that finishes the population must still remove its folder.
+    from harness import checkpoint
+
+    config = make_config("ddpg", "smoke")
+    path = checkpoint.checkpoint_path("killed", config)
+    checkpoint.save(path, {"run_ids": ["x"]}, members=[config.config_hash()])
+    (path.parent / f"{path.name}k3x9a1.tmp").write_bytes(b"half a checkpoint")
+    (path.parent / "someone_elses.txt").write_text("kept")
+    checkpoint.remove(path)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["someone_elses.txt"]
+    (path.parent / "someone_elses.txt").unlink()
+    checkpoint.save(path, {"run_ids": ["x"]}, members=[config.config_hash()])
+    (path.parent / f"{checkpoint.MANIFEST}q1w2e3.tmp").write_bytes(b"")
+    checkpoint.remove(path)
+    assert not path.parent.exists()

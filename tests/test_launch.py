@@ -192,7 +192,10 @@ def _ppid(pid: int) -> int:
 @pytest.mark.slow
 def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
         store: str, tmp_path: Path) -> None:
-    path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=10, max_steps=20)
+    # 40 episodes: a run lasts long enough (≈ 20 s idle) that, on a loaded machine too, the
+    # poll below sees it RUNNING past its first checkpoint (at 10 episodes both runs could
+    # end before the first poll had opened the store).
+    path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=40, max_steps=20)
     grid = parse_grid(yaml.safe_load(path.read_text()))
     specs = expand(grid)
     launcher = subprocess.Popen([sys.executable, "-m", "harness.cli", "grid", str(path),
@@ -253,7 +256,7 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
     assert resumed.data.tags.get("resumed") == "true"
     for ids in finished.values():
         steps = [m.step for m in client.get_metric_history(ids[0], "episode/return")]
-        assert sorted(steps) == list(range(1, 11))
+        assert sorted(steps) == list(range(1, 41))
     assert not list((harness_home() / "checkpoints" / grid.name).glob("*"))  # nor folders
 
 

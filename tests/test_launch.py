@@ -192,10 +192,7 @@ def _ppid(pid: int) -> int:
 @pytest.mark.slow
 def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
         store: str, tmp_path: Path) -> None:
-    # 40 episodes: a run lasts long enough (≈ 20 s idle) that, on a loaded machine too, the
-    # poll below sees it RUNNING past its first checkpoint (at 10 episodes both runs could
-    # end before the first poll had opened the store).
-    path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=40, max_steps=20)
+    path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=10, max_steps=20)
     grid = parse_grid(yaml.safe_load(path.read_text()))
     specs = expand(grid)
     launcher = subprocess.Popen([sys.executable, "-m", "harness.cli", "grid", str(path),
@@ -203,14 +200,20 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 start_new_session=True)
     try:
-        # Wait for a run's first checkpoint (the store is surely migrated by then: reading
-        # a database while the driver creates it races in MLflow's migration), then
-        # kill -9 the worker that runs it.
+        # Wait for a run's first checkpoint, then kill -9 the worker that runs it. This
+        # process opens the store as soon as the driver has put it in place (a fresh
+        # store appears whole: tracking._create_store), so that on a loaded machine the
+        # first look at the runs does not cost the seconds a short run lasts.
         victim = None
         ckpts = harness_home() / "checkpoints" / grid.name
+        db = Path(store.removeprefix("sqlite:///"))
         deadline = time.time() + 120  # generous: cores shared with a study are slow
+        opened = False
         while victim is None and time.time() < deadline and launcher.poll() is None:
             time.sleep(0.3)
+            if not opened and db.exists():
+                _runs(store, grid.name)
+                opened = True
             hashes = {p.parent.name for p in ckpts.glob("*/checkpoint.pt")}
             if not hashes:
                 continue
@@ -256,7 +259,7 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
     assert resumed.data.tags.get("resumed") == "true"
     for ids in finished.values():
         steps = [m.step for m in client.get_metric_history(ids[0], "episode/return")]
-        assert sorted(steps) == list(range(1, 41))
+        assert sorted(steps) == list(range(1, 11))
     assert not list((harness_home() / "checkpoints" / grid.name).glob("*"))  # nor folders
 
 

@@ -38,7 +38,8 @@ from harness.population_env import OUTCOMES, TERMS
 # a peer (SB3) has none of them (NaN, never stored).
 DIAGNOSTICS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic", "saturation",
                "entropy")
-LOSSES = ("loss_actor", "loss_critic")
+LOSS_GROUPS = ("actor", "critic")  # the optimiser groups whose losses are logged
+LOSSES = tuple(f"loss_{g}" for g in LOSS_GROUPS)
 _EPISODE_KEYS = ("return", "success", "reached", "collided", "d_target", "length", "rate",
                  "explore")
 

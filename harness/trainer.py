@@ -39,12 +39,19 @@ from harness.config import RunConfig, check_device
 from harness.ensemble import MaskedAdam, member_generators, per_member
 from harness.exploration import blend, blend_rate
 from harness.population_env import GUIDE, STATS, STATS_KEY, MemberEnvs
-from harness.recorder import DIAGNOSTICS, LOSSES, EpisodeSums, Member, MemberSink, Recorder
+from harness.recorder import (
+    DIAGNOSTICS,
+    LOSS_GROUPS,
+    LOSSES,
+    EpisodeSums,
+    Member,
+    MemberSink,
+    Recorder,
+)
 from harness.replay import MemberReplay
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
-LOSS_GROUPS = ("actor", "critic")  # the losses logged per episode
 
 
 def resolve_device(name: str) -> str:

@@ -1,7 +1,8 @@
 """``UR5DynamicObstacle-v0``: a UR5 reaching a fixed target past a moving sphere (SPEC §1-4).
 
 ``step`` only delegates: robot (velocity command) → sim (sub-steps) → scene (obstacle) →
-distances → reward terms → guide for the new state.
+distances → reward terms → guide for the new state. With ``arm="kinematic"`` the first two
+are one: the robot integrates the command itself, and PyBullet is only queried.
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ RENDER_SIZE = (320, 240)  # width, height
 # limit; ``table1`` = Table 1's "joints action bound [−2π, 2π]" read as ±2π rad/s.
 ACTION_SCALES: tuple[str, ...] = ("urdf", "table1")
 TABLE1_VELOCITY = 2.0 * math.pi  # rad/s, every joint, under action_scale="table1"
+# How the arm moves (docs/environment.md "Arm physics"): ``dynamic`` = velocity motors
+# under PyBullet's dynamics sub-steps; ``kinematic`` = the commanded velocity integrated
+# within the URDF limits, no stepSimulation.
+ARMS: tuple[str, ...] = ("dynamic", "kinematic")
 
 
 class UR5DynamicObstacleEnv(gym.Env):
@@ -71,6 +76,9 @@ class UR5DynamicObstacleEnv(gym.Env):
             ends the episode (terminated=True, or truncated=True so a learner bootstraps).
         action_scale: ``urdf`` | ``table1``: a = ±1 is the URDF velocity limit, or ±2π rad/s.
         render_mode: None or ``rgb_array``.
+        arm: ``dynamic`` | ``kinematic``: velocity motors under ``dt·physics_hz`` dynamics
+            sub-steps, or each joint set to q + v·dt (v and q clipped to the URDF limits)
+            with no dynamics step; the obstacle moves the same either way.
 
     Every argument is checked (``ValueError`` naming it); :func:`check_options` runs the
     same checks without building a PyBullet world.
@@ -104,6 +112,7 @@ class UR5DynamicObstacleEnv(gym.Env):
         return_cap: str = "terminate",
         action_scale: str = "urdf",
         render_mode: str | None = None,
+        arm: str = "dynamic",
     ) -> None:
         # First statement: locals() holds exactly the arguments here.
         n_sub, self.reward_params, (low, high) = _validate(
@@ -121,6 +130,8 @@ class UR5DynamicObstacleEnv(gym.Env):
         self.return_cap = return_cap
         self.action_scale = action_scale
         self._terminate_at_cap = return_cap == "terminate"
+        self.arm = arm
+        self._kinematic = arm == "kinematic"
         self._subset_terms = rewards.SUBSETS[reward_subset]
 
         self.sim = Sim(physics_hz, n_sub)
@@ -226,8 +237,11 @@ class UR5DynamicObstacleEnv(gym.Env):
         # Out-of-range actions are accepted and saturate at the velocity limits.
         act = [min(max(x, -1.0), 1.0) for x in act]
 
-        self.robot.apply_action(act)
-        self.sim.step()
+        if self._kinematic:
+            self.robot.drive_kinematic(act, self.dt)
+        else:
+            self.robot.apply_action(act)
+            self.sim.step()
         self.scene.step(self.dt)
         obs = self._observe()
         self._steps += 1
@@ -338,7 +352,8 @@ def _validate(
                                     "target_radius", "guide_gain")},
         non_negative={k: o[k] for k in ("obstacle_speed", "obstacle_noise", "guide_damping")},
     )  # fmt: skip
-    for name, choices in (("return_cap", rewards.RETURN_CAP), ("action_scale", ACTION_SCALES)):
+    for name, choices in (("return_cap", rewards.RETURN_CAP), ("action_scale", ACTION_SCALES),
+                          ("arm", ARMS)):
         if o[name] not in choices:
             raise ValueError(f"{name} must be one of {', '.join(choices)}, got {o[name]!r}")
     params = rewards.RewardParams(

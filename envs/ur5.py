@@ -1,4 +1,9 @@
-"""The UR5 arm: URDF from ``example-robot-data``, joint velocity control, FK and Jacobian."""
+"""The UR5 arm: URDF from ``example-robot-data``, joint velocity control, FK and Jacobian.
+
+Two ways to move it (the env's ``arm`` option): velocity motors that PyBullet's dynamics
+sub-steps drive (:meth:`UR5.apply_action`), or kinematic integration of the commanded
+velocity, set as the joint state with no dynamics at all (:meth:`UR5.drive_kinematic`).
+"""
 
 from __future__ import annotations
 
@@ -143,6 +148,13 @@ class UR5:
         self._joint_states = sim.fast("getJointStates")
         self._link_state = sim.fast("getLinkState")
         self._jacobian = sim.fast("calculateJacobian")
+        self._reset_states = sim.fast("resetJointStatesMultiDof")
+        # Kinematic mode's bounds. A joint with lower > upper (a URDF continuous joint)
+        # has no position limit; none of the UR5's six is one.
+        limited = self.lower <= self.upper
+        self._q_low = np.where(limited, self.lower, -np.inf).tolist()
+        self._q_high = np.where(limited, self.upper, np.inf).tolist()
+        self._v_max = self.velocity_limits.tolist()
 
     def reset(self) -> None:
         """Put the arm at its start pose, at rest, with the motors holding zero velocity."""
@@ -163,6 +175,28 @@ class UR5:
             targetVelocities=[a * v for a, v in zip(action, self._vscale, strict=True)],
             forces=self.effort_limits,
         )
+
+    def drive_kinematic(self, action: Sequence[float], dt: float) -> None:
+        """Move every joint by its commanded velocity for ``dt`` seconds, kinematically.
+
+        The velocity ``action[i] · velocity_scale[i]`` is clipped to the URDF velocity
+        limit, the position ``q + v·dt`` to the URDF position limits; both are set as the
+        joint state (a joint stopped at a limit reads velocity 0). No force, inertia or
+        contact acts: the arm goes where it is told, through anything in its way.
+        """
+        q = [s[0] for s in self._joint_states(self.body, self.joint_indices)]
+        positions: list[list[float]] = []
+        velocities: list[list[float]] = []
+        for qi, a, scale, vmax, lo, hi in zip(
+            q, action, self._vscale, self._v_max, self._q_low, self._q_high, strict=True
+        ):
+            v = min(max(a * scale, -vmax), vmax)
+            target = qi + v * dt
+            if target < lo or target > hi:
+                target, v = (lo if target < lo else hi), 0.0
+            positions.append([target])
+            velocities.append([v])
+        self._reset_states(self.body, self.joint_indices, positions, velocities)
 
     def read(self) -> tuple[list[float], tuple[float, float, float]]:
         """Joint angles (6) and end-effector position (3), from one query each."""

@@ -3,7 +3,8 @@
 - :func:`iqm` and :func:`prob_improvement`: the interquartile mean of per-run values and
   P(X > Y) over the pairs of runs (ties count 1/2), after Agarwal et al. (2021, "Deep RL
   at the edge of the statistical precipice"), in scipy/numpy (``rliable`` does not
-  import with pandas 3).
+  import with pandas 3); the IQM is :func:`reports.metrics.iqm_stat`, checked against
+  rliable's numbers in ``tests/test_report_iqm.py``.
 - Intervals: :func:`reports.metrics.bootstrap_ci`, a stratified percentile bootstrap
   (runs resampled within each configuration, each configuration on its own; 2000
   resamples, a fresh seeded generator per call), so a regenerated table is identical
@@ -23,7 +24,6 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
-from scipy.stats import trim_mean
 
 from reports import metrics
 from reports.fetch import AXIS_PREFIX, GridData
@@ -51,11 +51,8 @@ def _clean(values: ArrayLike) -> np.ndarray:
     return v[~np.isnan(v)]
 
 
-def iqm_stat(x: np.ndarray) -> np.ndarray:
-    """Interquartile mean over axis 1 of a batch ``(B, n)`` → ``(B,)``:
-    ``scipy.stats.trim_mean(x, 0.25, axis=1)``, which cuts ``int(0.25 n)`` values off
-    each end (n = 4: the middle two; n = 5: the middle three; n < 4: the plain mean)."""
-    return np.asarray(trim_mean(x, 0.25, axis=1), dtype=float)
+#: the interquartile mean over axis 1 (one implementation: :mod:`reports.metrics`)
+iqm_stat = metrics.iqm_stat
 
 
 def iqm(values: ArrayLike) -> float:

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import trim_mean
 
 #: Seed of every bootstrap: a regenerated report is identical byte for byte.
 BOOTSTRAP_SEED = 20240607
@@ -223,3 +224,25 @@ def mean_ci(values: np.ndarray) -> tuple[float, float, float]:
     v = v[~np.isnan(v)]
     est, low, high = bootstrap_ci([v])
     return float(est), float(low), float(high)
+
+
+def iqm_stat(*batches: np.ndarray) -> np.ndarray:
+    """Interquartile mean over axis 1 of one resampled batch ``(B, n, ...)`` or of
+    several strata (batches concatenated along axis 1, as rliable's ``aggregate_iqm``
+    flattens runs × tasks) → ``(B, ...)``: ``scipy.stats.trim_mean(x, 0.25, axis=1)``,
+    which cuts ``int(0.25 n)`` values off each end (n = 4: the middle two; n = 5: the
+    middle three; n < 4: the plain mean)."""
+    x = batches[0] if len(batches) == 1 else np.concatenate(batches, axis=1)
+    return np.asarray(trim_mean(x, 0.25, axis=1), dtype=float)
+
+
+def iqm_band(strata: Sequence[np.ndarray], *, n_resamples: int = N_RESAMPLES,
+             seed: int = BOOTSTRAP_SEED) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IQM over the runs of all ``strata`` and its 95 % stratified percentile bootstrap
+    interval (Agarwal et al. 2021; rliable's ``get_interval_estimates`` with
+    ``aggregate_iqm``): each stratum (a configuration, an array ``(runs, ...)``) is
+    resampled on its own, the IQM is taken over the pooled resample. Extra axes (the
+    episodes of a curve) are carried along: ``(estimate, low, high)`` have their shape.
+    The one implementation of the report's IQM bands (figures, ``harness plot``);
+    checked against rliable's own numbers in ``tests/test_report_iqm.py``."""
+    return bootstrap_ci(list(strata), iqm_stat, n_resamples=n_resamples, seed=seed)

@@ -5,7 +5,7 @@ of the grid (and the missing configurations). Then Tables 4 and 5, Figures 9 and
 the claims with their verdicts, the greedy evaluation, the aggregates for few seeds and
 the extra axes, the mechanism (onsets; greedy policy vs guide alone vs rest), the
 remedies page (where the grid has remedies), the health figure; the appendices list the
-runs aggregated, the runs left out and the health of every run.
+runs aggregated, the runs left out (when some are) and the health of every run.
 """
 
 from __future__ import annotations
@@ -13,14 +13,26 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from reports.figures import PDF_METADATA, Curve, SeedSeries, curves_figure, health_figure
+from reports.figures import (
+    BAND_TEXT,
+    PDF_METADATA,
+    Curve,
+    SeedSeries,
+    curves_figure,
+    health_figure,
+    health_limits,
+)
 from reports.pdf import Document
 from reports.readings import TABLE_NAME as BY_READING
-from reports.tables import Table
+from reports.tables import Table, split_groups
 from reports.validation import CAPTION as VALIDATION_CAPTION
 
 HEALTH_ROWS = 3  # configurations per page of the health figure
-CURVES_HEIGHT, HEALTH_ROW_HEIGHT = 2.75, 1.85  # inches
+CURVES_HEIGHT, HEALTH_ROW_HEIGHT = 2.8, 1.85  # inches (the curves: with their legends)
+CURVES_PAD = (0.6, 0.05, 0.1, 0.25)  # the legends under the panels are inside the area
+CURVES_CAPTION = (": smoothed return; " + BAND_TEXT + "; dashed line and dot: mean "
+                  "convergence episode; dotted line and cross: mean collapse episode "
+                  "(settled below its start); dash-dot: the paper's mean return")
 
 
 @dataclass
@@ -66,6 +78,14 @@ def remedy_verdicts(table: Table) -> list[tuple[str, str]]:
             for _, row in d.iterrows()]
 
 
+def appendices(runs: Table, left_out: Table, health: Table) -> list[tuple[str, Table]]:
+    """The appendices, titled, in order; an empty one (no run left out) is left out, so
+    the letters run on (A, B, not A, C)."""
+    return [(title, t) for title, t in (("Runs aggregated", runs), ("Runs left out", left_out),
+                                        ("Learner health per run", health))
+            if len(t.display)]
+
+
 def _title_page(doc: Document, c: Contents) -> None:
     doc.title_block("UR5 DRL ablation report", f"grid {c.grid_name}")
     doc.heading("Provenance and definitions", 12)
@@ -93,13 +113,11 @@ def write(path: Path, c: Contents) -> None:
     doc.heading("Results: the paper's figures")
     for caption, panels in c.panels.items():
         doc.figure(lambda fig, rect, p=panels: curves_figure("", p, c.window, fig, rect),
-                   CURVES_HEIGHT, caption + ": smoothed return, mean over seeds with its "
-                   "95 % bootstrap band; dashed line and dot: mean convergence episode; dotted "
-                   "line and cross: mean collapse episode (settled below its start)")
+                   CURVES_HEIGHT, caption + CURVES_CAPTION, pad=CURVES_PAD)
     doc.heading("Claims and their verdicts")
     by_reading = [t for t in c.extra if t.name == BY_READING]  # beside the claims
-    for t in (claims, *by_reading):
-        doc.table(t)
+    for t in (claims, *(part for b in by_reading for part in split_groups(b))):
+        doc.table(t)  # the readings table: one per reading, named in its caption
     doc.heading("Greedy evaluation and aggregates")
     for t in (greedy, *(t for t in c.extra if t.name != BY_READING)):
         doc.table(t)
@@ -118,17 +136,17 @@ def write(path: Path, c: Contents) -> None:
         doc.table(table)
         if panels:
             doc.figure(lambda fig, rect: curves_figure("", panels, c.window, fig, rect),
-                       CURVES_HEIGHT, VALIDATION_CAPTION)
+                       CURVES_HEIGHT, VALIDATION_CAPTION, pad=CURVES_PAD)
     chunks = [c.health[i:i + HEALTH_ROWS] for i in range(0, len(c.health), HEALTH_ROWS)]
+    limits = health_limits(c.health, c.window)  # one y-range per column on every page
     doc.heading("Learner health")
     for k, chunk in enumerate(chunks or [[]], 1):
         part = f" ({k}/{len(chunks)})" if len(chunks) > 1 else ""
-        doc.figure(lambda fig, rect, ch=chunk: health_figure("", ch, c.window, fig, rect),
-                   0.6 + HEALTH_ROW_HEIGHT * max(1, len(chunk)),
-                   f"Figure H{part}: {c.health_title}", pad=(0.75, 0.45, 0.1, 0.3))
-    for letter, (title, t) in zip("ABC", (("Runs aggregated", runs),
-                                          ("Runs left out", left_out),
-                                          ("Learner health per run", health)), strict=True):
+        doc.figure(lambda fig, rect, ch=chunk: health_figure("", ch, c.window, fig, rect,
+                                                             limits),
+                   0.85 + HEALTH_ROW_HEIGHT * max(1, len(chunk)),
+                   f"Figure H{part}: {c.health_title}", pad=(0.45, 0.7, 0.1, 0.3))
+    for letter, (title, t) in zip("ABC", appendices(runs, left_out, health), strict=False):
         doc.heading(f"Appendix {letter}: {title}")
         doc.table(t)
     doc.save(path, PDF_METADATA)

@@ -2,6 +2,8 @@
 
 A :class:`Table` holds a numeric frame (written as CSV) and a display frame of strings
 (written as Markdown and LaTeX); :func:`write_table` is the one writer of all three.
+Longer than the project's ~300 lines: the table type, its writers and the tables built
+on them share the formatting helpers (``fmt``, ``fmt_ci``, ``conv_cell``).
 """
 
 from __future__ import annotations
@@ -178,10 +180,50 @@ def _tex_cell(s: str) -> str:
     return "".join(_TEX.get(c, c) for c in str(s))
 
 
+#: display columns that name the group a row belongs to (the readings table's study
+#: and reading): written on a group's first row only (Markdown, LaTeX), and in the PDF
+#: one table per group with the group in its caption (:func:`split_groups`)
+GROUP_COLUMNS = ("Study", "Reading")
+
+
+def blank_repeats(d: pd.DataFrame, cols: tuple[str, ...] = GROUP_COLUMNS) -> pd.DataFrame:
+    """``d`` with each of ``cols`` (those present, outermost first) blank where it and
+    every column before it repeat the row above: a group is named once."""
+    present = [c for c in cols if c in d.columns]
+    if d.empty or not present:
+        return d
+    out = d.copy()
+    same = pd.Series(True, index=d.index)
+    for c in present:
+        same &= d[c].eq(d[c].shift())
+        out.loc[same, c] = ""
+    return out
+
+
+def split_groups(table: Table, cols: tuple[str, ...] = GROUP_COLUMNS) -> list[Table]:
+    """``table`` as one table per group of its ``cols`` (in order of appearance), those
+    columns dropped and their values in the caption; ``[table]`` when it has none."""
+    present = [c for c in cols if c in table.display.columns]
+    if not present or table.display.empty:
+        return [table]
+    d = table.display
+    keys = list(dict.fromkeys(map(tuple, d[present].to_numpy().tolist())))
+    parts = []
+    for key in keys:
+        mask = (d[present] == pd.Series(key, index=present)).all(axis=1).to_numpy()
+        label = "; ".join(f"{c.lower()} {v}" for c, v in zip(present, key, strict=True))
+        parts.append(Table(table.name, f"{table.caption} ({label})",
+                           table.data[mask].reset_index(drop=True)
+                           if len(table.data) == len(d) else table.data,
+                           d[mask].drop(columns=present).reset_index(drop=True)))
+    return parts
+
+
 def _display_rows(d: pd.DataFrame) -> list[tuple]:
-    """The display rows, or one row reading ``(none)`` for an empty table (as the PDF
-    shows it), so that an empty table is not mistaken for a truncated one."""
-    rows = list(d.itertuples(index=False))
+    """The display rows (a group named once: :func:`blank_repeats`), or one row reading
+    ``(none)`` for an empty table (as the PDF shows it), so that an empty table is not
+    mistaken for a truncated one."""
+    rows = list(blank_repeats(d).itertuples(index=False))
     return rows or [("(none)", *([""] * (len(d.columns) - 1)))]
 
 

@@ -1,0 +1,218 @@
+"""The health figure: per configuration (a row) and health quantity (a column), the
+median over each group of seeds (a reading) with its min-max band, each unhealthy
+seed's first broken rule marked, one y-range per column, and a legend column with the
+configuration's full name, its runs and the rules they broke."""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib.figure import Figure, FigureBase
+from matplotlib.patches import Patch
+
+from reports import metrics
+from reports.figure_style import MAX_POINTS, Rect, cycle, padded
+
+#: the health figure's panels: column → y label (``q_abs`` is |q_policy|)
+HEALTH_PANELS = {"return": "episode return", "explore": "α (SAC) / σ (DDPG, TD3)",
+                 "saturation": "saturation (share |a| > 0.99)",
+                 "q_abs": "|Q| of the policy's action"}
+LOG_PANELS = ("explore", "q_abs")
+#: the columns whose panels share one y-range across the rows
+SHARED = ("return", "saturation", "q_abs")
+#: what the lines, bands and marks are (the figure's key)
+KEY = ("line: median of the smoothed curves over a reading's seeds; band: their min-max; "
+       "dashed: every seed unhealthy; dotted line: the reading's earliest first broken "
+       "rule, \u25b2: each seed's")
+#: a column's y-range (None: the panel's own), log or linear
+Limits = dict[str, tuple[float, float, bool]]
+
+
+@dataclass
+class SeedSeries:
+    """One seed's per-episode health curves (keys of :data:`HEALTH_PANELS`); ``flagged``
+    is the first episode of its first broken rule (NaN: none known). ``group`` (e.g. the
+    reading ``r_time_far=prose``; empty: from the label) is the line it is drawn in,
+    ``rules`` the rules it broke (empty: from the label ``sN[-group] unhealthy: a, b``)."""
+
+    label: str
+    episode: np.ndarray
+    columns: dict[str, np.ndarray]
+    unhealthy: bool = False
+    flagged: float = math.nan
+    group: str = ""
+    rules: tuple[str, ...] = ()
+
+
+def group_and_rules(s: SeedSeries) -> tuple[str, tuple[str, ...]]:
+    """A seed's group and broken rules: its fields, else read from its label (the run
+    name less the configuration, ``s0-r_time_far=prose unhealthy: q_above_cap, …``)."""
+    name, _, rules = s.label.partition(" unhealthy: ")
+    seed, _, rest = name.partition("-")
+    group = s.group or (rest if seed[:1] == "s" and seed[1:].isdigit() else name)
+    return group, s.rules or tuple(r for r in rules.split(", ") if r)
+
+
+def nan_smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Causal moving average that skips NaN (mean of the values present in the window)."""
+    v = np.asarray(y, dtype=float)
+    ok = ~np.isnan(v)
+    c = np.concatenate(([0.0], np.cumsum(np.where(ok, v, 0.0))))
+    k = np.concatenate(([0], np.cumsum(ok)))
+    idx = np.arange(1, v.size + 1)
+    lo = np.maximum(idx - window, 0)
+    n = k[idx] - k[lo]
+    with np.errstate(all="ignore"):
+        return np.where(n > 0, (c[idx] - c[lo]) / np.maximum(n, 1), np.nan)
+
+
+def _groups(seeds: list[SeedSeries]) -> dict[str, list[SeedSeries]]:
+    out: dict[str, list[SeedSeries]] = {}
+    for s in seeds:
+        out.setdefault(group_and_rules(s)[0], []).append(s)
+    return out
+
+
+def _stack(seeds: list[SeedSeries], col: str, window: int | None
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """The group's episodes (cut to its shortest seed) and smoothed curves ``(seeds, n)``."""
+    n = min(s.episode.size for s in seeds)
+    w = metrics.default_window(n) if window is None else max(1, int(window))
+    ys = [nan_smooth(s.columns.get(col, np.full(s.episode.size, np.nan))[:n], w) for s in seeds]
+    return seeds[0].episode[:n], np.stack(ys)
+
+
+def _range(col: str, values: list[np.ndarray]) -> tuple[float, float, bool] | None:
+    """A padded min-max of the finite ``values``, log for :data:`LOG_PANELS` when they
+    span more than a decade; None when there is none."""
+    v = np.concatenate([x[np.isfinite(x)] for x in values]) if values else np.empty(0)
+    if not v.size:
+        return None
+    pos = v[v > 0]
+    if col in LOG_PANELS and pos.size and pos.max() > 10 * pos.min():
+        return float(pos.min()) / 1.5, float(pos.max()) * 1.5, True
+    return (*padded(float(v.min()), float(v.max())), False)
+
+
+def health_limits(configs: list[tuple[str, list[SeedSeries]]], window: int | None = None
+                  ) -> Limits:
+    """One y-range per :data:`SHARED` column over every configuration (so rows
+    compare); α (SAC) and σ (DDPG, TD3) are not one quantity: each panel its own."""
+    out: Limits = {}
+    for col in SHARED:
+        lim = _range(col, [_stack(g, col, window)[1].ravel() for _, seeds in configs
+                           for g in _groups(seeds).values()])
+        if lim is not None:
+            out[col] = lim
+    return out
+
+
+def _health_panel(ax: object, col: str, groups: dict[str, list[SeedSeries]],
+                  window: int | None, lim: tuple[float, float, bool] | None) -> None:
+    """One panel: per group its median over seeds (line) and min-max (band), a tick at
+    the bottom at each seed's first broken rule; ``n/a`` when no seed recorded it.
+    ``lim`` None: the panel's own range."""
+    drawn, own = False, []
+    for color, seeds in zip(cycle(len(groups)), groups.values(),
+                            strict=False):
+        x, ys = _stack(seeds, col, window)
+        if not np.isfinite(ys).any():
+            continue
+        step = max(1, math.ceil(x.size / MAX_POINTS))
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN episode
+            med, lo, hi = (np.nanmedian(ys, 0), np.nanmin(ys, 0), np.nanmax(ys, 0))
+        ax.plot(x[::step], med[::step], color=color, lw=1.1,
+                ls="--" if all(s.unhealthy for s in seeds) else "-")
+        ax.fill_between(x[::step], lo[::step], hi[::step], color=color, alpha=0.2, lw=0)
+        flags = [s.flagged for s in seeds if not math.isnan(s.flagged)]
+        if flags:
+            ax.axvline(min(flags), color=color, ls=":", lw=0.9)
+        ax.plot(flags, [0.0] * len(flags), "^", color=color, ms=4, mec="black", mew=0.4,
+                transform=ax.get_xaxis_transform(), clip_on=False)
+        drawn = True
+        own.append(ys.ravel())
+    lim = lim if lim is not None else _range(col, own)
+    if not drawn:
+        ax.text(0.5, 0.5, "n/a (not recorded)", ha="center", va="center",
+                transform=ax.transAxes)
+    elif lim is not None:
+        if lim[2]:
+            ax.set_yscale("log", nonpositive="mask")
+        ax.set_ylim(lim[0], lim[1])
+
+
+def _row_legend(ax: object, label: str, groups: dict[str, list[SeedSeries]]) -> None:
+    """The row's legend, titled with the configuration's full name: per group its
+    runs and unhealthy runs; then the rules broken, with how many runs broke each."""
+    ax.axis("off")
+    handles, counts = [], {}
+    for color, (group, seeds) in zip(cycle(len(groups)),
+                                     groups.items(), strict=False):
+        bad = sum(s.unhealthy for s in seeds)
+        name = ", ".join(re.split(r"-(?=[A-Za-z_][\w.]*=)", group)) or "all runs"
+        handles.append(Patch(color=color, alpha=0.6, label=f"{name}\n{len(seeds)} runs, "
+                             f"{bad} unhealthy"))
+        for s in seeds:
+            for r in group_and_rules(s)[1]:
+                counts[r] = counts.get(r, 0) + 1
+    leg = ax.legend(handles=handles, loc="upper left", fontsize=6.5, frameon=False,
+                    title=label, title_fontsize=7.5, alignment="left")
+    text = "rules broken (runs): " + (", ".join(f"{r} {n}" for r, n in counts.items())
+                                      if counts else "none")
+    lines, line = [], ""
+    for word in text.split(" "):  # wrapped to the column
+        if len(line) + len(word) > 44:
+            lines.append(line)
+            line = ""
+        line += ("" if not line else " ") + word
+    ax.text(0.0, 0.0, "\n".join([*lines, line]), transform=ax.transAxes, va="bottom",
+            fontsize=6.2)
+    ax.add_artist(leg)
+
+
+def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
+                  window: int | None = None, fig: FigureBase | None = None,
+                  rect: Rect | None = None, limits: Limits | None = None) -> FigureBase:
+    """One row per configuration, one panel per :data:`HEALTH_PANELS` column and a legend
+    column: per group of seeds (a reading) the median of the smoothed curves (``window``,
+    default :func:`reports.metrics.default_window`) with a min-max band, a triangle at
+    each unhealthy seed's first broken rule; α/σ and |Q| on a log axis. Every row of a
+    column has one y-range (``limits``, default :func:`health_limits` of ``configs``:
+    pass the whole grid's when drawing it in parts).
+
+    Alone (``fig`` None): a figure 12.5 in wide, 2.1 in per row, titled ``title``;
+    drawn into ``rect`` of ``fig`` (a page of the PDF): untitled."""
+    rows = max(1, len(configs))
+    height = 0.9 + 2.1 * rows  # inches, when alone
+    alone = fig is None
+    if fig is None:
+        fig = Figure(figsize=(12.5, height))
+    limits = health_limits(configs, window) if limits is None else limits
+    left, bottom, right, top = rect or (0.05, 0.75 / height, 0.99, 1 - 0.7 / height)
+    gs = fig.add_gridspec(rows, len(HEALTH_PANELS) + 1, left=left, bottom=bottom,
+                          right=right, top=top, wspace=0.28, hspace=0.3,
+                          width_ratios=(1,) * len(HEALTH_PANELS) + (1.3,))
+    fig.text((left + right) / 2, bottom - 0.4 / fig.get_figheight(), KEY, ha="center",
+             va="top", fontsize=6.5)  # under the x labels
+    axes = gs[:, :-1].subgridspec(rows, len(HEALTH_PANELS), wspace=0.28,
+                                  hspace=0.3).subplots(sharex=True, squeeze=False)
+    for ax, ylabel in zip(axes[0], HEALTH_PANELS.values(), strict=True):
+        ax.set_title(ylabel)
+    for r, (label, seeds) in enumerate(configs):
+        groups = _groups(seeds)
+        for ax, col in zip(axes[r], HEALTH_PANELS, strict=True):
+            _health_panel(ax, col, groups, window, limits.get(col))
+        _row_legend(fig.add_subplot(gs[r, -1]), label, groups)
+    if not configs:
+        axes[0][0].text(0.5, 0.5, "n/a (no finished runs)", ha="center", va="center",
+                        transform=axes[0][0].transAxes)
+    for ax in axes[-1]:
+        ax.set_xlabel("episode")
+    if alone:
+        fig.suptitle(title, y=1 - 0.12 / height, va="top")
+    return fig

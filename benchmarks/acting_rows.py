@@ -1,5 +1,5 @@
 """The acting forward of a population per frame: one row per member (today) against the
-16 copies of each member's row the loop used before ``harness.ensemble.memberwise``.
+16 copies of each member's row the loop used before ``harness.training.ensemble.memberwise``.
 
 Both are timed side by side in one process (interleaved, medians of ``--repeats``) on
 the same learner, for K members at width ``--hidden``; one torch thread.
@@ -17,9 +17,9 @@ import time
 
 import torch
 
-from harness.algos import LEARNERS
 from harness.config import make_config
-from harness.ensemble import member_generators
+from harness.training.algos import LEARNERS
+from harness.training.ensemble import member_generators
 
 
 def _time(learner: object, obs: torch.Tensor, noise: torch.Tensor, rows: int,

@@ -40,7 +40,7 @@ def time_grid(grid: Path, workers: int) -> tuple[float, str]:
     with tempfile.TemporaryDirectory(prefix="grid_scaling_") as home:
         env = {**os.environ, "HARNESS_HOME": home,
                "MLFLOW_TRACKING_URI": f"sqlite:///{home}/mlflow.db"}
-        cmd = [sys.executable, "-m", "harness.cli", "grid", str(grid),
+        cmd = [sys.executable, "-m", "harness_cli", "grid", str(grid),
                "--workers", str(workers), "--no-progress"]
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)

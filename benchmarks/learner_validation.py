@@ -2,9 +2,10 @@
 
 Each run is the validation grid's (``ablations/validation.yaml``: rl-baselines3-zoo's
 hyper-parameters, mapped onto both sides as docs/validation.md says) with ``--steps``
-env steps (200-step episodes), trained through ``harness.train.train`` — ours by the
-:class:`~harness.trainer.Trainer`, SB3's by :class:`~harness.peers.PeerTrainer` — into a
-throw-away MLflow store, so both sides pay the same env, logging and evaluation costs.
+env steps (200-step episodes), trained through ``harness.training.runner.train`` — ours by
+the :class:`~harness.training.trainer.Trainer`, SB3's by
+:class:`~harness.training.peers.PeerTrainer` — into a throw-away MLflow store, so both
+sides pay the same env, logging and evaluation costs.
 Per algorithm and seed: the final greedy return (the mean over the grid's 10 fixed
 evaluation scenarios) and the run's wall time, one thread each, runs alternated, after
 one untimed 20-step run of each (imports and first calls).
@@ -34,9 +35,9 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from harness.config import RunConfig
-from harness.grid import expand, load_grid
-from harness.peers import require_sb3
-from harness.train import train
+from harness.grids.grid import expand, load_grid
+from harness.training.peers import require_sb3
+from harness.training.runner import train
 
 GRID = Path(__file__).resolve().parent.parent / "ablations" / "validation.yaml"
 ALGOS = ("td3", "sac")

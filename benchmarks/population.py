@@ -22,7 +22,7 @@ import statistics
 import tempfile
 import time
 
-from harness.launch import run_grid
+from harness.grids.launch import run_grid
 
 
 def grid(episodes: int, algo: str) -> dict:

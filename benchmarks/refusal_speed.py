@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/refusal_speed.py
 
-Each case runs ``python -m harness.cli …`` in a fresh interpreter (what a user's shell
+Each case runs ``python -m harness_cli …`` in a fresh interpreter (what a user's shell
 does) with ``HARNESS_HOME`` in a temporary folder, checks that it exits 2 with one
 ``error:`` line and created nothing, and prints the median wall and CPU time of 5 runs. The
 figures are wall time: on a loaded machine they grow with the load (say the load with
@@ -49,7 +49,7 @@ def _once(args: list[str], home: Path) -> tuple[float, float]:
     """Wall and CPU seconds of one refusal of ``harness <args>``."""
     env = {"HARNESS_HOME": str(home), "PATH": os.environ.get("PATH", "/usr/bin:/bin")}
     start, cpu = time.perf_counter(), _cpu()
-    done = subprocess.run([sys.executable, "-m", "harness.cli", *args], cwd=ROOT, env=env,
+    done = subprocess.run([sys.executable, "-m", "harness_cli", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=120)
     wall = time.perf_counter() - start
     lines = done.stderr.strip().splitlines()

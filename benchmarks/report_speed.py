@@ -35,7 +35,7 @@ def write_run(client: MlflowClient, experiment_id: str, workdir: Path, *, algo: 
               status: str = "FINISHED", failure_reason: str | None = None,
               profile: str = "quick", grid: str = "", history: bool = False,
               artifact: bool = True, heartbeat: float = 0.0) -> str:
-    """Write one run as ``harness/tracking.py`` would (tags, optionally the
+    """Write one run as ``harness/store/tracking.py`` would (tags, optionally the
     ``episode/*`` and ``eval/*`` metric histories, ``episodes.parquet`` and
     ``eval.parquet``) and leave it in ``status``. Returns the run id."""
     digest = hashlib.sha1(f"{algo}/{strategy}/{reward}/{seed}".encode()).hexdigest()

@@ -4,14 +4,14 @@ One thread, width 256 / batch 256 (the paper profile), one gradient update per e
 step, on ``UR5DynamicObstacle-v0``. Measured side by side in one process, alternately
 within each repeat (the order reversed on odd repeats, so drift hits every side alike):
 
-- **ours SAC / TD3**: the real ``harness.train.train`` (env, TorchRL collector, action
+- **ours SAC / TD3**: the real ``harness.training.runner.train`` (env, TorchRL collector, action
   selection, replay, update, per-episode MLflow logging), timed from the episode ends
   its ``on_episode`` hook reports: the window opens at the first episode end after
   ``WARM_STEPS`` (> one batch, so every timed step has its update) and closes at the end
   of the last timed episode; one more episode follows, untimed, so the final greedy
   evaluation stays out of the window. Steps are counted from the episodes' lengths.
 - **SB3 SAC / TD3**: ``stable_baselines3`` on the same gymnasium env built by
-  ``harness.env_adapter.make_gym_env`` for the same config, the same hyper-parameters
+  ``harness.training.env_adapter.make_gym_env`` for the same config, the same hyper-parameters
   (net_arch [256, 256], batch 256, lr 4e-4, τ 0.005, γ 0.99, buffer 1e6, train_freq 1,
   gradient_steps 1, learning_starts = the batch, so both start updating at the
   257th step; SAC ent_coef fixed at ours' α = 0.9; TD3 policy_delay 2, target noise
@@ -62,8 +62,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from harness.config import RunConfig, make_config
-from harness.env_adapter import make_gym_env
-from harness.train import train
+from harness.training.env_adapter import make_gym_env
+from harness.training.runner import train
 
 WIDTH, BATCH, OBS, ACT = 256, 256, 12, 6
 LR, TAU, GAMMA, BUFFER, ALPHA = 4e-4, 0.005, 0.99, 1_000_000, 0.9
@@ -321,19 +321,20 @@ def profile(algo: str, steps: int, strategy: str) -> None:
         print(f"  {tt:8.3f} {1e3 * tt / n:8.3f} {ct:8.3f} {nc:8d}  {where(key)}")
     # Coarse breakdown: cumulative time of a few named places (those that exist now);
     # the top-level lines are disjoint, indented ones are parts of the line above them.
-    parts = [(0, "update (loss, backward, Adam, soft update)", "harness/trainer.py", "_update"),
-             (1, "losses (forward)", f"harness/algos/{algo}.py", "losses"),
+    parts = [(0, "update (loss, backward, Adam, soft update)", "harness/training/trainer.py",
+              "_update"),
+             (1, "losses (forward)", f"harness/training/algos/{algo}.py", "losses"),
              (1, "backward", "torch/_tensor.py", "backward"),
-             (1, "optimiser step", "harness/ensemble.py", "step"),
-             (1, "replay sample", "harness/replay.py", "sample"),
+             (1, "optimiser step", "harness/training/ensemble.py", "step"),
+             (1, "replay sample", "harness/training/replay_buffer.py", "sample"),
              (0, "collector (env + policy + TorchRL)", "torchrl/collectors/_single.py",
               "iterator"),
              (1, "env step (PyBullet, reward, guide)", "envs/env.py", "step"),
              (1, "env reset", "envs/env.py", "reset"),
-             (1, "policy (action selection)", "harness/trainer.py", "forward"),
-             (0, "replay add", "harness/replay.py", "add"),
-             (0, "episode end (metrics, MLflow)", "harness/trainer.py", "_end_episode"),
-             (1, "MLflow log_metrics", "harness/tracking.py", "log_metrics")]
+             (1, "policy (action selection)", "harness/training/trainer.py", "forward"),
+             (0, "replay add", "harness/training/replay_buffer.py", "add"),
+             (0, "episode end (metrics, MLflow)", "harness/training/trainer.py", "_end_episode"),
+             (1, "MLflow log_metrics", "harness/store/tracking.py", "log_metrics")]
     print("breakdown (cumulative seconds, share of the window, ms per env step):")
     top_level = 0.0
     for depth, label, file, name in parts:

@@ -2,6 +2,9 @@
 
 A run is fully described by one :class:`RunConfig`; its :meth:`RunConfig.config_hash`
 names it stably across processes and machines, so a grid can tell which runs are done.
+
+Longer than 300 lines because RunConfig's fields, with their ranges and descriptions,
+are the one schema of a run; issue 25 groups them.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ SacAlpha = Literal["fixed", "tuned"]
 UpdateOrder = Literal["simultaneous", "critic_first"]
 
 ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac")
-# stable-baselines3's, run under the same protocol (harness/peers.py, docs/validation.md).
+# stable-baselines3's, run under the same protocol (harness/training/peers.py, docs/validation.md).
 PEER_ALGOS: tuple[str, ...] = ("sb3-ddpg", "sb3-td3", "sb3-sac")
 PEER_PREFIX = "sb3-"
 DEFAULT_ENV = "UR5DynamicObstacle-v0"  # the paper's env (envs/); env= names any other
@@ -52,6 +55,9 @@ STRATEGIES: tuple[str, ...] = ("random", "dynamic", "handover")
 GUIDED: tuple[str, ...] = ("dynamic", "handover")
 CriticNorm = Literal["none", "layernorm"]
 REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
+# RunConfig fields that only the UR5 env has (its reward subsets and readings).
+UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale", "bootstrap_guide",
+            "target_clip")
 
 # Fields that change how a run is executed or recorded, not what it computes: they are
 # left out of the config hash, so a run resumed on a GPU or with other logging is the
@@ -249,7 +255,8 @@ class RunConfig(BaseModel):
     threads: Count = Field(1, description="torch intra-op threads of this run; 1 to this "
                            "machine's core count (os.cpu_count())")
     env: str = Field(DEFAULT_ENV, description="gymnasium env id, looked up in gymnasium's "
-                     "registry (after importing harness.env_adapter.ENV_PACKAGES: envs/), "
+                     "registry (after importing harness.training.env_registry."
+                     "ENV_PACKAGES: envs/), "
                      "never imported: 'module:Id' is refused; at most "
                      f"{ENV_ID_MAX} characters of A-Z a-z 0-9 _ . - /; docs/environment.md "
                      "says what another env than the UR5 one gives and refuses")
@@ -270,7 +277,7 @@ class RunConfig(BaseModel):
     @field_validator("env")
     @classmethod
     def _env_id(cls, value: str) -> str:
-        # Checked as text only: the lookup in the registry is harness.env_adapter's.
+        # Checked as text only: the lookup in the registry is check_env's.
         if ":" in value:
             raise ValueError(f"{short(value)} has the form module:Id, which would import a "
                              "module; give a registered gymnasium id (docs/environment.md)")
@@ -309,8 +316,6 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _env_fits(self) -> RunConfig:
-        from harness.env_adapter import check_env  # imports gymnasium, not PyBullet
-
         check_env(self)
         return self
 
@@ -377,7 +382,7 @@ class RunConfig(BaseModel):
         """The env's keyword arguments: those from fields (``ENV_FIELDS``) and env_options.
 
         Another env than the UR5 one gets env_options alone (``max_steps`` becomes its
-        time limit, in ``harness.env_adapter``)."""
+        time limit, in ``harness.training.env_adapter``)."""
         if self.env != DEFAULT_ENV:
             return dict(self.env_options)
         return {kwarg: getattr(self, f) for f, kwarg in ENV_FIELDS.items()} | self.env_options
@@ -391,6 +396,31 @@ class RunConfig(BaseModel):
             else:
                 out[key] = str(value)
         return out
+
+
+def check_env(config: RunConfig) -> None:
+    """Raise ``ValueError`` (naming the field) when ``config`` cannot run on its env.
+
+    The UR5 env is known and not built; another env is looked up in the registry
+    (``env_registry.env_spec``), then probed once (``env_registry.probe``).
+    """
+    if config.algo in PEER_ALGOS and config.strategy in GUIDED:
+        raise ValueError(f"strategy: {config.algo} has no guided action selection "
+                         f"({config.strategy!r}); use 'random'")
+    if config.env == DEFAULT_ENV:
+        return
+    # imports gymnasium, not PyBullet; the registry module does not import this one
+    from harness.training.env_registry import GUIDE, env_spec, probe
+
+    env_spec(config.env)
+    for name in UR5_ONLY:
+        if getattr(config, name) != RunConfig.model_fields[name].default:
+            raise ValueError(f"{name}: {getattr(config, name)!r} is a setting of the UR5 env "
+                             f"({DEFAULT_ENV}) only; {config.env} has none")
+    found = probe(config.env, tuple(sorted(config.env_options.items())))
+    if config.strategy in GUIDED and not found.guide:
+        raise ValueError(f"strategy: {config.strategy!r} blends in the env's guide "
+                         f"(info['{GUIDE}']), and {config.env} gives none; use 'random'")
 
 
 def check_env_options(options: dict[str, Any]) -> None:

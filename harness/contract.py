@@ -1,7 +1,7 @@
 """The MLflow contract in one place: where runs are stored, the names of what a run
 leaves there, and how runs are listed (``docs/mlflow_schema.md``).
 
-``harness.tracking`` (the one writer) and ``reports.fetch`` (the one reader) both take
+``harness.store.tracking`` (the one writer) and ``reports.fetch`` (the one reader) both take
 their names from here, so the two cannot drift apart.
 """
 
@@ -40,13 +40,13 @@ HEALTH_REPORT = "health.md"
 #: env's guide acting alone (``guide_*``; NaN where the env has no guide)
 EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return", "rest_return",
                 "guide_return", "guide_reached_rate", "guide_success_rate")
-#: metrics logged once when a run ends (``onset/<name>``; harness/onsets.py)
+#: metrics logged once when a run ends (``onset/<name>``; harness/training/onsets.py)
 ONSET_PREFIX = "onset/"
 
 # Tags (beyond ``mlflow.runName``): identity, provenance, liveness, outcome.
 TAG_CONFIG_HASH = "config_hash"
 TAG_GIT_COMMIT = "git_commit"
-TAG_CODE_HASH = "code_hash"  # the training code's syntax trees (harness/fingerprint.py)
+TAG_CODE_HASH = "code_hash"  # the training code's syntax trees (harness/store/fingerprint.py)
 TAG_RESUMED_CODE_HASH = "resumed_code_hash"  # the versions that trained its later legs
 # The first recomputed episode whose return differs from the stored one, on a resume.
 TAG_RESUME_MISMATCH = "resume_mismatch"

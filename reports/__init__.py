@@ -1,7 +1,7 @@
 """Reports: MLflow runs of a grid → the paper's tables, figures and claims, as a PDF.
 
 Stages: :mod:`reports.fetch` (MLflow → tidy frames, cached) → :mod:`reports.metrics`
-(pure per-curve metrics, bootstrap) → :mod:`reports.tables` / :mod:`reports.claims` /
+(pure per-curve metrics, bootstrap) → :mod:`reports.tables` / :mod:`reports.paper_claims` /
 :mod:`reports.figures` / :mod:`reports.completeness` → :mod:`reports.build`
 (``build_report``, ``make_report``, ``main``), :mod:`reports.pdf_report` (the PDF).
 ``build_report`` and ``main`` are imported lazily so that ``reports.metrics`` stays light.

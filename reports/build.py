@@ -26,7 +26,6 @@ from reports import (
     remedies,
     validation,
 )
-from reports.claims import claims_table
 from reports.completeness import Completeness, Expected
 from reports.fetch import GridData, fetch_grid
 from reports.figures import (
@@ -37,7 +36,7 @@ from reports.figures import (
     curves_figure,
     health_figure,
 )
-from reports.health import (
+from reports.health_page import (
     RunHealth,
     add_run_counts,
     grid_health,
@@ -46,6 +45,7 @@ from reports.health import (
     leave_out_unhealthy,
     unhealthy_ids,
 )
+from reports.paper_claims import claims_table
 from reports.tables import (
     ALGOS,
     LABELS,
@@ -151,7 +151,7 @@ def code_versions(used: pd.DataFrame) -> str:
     # "X, resumed by Y" is a run of two versions; "unrecorded, resumed by Y" may be one
     known = {h for h in counts.index if not h.startswith("unrecorded")}
     if len(known) > 1 or any(", resumed by " in h for h in known):
-        text += ": SEVERAL VERSIONS POOLED (harness/fingerprint.py)"
+        text += ": SEVERAL VERSIONS POOLED (harness/store/fingerprint.py)"
     return text or "none"
 
 
@@ -351,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _grid_name(path: Path) -> str:
-    from harness.grid import load_grid
+    from harness.grids.grid import load_grid
 
     return load_grid(path).name
 

@@ -1,6 +1,6 @@
 """What the report is missing: the grid's expected configurations against the store.
 
-A grid expands (:func:`harness.grid.expand`) to configurations identified by their
+A grid expands (:func:`harness.grids.grid.expand`) to configurations identified by their
 config hash (the MLflow tag ``config_hash``). A configuration is *finished* when the
 store holds a FINISHED run with its hash, *missing* otherwise (no run at all, or only
 FAILED, KILLED or RUNNING ones). The report is *complete* when nothing is missing
@@ -67,10 +67,10 @@ class Completeness:
 
 
 def expected_runs(grid: str | Path | Any) -> list[Expected]:
-    """The configurations of a grid (a path, a mapping or a ``harness.grid.Grid``), in
-    :func:`harness.grid.expand` order. Raises ``harness.grid.GridError`` (a
+    """The configurations of a grid (a path, a mapping or a ``harness.grids.grid.Grid``), in
+    :func:`harness.grids.grid.expand` order. Raises ``harness.grids.grid.GridError`` (a
     ``ValueError``) on an invalid grid."""
-    from harness.grid import expand, load  # the grid's own expansion: one copy of it
+    from harness.grids.grid import expand, load  # the grid's own expansion: one copy of it
 
     return [Expected(s.run_name, s.config_hash, tuple(s.studies),
                      tuple(s.axis_values.items())) for s in expand(load(grid)[0])]

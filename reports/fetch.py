@@ -38,7 +38,7 @@ from harness.contract import (  # the names the writer uses
     code_label,
     iter_runs,
 )
-from harness.patient import patient
+from harness.store.patient import patient
 
 if TYPE_CHECKING:
     from reports.completeness import Expected

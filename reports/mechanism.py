@@ -3,7 +3,7 @@
 Two tables in every report (``docs/report.md``, *Mechanism*), one row per configuration
 (algorithm × strategy × reward × the values of the extra axes the runs differ on):
 
-- ``mechanism``: the four onsets of ``harness.onsets`` (first episode with the actor's
+- ``mechanism``: the four onsets of ``harness.training.onsets`` (first episode with the actor's
   saturation above 0.9, first with Q above the return cap, the last successful training
   episode and the blend rate in it, the first evaluation at which the greedy policy
   reached the target), computed here from each run's stored episodes and evaluations
@@ -24,12 +24,12 @@ import numpy as np
 import pandas as pd
 
 from harness.config import RunConfig
-from harness.health_rules import q_bounds
-from harness.onsets import ONSETS, onsets
+from harness.health.rules import q_bounds
+from harness.training.onsets import ONSETS, onsets
 from reports import metrics
 from reports.aggregates import _rank, axis_columns, with_tags
 from reports.fetch import AXIS_PREFIX, CONFIG_KEYS, GridData
-from reports.health import run_config
+from reports.health_page import run_config
 from reports.tables import LABELS, NA, Table, _last, fmt_ci
 
 NO_GUIDE = "n/a (recorded before the baseline)"
@@ -51,14 +51,14 @@ GUIDE_COLUMNS = ("guide_reached_pct", "guide_return", "guide_success_pct")
 
 
 def q_cap(params: dict[str, str], run: pd.Series) -> float:
-    """The upper bound of a sound Q for the run (``harness.health_rules.q_bounds``), its
-    config rebuilt from its MLflow params (:func:`reports.health.run_config`)."""
+    """The upper bound of a sound Q for the run (``harness.health.rules.q_bounds``), its
+    config rebuilt from its MLflow params (:func:`reports.health_page.run_config`)."""
     return q_bounds(run_config(params, run))[1]
 
 
 def run_frame(data: GridData, per_run: pd.DataFrame) -> pd.DataFrame:
     """``per_run`` (:func:`reports.tables.run_metrics`) with its runs' ``studies`` and
-    ``axis.<name>`` columns, the :data:`harness.onsets.ONSETS`, and the last
+    ``axis.<name>`` columns, the :data:`harness.training.onsets.ONSETS`, and the last
     evaluation's guide-alone and rest baselines (``guide_reached_pct``,
     ``guide_success_pct``, ``guide_return``, ``rest_return``; NaN for a run recorded
     before the guide baseline existed)."""

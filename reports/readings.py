@@ -14,9 +14,9 @@ from __future__ import annotations
 import pandas as pd
 
 from reports.aggregates import _studies, in_study, study_axes, with_tags
-from reports.claims import claims_table
 from reports.fetch import AXIS_PREFIX, GridData
-from reports.health import RunHealth, add_run_counts
+from reports.health_page import RunHealth, add_run_counts
+from reports.paper_claims import claims_table
 from reports.tables import Table
 
 #: the studies whose runs make the paper's tables, when a grid names them

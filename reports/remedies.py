@@ -23,7 +23,7 @@ import pandas as pd
 
 from harness.config import REMEDY_DEFAULTS, RunConfig
 from reports.fetch import GridData
-from reports.health import UNHEALTHY, RunHealth, run_config
+from reports.health_page import UNHEALTHY, RunHealth, run_config
 from reports.mechanism import groups, mean_cell, onset_stats, side_by_side_stats
 from reports.tables import ALGOS, LABELS, NA, Table, fmt_ci
 

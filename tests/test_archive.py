@@ -16,15 +16,15 @@ import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
-from harness.archive import (
+from harness.store.archive import (
     MANIFEST,
     TAG_IMPORTED_FROM,
     TAG_IMPORTED_RUN_ID,
     ArchiveError,
     import_runs,
 )
-from harness.cli import main as cli_main
-from harness.export_manifest import CHECKSUM_FIELD, manifest_digest
+from harness.store.manifest import CHECKSUM_FIELD, manifest_digest
+from harness_cli.main import main as cli_main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -235,7 +235,7 @@ def test_import_refuses_a_hostile_export_and_creates_nothing(
 
 def test_import_command_in_a_fresh_process_names_the_problem(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
-    done = subprocess.run([sys.executable, "-m", "harness.cli", "import",
+    done = subprocess.run([sys.executable, "-m", "harness_cli", "import",
                            str(tmp_path / "empty")], capture_output=True, text=True,
                           cwd=ROOT, env={"HARNESS_HOME": str(tmp_path / "home"),
                                          "PATH": "/usr/bin:/bin"}, timeout=120)
@@ -291,7 +291,7 @@ def test_grid_export_refuses_a_folder_that_is_not_an_export_before_training(
 
 
 def test_grid_no_gif_without_export_is_refused_in_a_fresh_process(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "harness.cli", "grid",
+    proc = subprocess.run([sys.executable, "-m", "harness_cli", "grid",
                            str(ROOT / "ablations" / "smoke.yaml"), "--no-gif"],
                           capture_output=True, text=True, cwd=ROOT, timeout=120,
                           env={"HARNESS_HOME": str(tmp_path / "home"), "PATH": "/usr/bin:/bin"})
@@ -377,7 +377,7 @@ def test_import_refuses_a_tag_naming_a_run_that_does_not_exist(
 _DIES_WRITING_SECOND_RUN = """
 import os, signal, sys
 from mlflow.tracking import MlflowClient
-from harness.cli import main
+from harness_cli.main import main
 real, calls = MlflowClient.log_artifacts, []
 def dying(self, *args, **kwargs):
     calls.append(1)
@@ -416,7 +416,7 @@ def test_a_killed_import_leaves_no_running_run_and_a_reimport_finishes_it(
 
 _REFUSES_LIGHTLY = """
 import sys
-from harness.cli import main
+from harness_cli.main import main
 code = main(["import", sys.argv[1]])
 heavy = sorted(m for m in ("torch", "mlflow", "pybullet", "pandas") if m in sys.modules)
 print(" ".join(heavy) or "none")

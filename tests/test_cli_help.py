@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from harness.cli import _parser
 from harness.config import PROFILES, RunConfig
+from harness_cli.main import _parser
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -36,7 +36,7 @@ def test_every_command_has_a_description_and_every_option_a_help() -> None:
                                      "fields"])
 def test_help_in_a_fresh_process_shows_options_defaults_exits_and_environment(
         command: str) -> None:
-    out = subprocess.run([sys.executable, "-m", "harness.cli", command, "--help"],
+    out = subprocess.run([sys.executable, "-m", "harness_cli", command, "--help"],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     text = out.stdout
@@ -61,7 +61,7 @@ def test_run_help_lists_the_profiles_with_budgets_and_states_defaults() -> None:
 
 def test_fields_lists_every_run_config_field_with_its_default(
         capsys: pytest.CaptureFixture) -> None:
-    from harness.cli import main
+    from harness_cli.main import main
 
     assert main(["fields", "--profile", "quick"]) == 0
     out = capsys.readouterr().out

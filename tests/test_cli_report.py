@@ -10,8 +10,8 @@ import yaml
 from mlflow.tracking import MlflowClient
 from pypdf import PdfReader
 
-from harness.cli import main as cli_main
-from harness.fingerprint import training_code_hash
+from harness.store.fingerprint import training_code_hash
+from harness_cli.main import main as cli_main
 
 
 def _grid(path: Path, name: str) -> Path:
@@ -39,7 +39,7 @@ def test_grid_then_report_writes_tables_figures_and_pdf(store: str, tmp_path: Pa
     assert (out / "fig9.png").stat().st_size > 0
     text = "".join(page.extract_text() for page in PdfReader(out / "report.pdf").pages)
     assert "clireport" in text and "Table 4" in text
-    # The title page names the training code the runs came from (harness/fingerprint.py).
+    # The title page names the training code the runs came from (harness/store/fingerprint.py).
     assert f"training code:     {training_code_hash()} (4 runs)\n" in (
         out / "report.md").read_text()
     # The PDF is on the grid run too, where the UI shows the grid's runs nested.

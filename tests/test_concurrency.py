@@ -15,10 +15,11 @@ import yaml
 from mlflow.tracking import MlflowClient
 from test_launch import REPO, _finished_by_hash, _runs, tiny_grid
 
-from harness import claims, tracking
 from harness.contract import harness_home
-from harness.grid import expand, parse_grid
-from harness.launch import run_grid
+from harness.grids import ownership
+from harness.grids.grid import expand, parse_grid
+from harness.grids.launch import run_grid
+from harness.store import tracking
 
 HOLD = ("import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
         "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, b'9@elsewhere since 0'); "
@@ -34,28 +35,28 @@ def _hold(path: Path) -> subprocess.Popen:
 
 
 def test_a_claim_is_exclusive_all_or_nothing_and_ends_with_its_holder(store: str) -> None:
-    mine = claims.Claims("exp")
+    mine = ownership.Claims("exp")
     assert mine.claim(["b", "a"]) and set(mine.held) == {"a", "b"}
-    assert claims.holder("exp", "a").startswith(f"{os.getpid()}@")  # seen from outside
-    other = _hold(claims.claims_dir("exp") / "c.lock")
+    assert ownership.holder("exp", "a").startswith(f"{os.getpid()}@")  # seen from outside
+    other = _hold(ownership.claims_dir("exp") / "c.lock")
     try:
-        assert claims.holder("exp", "c") == "9@elsewhere since 0"
+        assert ownership.holder("exp", "c") == "9@elsewhere since 0"
         assert not mine.claim(["c", "d"])  # c is held: d is not kept either
         assert set(mine.held) == {"a", "b"}
     finally:
         other.kill()
         other.wait()
-    assert claims.holder("exp", "c") is None  # the lease ended with its holder
+    assert ownership.holder("exp", "c") is None  # the lease ended with its holder
     assert mine.claim(["c", "d"])
     mine.close()
-    assert claims.holder("exp", "a") is None
+    assert ownership.holder("exp", "a") is None
 
 
 def test_dry_run_reports_a_configuration_claimed_elsewhere(
         store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tiny_grid(tmp_path / "g.yaml")
     first, _ = expand(parse_grid(yaml.safe_load(path.read_text())))
-    other = _hold(claims.claims_dir("tiny") / f"{first.config_hash}.lock")
+    other = _hold(ownership.claims_dir("tiny") / f"{first.config_hash}.lock")
     try:
         assert run_grid(path, dry_run=True) == 0
     finally:
@@ -71,7 +72,7 @@ def test_a_claimed_configuration_is_skipped_not_trained(
         store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tiny_grid(tmp_path / "g.yaml", algos=("ddpg",))
     (spec,) = expand(parse_grid(yaml.safe_load(path.read_text())))
-    other = _hold(claims.claims_dir("tiny") / f"{spec.config_hash}.lock")
+    other = _hold(ownership.claims_dir("tiny") / f"{spec.config_hash}.lock")
     try:
         assert run_grid(path, workers=1, progress=False) == 1
     finally:
@@ -85,7 +86,7 @@ def test_a_claimed_configuration_is_skipped_not_trained(
 
 
 def _grid_cmd(path: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "harness.cli", "grid", str(path), "--no-progress", *extra]
+    return [sys.executable, "-m", "harness_cli", "grid", str(path), "--no-progress", *extra]
 
 
 def _descendants(pid: int) -> set[int]:
@@ -263,7 +264,7 @@ def _free_port() -> int:
 def test_ui_stops_its_mlflow_server_on_sigterm(store: str) -> None:
     tracking.ensure_experiment("ui", store)
     port = _free_port()
-    ui = subprocess.Popen([sys.executable, "-m", "harness.cli", "ui", "--port", str(port)],
+    ui = subprocess.Popen([sys.executable, "-m", "harness_cli", "ui", "--port", str(port)],
                           cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 120
@@ -324,10 +325,10 @@ def test_harness_run_refuses_a_configuration_another_driver_trains(store: str) -
     from harness.config import make_config
 
     config = make_config("ddpg", "smoke", seed=3)
-    other = _hold(claims.claims_dir("exp") / f"{config.config_hash()}.lock")
+    other = _hold(ownership.claims_dir("exp") / f"{config.config_hash()}.lock")
     try:
         done = subprocess.run(
-            [sys.executable, "-m", "harness.cli", "run", "--algo", "ddpg", "--profile",
+            [sys.executable, "-m", "harness_cli", "run", "--algo", "ddpg", "--profile",
              "smoke", "--seed", "3", "--experiment", "exp", "--quiet"],
             capture_output=True, text=True, cwd=REPO, env={**os.environ})
     finally:
@@ -337,6 +338,6 @@ def test_harness_run_refuses_a_configuration_another_driver_trains(store: str) -
     last = done.stderr.strip().splitlines()[-1]
     assert last.endswith(f"configuration {config.config_hash()} is being trained by "
                          f"9@elsewhere since 0 (it holds the claim in "
-                         f"{claims.claims_dir('exp')}); wait for it or stop it"), last
+                         f"{ownership.claims_dir('exp')}); wait for it or stop it"), last
     assert _runs(store, "exp") == []  # nothing was trained or recorded
-    assert claims.holder("exp", config.config_hash()) is None  # nor left claimed
+    assert ownership.holder("exp", config.config_hash()) is None  # nor left claimed

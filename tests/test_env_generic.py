@@ -17,11 +17,11 @@ from mlflow.tracking import MlflowClient
 from pydantic import ValidationError
 
 from harness.config import DEFAULT_ENV, make_config
-from harness.env_adapter import make_gym_env, reset_episode
-from harness.grid import GridError, parse_grid
-from harness.population_env import STATS, MemberEnvs
-from harness.tracking import read_artifact_text
-from harness.train import train
+from harness.grids.grid import GridError, parse_grid
+from harness.store.tracking import read_artifact_text
+from harness.training.env_adapter import make_gym_env, reset_episode
+from harness.training.population_env import STATS, MemberEnvs
+from harness.training.runner import train
 
 REPO = Path(__file__).resolve().parent.parent
 GOAL_ENV = "TinyGoal-v0"
@@ -150,7 +150,7 @@ def test_grid_env_axis_and_its_refusal() -> None:
 def test_cli_refuses_dynamic_on_a_guideless_env_and_records_nothing(tmp_path: Path) -> None:
     env = {"HARNESS_HOME": str(tmp_path / "home"), "PATH": "/usr/bin:/bin"}
     proc = subprocess.run(
-        [sys.executable, "-m", "harness.cli", "run", "--algo", "td3", "--profile", "smoke",
+        [sys.executable, "-m", "harness_cli", "run", "--algo", "td3", "--profile", "smoke",
          "--set", "env=Pendulum-v1"], cwd=REPO, env=env, capture_output=True, text=True,
         timeout=120)
     assert proc.returncode == 2
@@ -163,7 +163,7 @@ def test_cli_refuses_dynamic_on_a_guideless_env_and_records_nothing(tmp_path: Pa
 def test_cli_trains_on_another_env(tmp_path: Path) -> None:
     env = {"HARNESS_HOME": str(tmp_path / "home"), "PATH": "/usr/bin:/bin"}
     proc = subprocess.run(
-        [sys.executable, "-m", "harness.cli", "run", "--algo", "sac", "--strategy", "random",
+        [sys.executable, "-m", "harness_cli", "run", "--algo", "sac", "--strategy", "random",
          "--profile", "smoke", "--set", "env=Pendulum-v1"], cwd=REPO, env=env,
         capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr

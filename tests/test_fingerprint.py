@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from harness.fingerprint import ROOT, TRAINING_CODE, training_code_hash
+from harness.store.fingerprint import ROOT, TRAINING_CODE, training_code_hash
 from reports.build import code_versions
 
 
@@ -31,7 +31,7 @@ def test_wording_keeps_the_hash_and_code_changes_it(tmp_path: Path) -> None:
     text = rewards.read_text()
     rewards.write_text('"""Reworded."""\n# a new comment\n' + text.split('"""', 2)[2])
     assert training_code_hash(root) == base
-    algo = root / "harness" / "algos" / "td3.py"
+    algo = root / "harness" / "training" / "algos" / "td3.py"
     algo.write_text(algo.read_text() + "\n_EXTRA = 1\n")
     assert training_code_hash(root) != base
 
@@ -43,11 +43,11 @@ def test_the_title_page_warns_when_runs_of_several_code_versions_are_pooled() ->
         "aaa (1 run), unrecorded (1 run)")  # one known version: nothing to warn of
     mixed = pd.DataFrame({"code_hash": ["aaa", "bbb", "", "aaa"]})
     assert code_versions(mixed) == ("aaa (2 runs), bbb (1 run), unrecorded (1 run): "
-                                    "SEVERAL VERSIONS POOLED (harness/fingerprint.py)")
+                                    "SEVERAL VERSIONS POOLED (harness/store/fingerprint.py)")
 
 
 def test_the_commit_is_read_in_a_linked_worktree_too(tmp_path: Path) -> None:
-    from harness.tracking import _read_commit
+    from harness.store.tracking import _read_commit
 
     common = tmp_path / "main.git"
     (common / "refs" / "heads").mkdir(parents=True)
@@ -69,8 +69,8 @@ def test_a_run_resumed_by_other_code_is_shown_as_two_versions(store: str) -> Non
 
     from harness.config import RunConfig
     from harness.contract import code_label
-    from harness.fingerprint import code_hash
-    from harness.tracking import RunTracker
+    from harness.store.fingerprint import code_hash
+    from harness.store.tracking import RunTracker
 
     config = RunConfig(profile="smoke", algo="td3")
     first = RunTracker.start(config, "legs", tracking_uri=store)
@@ -83,7 +83,7 @@ def test_a_run_resumed_by_other_code_is_shown_as_two_versions(store: str) -> Non
     assert tags["resumed_code_hash"] == code_hash()
     assert code_label(tags) == f"aaaaaaaaaaaa, resumed by {code_hash()}"
     assert code_versions(pd.DataFrame({"code_hash": [code_label(tags)]})).endswith(
-        "SEVERAL VERSIONS POOLED (harness/fingerprint.py)")
+        "SEVERAL VERSIONS POOLED (harness/store/fingerprint.py)")
     # resumed by the code it started with: one version, as if never stopped
     client.set_tag(first.run_id, "code_hash", code_hash())
     assert code_label(client.get_run(first.run_id).data.tags) == code_hash()

@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness.cli import main as _cli_main
-from harness.cli import main as cli_main
 from harness.config import PROFILES, RunConfig
-from harness.grid import Grid, GridError, expand, load_grid, parse_grid
-from harness.selection import parse_selection
+from harness.grids.grid import Grid, GridError, expand, load_grid, parse_grid
+from harness.grids.selection import parse_selection
+from harness_cli.main import main as _cli_main
+from harness_cli.main import main as cli_main
 
 
 def torch_cuda_available() -> bool:

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness.cli import main as _cli_main
-from harness.cli import main as cli_main
 from harness.config import make_config
-from harness.grid import GridError, RunSpec, expand, grid_axis_fields, parse_grid
+from harness.grids.grid import GridError, RunSpec, expand, grid_axis_fields, parse_grid
+from harness_cli.main import main as _cli_main
+from harness_cli.main import main as cli_main
 
 
 def main_grid(argv: list[str]) -> int:

@@ -18,14 +18,14 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from harness.config import make_config
-from harness.ensemble import per_member
-from harness.env_adapter import EVAL_SEED_OFFSET, GUIDE, make_gym_env, reset_episode
-from harness.evaluation import Evaluator
-from harness.exploration import blend
-from harness.grid import expand, parse_grid
-from harness.onsets import onsets
-from harness.train import train
-from harness.trainer import Trainer, _PopulationPolicy
+from harness.grids.grid import expand, parse_grid
+from harness.training.ensemble import per_member
+from harness.training.env_adapter import EVAL_SEED_OFFSET, GUIDE, make_gym_env, reset_episode
+from harness.training.evaluation import Evaluator
+from harness.training.exploration import blend
+from harness.training.onsets import onsets
+from harness.training.runner import train
+from harness.training.trainer import Trainer, _PopulationPolicy
 
 REPO = Path(__file__).resolve().parents[1]
 ALGOS = ["ddpg", "td3", "sac"]
@@ -66,7 +66,7 @@ def test_a_run_on_a_longer_schedule_is_an_exact_prefix_of_the_long_run(
 
 
 def test_a_schedule_shorter_than_the_run_is_refused_in_one_line(fresh_home: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "harness.cli", "run", "--algo", "td3",
+    done = subprocess.run([sys.executable, "-m", "harness_cli", "run", "--algo", "td3",
                            "--profile", "smoke", "--set", "schedule_episodes=2", "--quiet"],
                           capture_output=True, text=True, cwd=REPO)
     assert done.returncode == 2

@@ -1,4 +1,4 @@
-"""Health rules (harness/health.py): each rule on synthetic rows; a healthy smoke run is
+"""Health rules (harness/health/monitor.py): each rule on synthetic rows; a healthy smoke run is
 not flagged; a run made to diverge is flagged by the right rule at the episode its own
 recorded rows say, and the report lists it (and leaves it out with --exclude-unhealthy)."""
 
@@ -15,9 +15,8 @@ from mlflow.artifacts import download_artifacts
 from mlflow.tracking import MlflowClient
 from pypdf import PdfReader
 
-from harness.cli import main as cli_main
 from harness.config import make_config
-from harness.health import (
+from harness.health.monitor import (
     DIAGNOSTICS,
     RULES,
     HealthMonitor,
@@ -28,7 +27,8 @@ from harness.health import (
     step_reward_floor,
     worst_return,
 )
-from harness.train import train
+from harness.training.runner import train
+from harness_cli.main import main as cli_main
 from reports.build import build_report
 
 NAN = math.nan
@@ -215,7 +215,7 @@ def test_a_policy_far_below_rest_and_falling_is_flagged_at_every_budget() -> Non
 def test_the_rest_baseline_is_the_action_zero_and_leaves_evaluations_alone() -> None:
     import numpy as np
 
-    from harness.evaluation import Evaluator, at_rest
+    from harness.training.evaluation import Evaluator, at_rest
 
     cfg = make_config("td3", "smoke", seed=3)
     def swing(obs, members):
@@ -370,7 +370,7 @@ def test_the_report_rebuilds_a_tuned_sac_config_from_its_params() -> None:
     """MLflow holds an unset alpha_max as the text 'None': it once made the rebuilt
     config fall back to the defaults (α fixed), and the report recomputed SAC's Q cap as
     574 where the run's own monitor had used 3943."""
-    from reports.health import run_config
+    from reports.health_page import run_config
 
     cfg = make_config("sac", "standard", sac_alpha="tuned", episodes=300)
     params = {k: str(v) for k, v in cfg.flat_params().items()}

@@ -16,9 +16,9 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from harness import checkpoint
 from harness.config import RunConfig, make_config
-from harness.train import train
+from harness.training import checkpoint
+from harness.training.runner import train
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -41,7 +41,7 @@ def _env(tmp_path: Path) -> dict[str, str]:
 
 
 def _harness(argv: list[str], tmp_path: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "harness.cli", *argv], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "harness_cli", *argv], cwd=REPO,
                           env=_env(tmp_path), capture_output=True, text=True, timeout=120)
 
 
@@ -125,7 +125,7 @@ def test_harness_run_refuses_a_cuda_device_where_there_is_none(tmp_path: Path) -
 
 def test_harness_run_validates_before_importing_torch_or_mlflow(tmp_path: Path) -> None:
     cases = [[*SMOKE_RUN, *argv] for _, argv, _ in RUN_CASES]
-    code = ("import sys; from harness.cli import main; "
+    code = ("import sys; from harness_cli.main import main; "
             f"codes = [main(a) for a in {cases!r}]; "
             "print(codes, sorted(m for m in ('torch', 'mlflow') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=_env(tmp_path),

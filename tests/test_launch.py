@@ -13,12 +13,12 @@ import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
-from harness import tracking
-from harness.cli import main as _cli_main
 from harness.contract import harness_home
-from harness.grid import expand, parse_grid
-from harness.launch import run_grid
-from harness.planning import plan
+from harness.grids.grid import expand, parse_grid
+from harness.grids.launch import run_grid
+from harness.grids.planning import plan
+from harness.store import tracking
+from harness_cli.main import main as _cli_main
 
 
 def main_grid(argv: list[str]) -> int:
@@ -195,7 +195,7 @@ def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
     path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=10, max_steps=20)
     grid = parse_grid(yaml.safe_load(path.read_text()))
     specs = expand(grid)
-    launcher = subprocess.Popen([sys.executable, "-m", "harness.cli", "grid", str(path),
+    launcher = subprocess.Popen([sys.executable, "-m", "harness_cli", "grid", str(path),
                                  "--workers", "2", "--no-progress"], cwd=REPO,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 start_new_session=True)
@@ -273,7 +273,7 @@ def test_a_busy_store_while_polling_progress_does_not_end_the_driver(
     def busy(*_args: object, **_kw: object) -> int:
         raise MlflowException("(sqlite3.OperationalError) database is locked")
 
-    from harness import launch
+    from harness.grids import launch
 
     monkeypatch.setattr(launch, "_episodes_by_run", busy)
     path = tiny_grid(tmp_path / "g.yaml", algos=("ddpg",))
@@ -286,7 +286,7 @@ def test_dry_run_estimates_each_study_and_counts_the_committed_export(
     assert main_grid([str(REPO / "ablations" / "standard.yaml"), "--dry-run",
                       "--workers", "2"]) == 0
     out = capsys.readouterr().out
-    assert "estimate: the cost model (harness/planning.py) × " in out
+    assert "estimate: the cost model (harness/grids/planning.py) × " in out
     assert "docs/profiles.md" in out
     for study in ("table4", "table5"):
         assert f"  study {study}: " in out and "member-steps to do, ≈ " in out
@@ -298,7 +298,7 @@ def test_progress_on_a_pipe_prints_lines_with_an_eta_and_no_pybullet_banner(
         store: str, tmp_path: Path) -> None:
     """stderr to a pipe (not a terminal, no width): plain progress lines, each whole."""
     path = tiny_grid(tmp_path / "g.yaml", algos=("ddpg",))
-    proc = subprocess.run([sys.executable, "-m", "harness.cli", "grid", str(path),
+    proc = subprocess.run([sys.executable, "-m", "harness_cli", "grid", str(path),
                            "--workers", "1"], cwd=REPO, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -326,8 +326,8 @@ def test_the_bar_draws_on_a_terminal_that_reports_no_size(
     import struct
     import termios
 
-    from harness import launch
-    from harness.planning import Population, population_cost
+    from harness.grids import launch
+    from harness.grids.planning import Population, population_cost
 
     spec = expand(parse_grid(yaml.safe_load(tiny_grid(tmp_path / "g.yaml").read_text())))[0]
     master, slave = pty.openpty()

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness import tracking
-from harness.grid import expand, parse_grid
-from harness.launch import run_grid
+from harness.grids.grid import expand, parse_grid
+from harness.grids.launch import run_grid
+from harness.store import tracking
 
 ray = pytest.importorskip("ray")
 

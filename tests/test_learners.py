@@ -24,10 +24,10 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, Actor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, TD3Loss, ValueEstimators
 
-from harness.algos import LEARNERS, Learner
-from harness.algos.base import Batch
 from harness.config import make_config
-from harness.ensemble import EnsembleMLP, MaskedAdam, member_generators
+from harness.training.algos import LEARNERS, Learner
+from harness.training.algos.base import Batch
+from harness.training.ensemble import EnsembleMLP, MaskedAdam, member_generators
 
 OBS, ACT, BATCH = 12, 6, 16
 RTOL, ATOL = 1e-5, 1e-6
@@ -425,7 +425,8 @@ def _optimizers(learner: Learner) -> dict[str, MaskedAdam]:
 
 def _update(learner: Learner, opts: dict[str, MaskedAdam], batch: Batch, noise: torch.Tensor,
             updates: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
-    """One update as ``harness.trainer`` does it (simultaneous order); returns the losses."""
+    """One update as ``harness.training.trainer`` does it (simultaneous order); returns
+    the losses."""
     updates += mask.long()
     due = learner.due(updates, mask)
     groups = [g for g in opts if bool(due[g].any())]

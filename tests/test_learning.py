@@ -8,8 +8,8 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from harness.config import RunConfig
-from harness.grid import expand, load_grid
-from harness.train import train
+from harness.grids.grid import expand, load_grid
+from harness.training.runner import train
 
 GRID = Path(__file__).resolve().parent.parent / "ablations" / "validation.yaml"
 RANDOM_POLICY_RETURN = -1200.0  # about what a uniform random policy scores on Pendulum-v1

@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from harness.ensemble import MEMBER_BLOCK, memberwise
+from harness.training.ensemble import MEMBER_BLOCK, memberwise
 
 FUNCTIONS = {"tanh": torch.tanh, "softplus": F.softplus, "sigmoid": torch.sigmoid,
              "exp": torch.exp, "log": torch.log, "pow": lambda t: 0.999 ** t}

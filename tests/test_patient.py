@@ -1,4 +1,4 @@
-"""A locked sqlite store is waited out, not a failed run (harness/patient.py)."""
+"""A locked sqlite store is waited out, not a failed run (harness/store/patient.py)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 from mlflow.exceptions import MlflowException
 
 from harness.config import make_config
-from harness.patient import is_locked, retry_locked
-from harness.tracking import RunTracker, client
+from harness.store.patient import is_locked, retry_locked
+from harness.store.tracking import RunTracker, client
 
 
 def test_a_runs_writes_wait_out_a_store_locked_past_the_busy_timeout(store: str) -> None:

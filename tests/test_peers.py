@@ -12,16 +12,16 @@ import pytest
 from mlflow.tracking import MlflowClient
 from pydantic import ValidationError
 
-from harness import peers
 from harness.config import make_config
 from harness.contract import ONSET_PREFIX
-from harness.grid import GridError, expand, parse_grid
-from harness.launch import run_grid
-from harness.onsets import ONSETS
-from harness.planning import pack
-from harness.population_env import MemberEnvs
-from harness.recorder import DIAGNOSTICS
-from harness.train import check_population, train
+from harness.grids.grid import GridError, expand, parse_grid
+from harness.grids.launch import run_grid
+from harness.grids.planning import pack
+from harness.training import peers
+from harness.training.onsets import ONSETS
+from harness.training.population_env import MemberEnvs
+from harness.training.recorder import DIAGNOSTICS
+from harness.training.runner import check_population, train
 
 PENDULUM = dict(env="Pendulum-v1", strategy="random", max_steps=15)
 

@@ -14,7 +14,7 @@ from envs.env import TABLE1_VELOCITY, UR5DynamicObstacleEnv, check_options
 from envs.guide import dls_step
 from envs.rewards import RewardParams, r_time
 from harness.config import READINGS, RunConfig, make_config
-from harness.env_adapter import make_gym_env
+from harness.training.env_adapter import make_gym_env
 
 FAR, NEAR = 40.0, 3.0  # cm: either side of d_ref2 = 5
 

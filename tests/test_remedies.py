@@ -24,12 +24,12 @@ from torch.distributions import Normal
 from torch.distributions.transforms import TanhTransform
 from torch.nn import functional as F
 
-from harness.algos import LEARNERS, Learner
-from harness.algos.base import Batch
 from harness.config import REMEDY_DEFAULTS, make_config
-from harness.ensemble import MEMBER_BLOCK, EnsembleMLP, member_generators
-from harness.health_rules import step_reward_floor
-from harness.train import train, train_population
+from harness.health.rules import step_reward_floor
+from harness.training.algos import LEARNERS, Learner
+from harness.training.algos.base import Batch
+from harness.training.ensemble import MEMBER_BLOCK, EnsembleMLP, member_generators
+from harness.training.runner import train, train_population
 
 OBS, ACT, BATCH = 12, 6, 16
 RTOL, ATOL = 1e-5, 1e-5

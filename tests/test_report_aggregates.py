@@ -145,7 +145,7 @@ def test_axis_detection_and_table() -> None:
 
 
 def test_tiny_grid_with_an_extra_axis(store: str, tmp_path: Path) -> None:
-    from harness.cli import main as cli_main
+    from harness_cli.main import main as cli_main
 
     grid = tmp_path / "g.yaml"
     grid.write_text(yaml.safe_dump({

@@ -62,7 +62,7 @@ def test_the_grid_labels_runs_that_an_earlier_grid_made(store: str, tmp_path) ->
     import yaml
     from mlflow.tracking import MlflowClient
 
-    from harness.launch import run_grid
+    from harness.grids.launch import run_grid
     from reports.fetch import list_runs
 
     first = {"name": "relabel", "profile": "smoke",

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from reports import claims, metrics, tables
+from reports import metrics, paper_claims, tables
 from reports.fetch import GridData
 from reports.figures import Curve, curves_figure
 
@@ -138,9 +138,9 @@ def test_tables_show_collapsed_at_episode_with_its_level(collapsed_dynamic):
 
 
 def test_claims_from_a_collapse_do_not_hold_and_take_no_ratio(collapsed_dynamic):
-    c = claims.claims_table(collapsed_dynamic).data.set_index(["claim", "scope"])
+    c = paper_claims.claims_table(collapsed_dynamic).data.set_index(["claim", "scope"])
     conv = c.loc[("convergence_speedup", "sac")]
-    assert conv["verdict"] == claims.COLLAPSED == "does not hold: collapsed"
+    assert conv["verdict"] == paper_claims.COLLAPSED == "does not hold: collapsed"
     assert math.isnan(conv["ours"])  # no speed-up ratio from a collapse
     assert conv["note"] == ("dynamic collapsed in 2/2 seeds (at ~50, to -300.0): a collapse "
                             "is no convergence")
@@ -161,7 +161,7 @@ def test_rising_curves_still_get_the_papers_speed_up():
     per_run = tables.run_metrics(grid({
         ("td3", "dynamic", "all"): [step(-400, 100, jump=20)] * 2,  # converges at 25
         ("td3", "random", "all"): [step(-400, -100, jump=70)] * 2}))  # at 75
-    row = claims.claims_table(per_run).data.set_index(["claim", "scope"]).loc[
+    row = paper_claims.claims_table(per_run).data.set_index(["claim", "scope"]).loc[
         ("convergence_speedup", "td3")]
     assert row["ours"] == pytest.approx(3.0) and row["verdict"] == "holds"
 

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats
 
 from reports import metrics
-from reports.claims import paper_values
+from reports.paper_claims import paper_values
 from reports.tables import load_paper
 
 

@@ -13,7 +13,7 @@ from pypdf import PdfReader
 
 from reports import readings
 from reports.fetch import GridData
-from reports.health import HEALTHY, UNHEALTHY, RunHealth
+from reports.health_page import HEALTHY, UNHEALTHY, RunHealth
 
 
 def frames() -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -79,7 +79,7 @@ def test_no_readings_study_gives_no_table() -> None:
 
 def test_a_grid_with_a_readings_study_keeps_table4_to_the_default_reading(
         store: str, tmp_path: Path) -> None:
-    from harness.cli import main as cli_main
+    from harness_cli.main import main as cli_main
     from reports.build import build_report
 
     grid = tmp_path / "g.yaml"

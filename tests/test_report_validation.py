@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from harness.config import make_config
-from harness.train import train
+from harness.training.runner import train
 from reports.build import build_report
 from reports.validation import verdict
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness.grid import GridError, expand, load_grid, parse_grid
-from harness.selection import describe, parse_selection
+from harness.grids.grid import GridError, expand, load_grid, parse_grid
+from harness.grids.selection import describe, parse_selection
 
 REPO = Path(__file__).resolve().parent.parent
 STANDARD = REPO / "ablations" / "standard.yaml"
@@ -68,7 +68,7 @@ def test_a_selection_that_keeps_nothing_is_refused() -> None:
 
 def test_where_with_a_checkpointed_population_takes_its_mates(
         fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
-    from harness.cli import main
+    from harness_cli.main import main
 
     specs = expand(load_grid(STANDARD))
     mine = next(s for s in specs if s.config.algo == "td3" and s.config.seed == 4)
@@ -87,14 +87,14 @@ def test_where_with_a_checkpointed_population_takes_its_mates(
 def test_the_cli_refuses_a_bad_where_in_a_fresh_process_and_creates_nothing(
         fresh_home: Path) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "harness.cli", "grid", str(STANDARD), "--where", "algo=ppo"],
+        [sys.executable, "-m", "harness_cli", "grid", str(STANDARD), "--where", "algo=ppo"],
         capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr == ("error: --where 'algo=ppo': 'ppo' is not a value of axis algo "
                            "(ddpg, td3, sac)\n")
     assert not fresh_home.exists()
     proc = subprocess.run(
-        [sys.executable, "-m", "harness.cli", "grid", str(STANDARD), "--dry-run",
+        [sys.executable, "-m", "harness_cli", "grid", str(STANDARD), "--dry-run",
          "--where", "algo=ddpg", "--where", "strategy=random", "--study", "table4"],
         capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 0, proc.stderr

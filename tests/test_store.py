@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from harness.config import make_config
-from harness.tracking import StoreError, client, ensure_experiment
-from harness.train import train
+from harness.store.tracking import StoreError, client, ensure_experiment
+from harness.training.runner import train
 
 DIE_WHILE_CREATING = textwrap.dedent("""
     import os, signal
@@ -24,7 +24,7 @@ DIE_WHILE_CREATING = textwrap.dedent("""
         real(engine)  # the tables are made; the store is not in place yet
         os.kill(os.getpid(), signal.SIGKILL)
     utils._initialize_tables = dying
-    from harness.tracking import client
+    from harness.store.tracking import client
     client()
 """)
 
@@ -79,7 +79,7 @@ def test_a_finished_population_leaves_no_folder_even_after_a_write_was_killed(
         fresh_home: Path) -> None:
     # A worker killed (kill -9) inside checkpoint.save leaves atomic_write's temporary file;
     # the rerun that finishes the population must still remove its folder.
-    from harness import checkpoint
+    from harness.training import checkpoint
 
     config = make_config("ddpg", "smoke")
     path = checkpoint.checkpoint_path("killed", config)

@@ -9,14 +9,14 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from harness import checkpoint
-from harness.algos import LEARNERS
-from harness.cli import main as cli_main
 from harness.config import make_config
-from harness.exploration import blend, blend_rate
-from harness.fingerprint import training_code_hash
-from harness.tracking import existing_runs
-from harness.train import train
+from harness.store.fingerprint import training_code_hash
+from harness.store.tracking import existing_runs
+from harness.training import checkpoint
+from harness.training.algos import LEARNERS
+from harness.training.exploration import blend, blend_rate
+from harness.training.runner import train
+from harness_cli.main import main as cli_main
 
 
 def _history(uri: str, run_id: str, key: str) -> list[tuple[int, float]]:

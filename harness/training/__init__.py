@@ -1,0 +1,8 @@
+"""Training: one population of runs from its configs to MLflow.
+
+The runner (``runner``: ``train_population``, ``train``) drives the ``trainer`` over the
+stacked members (``ensemble``, ``algos``) in their envs (``population_env``,
+``env_adapter``, ``env_registry``), with exploration, the replay buffer, evaluation,
+onset detection, the per-episode ``recorder`` and the ``checkpoint``; ``peers`` runs
+stable-baselines3 under the same protocol. Nothing is imported here (a refusal stays fast).
+"""

@@ -1,0 +1,161 @@
+"""Greedy evaluation and the GIF: the learned policy alone (no guide, no noise).
+
+Evaluation scenarios are fixed per member: episode e of an evaluation is drawn from
+``default_rng([seed + EVAL_SEED_OFFSET, e])``, apart from every training episode, and is
+the same at every evaluation, so evaluations of one run are comparable over training.
+What counts as a success is decided by one function (:func:`success_of`) for training
+rows and evaluations alike: the paper's (``envs.rewards.succeeded``) on the UR5 env; on
+another env, the env's own ``reached`` (``info["is_success"]``), NaN where it has none.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from envs.rewards import succeeded
+from harness.config import RunConfig
+from harness.training.env_adapter import (
+    EVAL_SEED_OFFSET,
+    GUIDE,
+    is_ur5,
+    make_gym_env,
+    reached_of,
+    reset_episode,
+)
+
+Policy = Callable[[np.ndarray, Sequence[int]], np.ndarray]  # (obs [n, obs], members) → [n, act]
+GUIDE_ALONE: Policy | None = None
+"""The policy argument of :meth:`Evaluator._play` that executes the env's guide alone."""
+
+
+def at_rest(obs: np.ndarray, members: Sequence[int], act_dim: int) -> np.ndarray:
+    """The action 0 for every row: in the [-1, 1] action scale, the centre of the env's
+    action box (joint velocities 0 for the UR5: an arm held still)."""
+    return np.zeros((len(obs), act_dim), dtype=np.float32)
+
+
+def success_of(config: RunConfig, episode_return: float, reached: float) -> float:
+    """An episode's success, for training rows and evaluations alike: the paper's
+    (:func:`envs.rewards.succeeded`, return > 0) on the UR5 env, else the env's own
+    ``reached`` (NaN where it has none)."""
+    return float(succeeded(episode_return)) if is_ur5(config) else float(reached)
+
+
+class Evaluator:
+    """One evaluation env per member, built on first use and kept for the run."""
+
+    def __init__(self, configs: Sequence[RunConfig]) -> None:
+        self.configs = list(configs)
+        self._envs: dict[int, gym.Env] = {}
+        self._baselines: dict[int, dict[str, float]] = {}
+
+    def _env(self, member: int) -> gym.Env:
+        if member not in self._envs:
+            self._envs[member] = make_gym_env(self.configs[member])
+        return self._envs[member]
+
+    def baselines(self, member: int) -> dict[str, float]:
+        """What two fixed policies score on the member's evaluation scenarios, computed
+        once, in envs of their own (the evaluation env's state, hence the greedy
+        evaluations, are untouched): ``rest_return``, an arm at rest (:func:`at_rest`), the
+        health rule ``worse_than_rest``'s baseline; and ``guide_return``,
+        ``guide_reached_rate``, ``guide_success_rate``, the env's guide acting alone (rate
+        0; NaN where the env gives no guide), what the policy is measured against."""
+        if member not in self._baselines:
+            env = make_gym_env(self.configs[member])
+            try:
+                dim = int(np.prod(env.action_space.shape))
+                rest = self._play(lambda obs, ms: at_rest(obs, ms, dim), [member],
+                                  {member: env})[member]
+                guide = self._play(GUIDE_ALONE, [member], {member: env})[member]
+            finally:
+                env.close()
+            self._baselines[member] = {"rest_return": rest["return"],
+                                       **{f"guide_{k}": v for k, v in guide.items()}}
+        return self._baselines[member]
+
+    def evaluate(self, policy: Policy, members: Sequence[int]) -> dict[int, dict[str, float]]:
+        """Greedy episodes for ``members`` in lock-step; per member reached/success/return
+        and the baselines (:meth:`baselines`)."""
+        out = self._play(policy, members, {m: self._env(m) for m in members})
+        for m, result in out.items():
+            result.update(self.baselines(m))
+        return out
+
+    def _play(self, policy: Policy | None, members: Sequence[int], by_member: dict[int, gym.Env]
+              ) -> dict[int, dict[str, float]]:
+        members = list(members)
+        episodes = self.configs[members[0]].eval_episodes
+        returns = np.zeros((len(members), episodes))
+        reached = np.zeros((len(members), episodes))
+        for e in range(episodes):
+            envs = [by_member[m] for m in members]
+            starts = [reset_episode(env, self.configs[m], self.configs[m].seed + EVAL_SEED_OFFSET,
+                                    e, first=True)
+                      for env, m in zip(envs, members, strict=True)]
+            obs = np.stack([o for o, _ in starts])
+            infos = [info for _, info in starts]
+            if policy is GUIDE_ALONE and any(GUIDE not in info for info in infos):
+                nan = math.nan
+                return {m: {"return": nan, "reached_rate": nan, "success_rate": nan}
+                        for m in members}
+            live = np.ones(len(members), dtype=bool)
+            while live.any():
+                idx = np.flatnonzero(live)
+                if policy is GUIDE_ALONE:
+                    actions = np.stack([infos[i][GUIDE] for i in idx])
+                else:
+                    actions = policy(obs[idx], [members[i] for i in idx])
+                for j, i in enumerate(idx):
+                    obs[i], r, term, trunc, info = envs[i].step(actions[j])
+                    infos[i] = info
+                    returns[i, e] += r
+                    if term or trunc:
+                        live[i] = False
+                        reached[i, e] = reached_of(self.configs[members[i]], info)
+        return {m: {"reached_rate": float(reached[i].mean()),
+                    "success_rate": float(np.mean([
+                        success_of(self.configs[m], r, d)
+                        for r, d in zip(returns[i], reached[i], strict=True)])),
+                    "return": float(returns[i].mean())} for i, m in enumerate(members)}
+
+    def close(self) -> None:
+        """Release the evaluation envs' PyBullet clients."""
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+def greedy_gif(policy: Policy, config: RunConfig, member: int, every: int = 2) -> bytes | None:
+    """The first evaluation scenario played greedily, rendered headless every ``every`` steps.
+
+    None when another env than the UR5 one cannot render here (a missing renderer, such
+    as pygame for gymnasium's classic-control envs): the run goes on without its GIF.
+    """
+    import imageio.v3 as iio
+
+    env = make_gym_env(config, render=True)
+    try:
+        obs, _ = reset_episode(env, config, config.seed + EVAL_SEED_OFFSET, 0, first=True)
+        try:
+            frames = [env.render()]
+        except (gym.error.DependencyNotInstalled, ImportError):
+            if is_ur5(config):
+                raise
+            return None
+        for step in range(1, config.max_steps + 1):
+            obs, _r, term, trunc, _info = env.step(policy(obs[None], [member])[0])
+            if step % every == 0:
+                frames.append(env.render())
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    buf = io.BytesIO()
+    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=50 * every, loop=0)
+    return buf.getvalue()

@@ -1,0 +1,202 @@
+"""stable-baselines3's DDPG, TD3 and SAC under the harness's protocol (``algo: sb3-*``).
+
+A peer run is a population of one, driven by :class:`PeerTrainer`, which gives
+``harness.training.runner.train_population`` the interface of
+:class:`~harness.training.trainer.Trainer` (so it is recorded by the same MLflow writer,
+with the same tags, params, per-episode metrics, tables and summary). What is the same as
+ours: the env factory (``harness.training.env_adapter.make_gym_env``) and its per-episode
+seeding, the seed (SB3's ``seed``: networks, replay sampling, noise), the greedy
+evaluation on the same fixed scenarios (``harness.training.evaluation.Evaluator``), and
+the hyper-parameters, mapped onto SB3's arguments as :func:`sb3_kwargs` says (the table is
+in docs/validation.md).
+
+stable-baselines3 is the optional ``peers`` extra; only this module (and the
+benchmarks) import it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig
+from harness.training.algos.base import gaussian_noise_schedule
+from harness.training.algos.td3 import NOISE_CLIP, POLICY_NOISE
+from harness.training.env_adapter import make_gym_env, outcome_stats, reset_episode
+from harness.training.population_env import STATS
+from harness.training.recorder import DIAGNOSTICS, EpisodeSums, Member, MemberSink, Recorder
+from harness.training.trainer import resolve_device
+
+INSTALL = "pip install -e '.[peers]'"
+
+
+def is_peer(algo: str) -> bool:
+    """Whether ``algo`` is one of stable-baselines3's (``sb3-*``)."""
+    return algo in PEER_ALGOS
+
+
+def require_sb3() -> Any:
+    """The ``stable_baselines3`` module, or ``ValueError`` naming the install command."""
+    try:
+        return importlib.import_module("stable_baselines3")
+    except ImportError:
+        raise ValueError("algo: the sb3-* algorithms need stable-baselines3, the optional "
+                         f"peers extra: {INSTALL}") from None
+
+
+class EpisodeSeeded(gym.Wrapper):
+    """Resets into the harness's seeded episode stream, whatever seed SB3 passes."""
+
+    def __init__(self, env: gym.Env, config: RunConfig, seed: int) -> None:
+        super().__init__(env)
+        self.config, self.seed_, self.episode = config, seed, 0
+
+    def reset(self, **_: Any) -> tuple[Any, dict[str, Any]]:
+        out = reset_episode(self.env, self.config, self.seed_, self.episode,
+                            first=self.episode == 0)
+        self.episode += 1
+        return out
+
+
+def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
+    """SB3's constructor arguments for ``config`` (docs/validation.md, the mapping table).
+
+    Updates start at the same step as ours (once the buffer holds more than one batch:
+    ``learning_starts = batch_size``); one update per env step times
+    ``updates_per_step``; both actor and critic ``[hidden, hidden]``.
+    """
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    base = config.algo.removeprefix(PEER_PREFIX)
+    kwargs: dict[str, Any] = dict(
+        learning_rate=config.lr, buffer_size=config.buffer_size,
+        learning_starts=config.batch_size, batch_size=config.batch_size, tau=config.tau,
+        gamma=config.gamma, train_freq=1, gradient_steps=config.updates_per_step,
+        policy_kwargs=dict(net_arch=[config.hidden, config.hidden]),
+        device=resolve_device(config.device), seed=config.seed, verbose=0)
+    if base == "sac":
+        alpha = config.alpha_init
+        kwargs["ent_coef"] = f"auto_{alpha}" if config.sac_alpha == "tuned" else alpha
+    else:
+        sigma = gaussian_noise_schedule(config, 1)
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(act_dim), np.full(act_dim, sigma))
+    if base == "td3":
+        kwargs.update(policy_delay=config.policy_delay, target_policy_noise=POLICY_NOISE,
+                      target_noise_clip=NOISE_CLIP)
+    return kwargs
+
+
+class PeerTrainer:
+    """One SB3 run with :class:`~harness.training.trainer.Trainer`'s interface (fresh, skip, run).
+
+    Not checkpointed: a stopped peer run starts again from its first episode.
+    """
+
+    def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None], *,
+                 save: Callable[[dict[str, Any]], None] | None = None,
+                 on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
+                 on_member_end: Callable[[int, Member], None] | None = None) -> None:
+        if len(configs) != 1:
+            raise ValueError(f"algo: a {configs[0].algo} run is a population of one")
+        self.cfg, self.sink = configs[0], sinks[0]
+        self.on_episode, self.on_member_end = on_episode, on_member_end
+        self.members = [Member()]
+
+    @classmethod
+    def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
+              **kwargs: Any) -> PeerTrainer:
+        """A peer run at its first episode."""
+        return cls(configs, sinks, **kwargs)
+
+    @classmethod
+    def from_checkpoint(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
+                        state: dict[str, Any], **kwargs: Any) -> PeerTrainer:
+        """Peer runs have no checkpoint."""
+        raise ValueError("a peer (sb3-*) run has no checkpoint; move it away")
+
+    def skip(self, member: int, reason: str) -> None:
+        """Leave the run out (it ended elsewhere)."""
+        self.members[member].status, self.members[member].reason = "skipped", reason
+
+    def run(self) -> list[Member]:
+        """Train to the last episode (or stop at a non-finite loss); return the member."""
+        if self.members[0].status != "running":
+            return self.members
+        sb3 = require_sb3()
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        cfg = self.cfg
+        torch.set_num_threads(cfg.threads)
+        env = EpisodeSeeded(make_gym_env(cfg), cfg, cfg.seed)
+        act_dim = int(env.action_space.shape[0])
+        cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[cfg.algo]
+        self.model = cls("MlpPolicy", env, **sb3_kwargs(cfg, act_dim))
+        self.recorder = Recorder([cfg], [self.sink], self.members, self._greedy,
+                                 on_episode=self.on_episode, on_member_end=self.on_member_end)
+        self.sums = EpisodeSums([cfg])
+        peer = self
+
+        class _Episodes(BaseCallback):
+            def _on_step(self) -> bool:
+                return peer._on_step(self.locals)
+
+        try:
+            self.model.learn(total_timesteps=cfg.episodes * cfg.max_steps,
+                             callback=_Episodes(), log_interval=10**9, progress_bar=False)
+        finally:
+            self.model.get_env().close()
+            self.recorder.close()
+        m = self.members[0]
+        if m.status == "running":  # fewer steps than episodes × max_steps cannot happen
+            self.recorder.fail(0, f"stopped at episode {m.episode}")
+        return self.members
+
+    # -- per step, per episode ------------------------------------------------------------
+    def _greedy(self, obs: np.ndarray, _members: Sequence[int]) -> np.ndarray:
+        actions, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+        return np.clip(actions, -1.0, 1.0)
+
+    def _explore(self) -> float:
+        model = self.model
+        if self.cfg.algo == "sb3-sac":
+            if getattr(model, "log_ent_coef", None) is not None:
+                return float(model.log_ent_coef.detach().exp().item())
+            return float(model.ent_coef_tensor.item())
+        return float(model.action_noise._sigma[0])
+
+    def _on_step(self, local: dict[str, Any]) -> bool:
+        stats = outcome_stats(self.cfg, local["infos"][0], STATS)
+        self.sums.add(np.asarray(local["rewards"][:1]), np.asarray(stats)[None],
+                      np.ones(1, dtype=bool))
+        if not local["dones"][0]:
+            return True
+        self._end_episode()
+        return self.members[0].status == "running"
+
+    def _losses(self) -> dict[str, float]:
+        values = self.model.logger.name_to_value
+        out = {"loss_actor": float(values.get("train/actor_loss", math.nan)),
+               "loss_critic": float(values.get("train/critic_loss", math.nan))}
+        out.update({k: math.nan for k in DIAGNOSTICS})
+        out["buffer_fill"] = self.model.replay_buffer.size() / self.model.replay_buffer.buffer_size
+        return out
+
+    def _end_episode(self) -> None:
+        m, cfg = self.members[0], self.cfg
+        row = self.sums.finish(0, 1.0, self._explore(), self._losses())
+        stop = self.recorder.episode_end(0, row)
+        if stop:
+            self.recorder.fail(0, stop)
+            return
+        if m.episode >= cfg.episodes:
+            self.recorder.finish(0)
+            return
+        m.episode += 1
+        if cfg.algo != "sb3-sac":  # ours' per-episode σ schedule
+            self.model.action_noise._sigma[:] = gaussian_noise_schedule(cfg, m.episode)

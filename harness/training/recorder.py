@@ -1,0 +1,199 @@
+"""A member's record, phase by phase: the one writer of what a run leaves in MLflow.
+
+The TorchRL :class:`~harness.training.trainer.Trainer` and the stable-baselines3
+:class:`~harness.training.peers.PeerTrainer` both drive a :class:`Recorder` (BenchMARL's
+callbacks are the model): they say *when* (an episode ended, the member finished or
+failed), it decides *what* is written — the episode's metrics, the health verdict and
+its tags, the greedy evaluation when one is due, the tables, the GIF and ``health.md``.
+:class:`EpisodeSums` keeps the per-member sums over the running episode for both.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import pandas as pd
+
+from harness.config import RunConfig
+from harness.contract import (
+    EPISODES_TABLE,
+    EVAL_COLUMNS,
+    EVAL_TABLE,
+    GREEDY_GIF,
+    HEALTH_REPORT,
+    ONSET_PREFIX,
+)
+from harness.health.monitor import HealthMonitor
+from harness.health.rules import q_bounds
+from harness.training.evaluation import Evaluator, Policy, greedy_gif, success_of
+from harness.training.onsets import from_rows
+from harness.training.population_env import OUTCOMES, TERMS
+
+# Learner diagnostics logged per episode (means over the member's updates in it); see
+# docs/mlflow_schema.md. ``grad_*`` are computed by the trainer, the rest by the learners;
+# a peer (SB3) has none of them (NaN, never stored).
+DIAGNOSTICS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic", "saturation",
+               "entropy")
+LOSS_GROUPS = ("actor", "critic")  # the optimiser groups whose losses are logged
+LOSSES = tuple(f"loss_{g}" for g in LOSS_GROUPS)
+_EPISODE_KEYS = ("return", "success", "reached", "collided", "d_target", "length", "rate",
+                 "explore")
+
+
+class MemberSink(Protocol):
+    """Where one member's record goes (``harness.store.tracking.RunTracker`` is one)."""
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None: ...
+    def log_table(self, frame: pd.DataFrame, name: str) -> None: ...
+    def log_bytes(self, data: bytes, name: str) -> None: ...
+    def log_text(self, text: str, name: str) -> None: ...
+    def set_tags(self, tags: dict[str, str]) -> None: ...
+    def flush(self) -> None: ...
+    def heartbeat(self) -> None: ...
+
+
+@dataclass
+class Member:
+    """One member's bookkeeping (all of it goes into the checkpoint)."""
+
+    episode: int = 1  # the 1-based episode running now (or next, when paused)
+    status: str = "running"  # running | finished | failed | skipped
+    reason: str = ""
+    rows: list[dict[str, float]] = field(default_factory=list)
+    evals: list[dict[str, float]] = field(default_factory=list)
+
+
+def episode_metrics(row: dict[str, float]) -> dict[str, float]:
+    """The per-episode MLflow metrics of an episode row (docs/mlflow_schema.md)."""
+    out = {f"episode/{k}": row[k] for k in _EPISODE_KEYS}
+    out["loss/actor"], out["loss/critic"] = row["loss_actor"], row["loss_critic"]
+    out.update({f"learner/{k}": row[k] for k in (*DIAGNOSTICS, "buffer_fill")})
+    return out
+
+
+class EpisodeSums:
+    """Per-member sums over the running episode: return, length, reward terms, and the
+    last step's outcomes (reached, collided, d_target)."""
+
+    LAYOUT = TERMS + OUTCOMES  # the columns of the stats :meth:`add` reads
+
+    def __init__(self, configs: Sequence[RunConfig]) -> None:
+        self.configs = list(configs)
+        k = len(self.configs)
+        self.ret = np.zeros(k)
+        self.length = np.zeros(k, dtype=np.int64)
+        self.terms = np.zeros((k, len(TERMS)))
+        self.last = np.zeros((k, len(OUTCOMES)))
+
+    def add(self, rewards: np.ndarray, stats: np.ndarray, on: np.ndarray) -> None:
+        """One step: ``rewards [K]``, ``stats [K, TERMS + OUTCOMES]``, ``on [K]`` (stepped)."""
+        stats = np.asarray(stats, dtype=np.float64)
+        self.ret[on] += np.asarray(rewards, dtype=np.float64)[on]
+        self.length[on] += 1
+        self.terms[on] += stats[on, :len(TERMS)]
+        self.last[on] = stats[on, len(TERMS):]
+
+    def finish(self, k: int, rate: float, explore: float,
+               losses: dict[str, float]) -> dict[str, float]:
+        """Member ``k``'s episode row, and its sums reset: return, length, blend rate,
+        explore value (σ or α), outcomes, success (:func:`~harness.training.evaluation.success_of`),
+        ``losses`` (losses, diagnostics, buffer fill) and the reward terms' sums."""
+        ret = float(self.ret[k])
+        outcomes = dict(zip(OUTCOMES, map(float, self.last[k]), strict=True))
+        row = {"return": ret, "length": float(self.length[k]), "rate": rate,
+               "explore": explore, **outcomes,
+               "success": success_of(self.configs[k], ret, outcomes["reached"]),
+               **losses, **dict(zip(TERMS, map(float, self.terms[k]), strict=True))}
+        self.ret[k], self.length[k] = 0.0, 0
+        self.terms[k] = 0.0
+        return row
+
+
+class Recorder:
+    """The record of K members: one :class:`Member`, sink and health monitor each.
+
+    ``greedy(obs, members)`` is the learned policy alone, for evaluations and the GIF.
+    """
+
+    def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
+                 members: Sequence[Member], greedy: Policy, *,
+                 on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
+                 on_member_end: Callable[[int, Member], None] | None = None) -> None:
+        self.configs, self.sinks, self.members = list(configs), list(sinks), list(members)
+        self.greedy, self.on_episode, self.on_member_end = greedy, on_episode, on_member_end
+        self.health = [HealthMonitor(c) for c in self.configs]
+        for monitor, member in zip(self.health, self.members, strict=True):
+            for row in member.rows:  # a restored member: its verdict so far
+                monitor.observe(row)
+        self.evaluator = Evaluator(self.configs)
+
+    def _sink(self, k: int) -> MemberSink:
+        sink = self.sinks[k]
+        assert sink is not None, f"member {k} has no sink"
+        return sink
+
+    def episode_end(self, k: int, row: dict[str, float]) -> str | None:
+        """Phase *episode end*: record member ``k``'s episode ``row``
+        (:meth:`EpisodeSums.finish`), evaluate when due, call the progress hook.
+
+        Returns why the member must stop (a health rule that stops runs, or a non-finite
+        return or α/σ), else None; stopping it is the caller's.
+        """
+        m, cfg, sink, monitor = self.members[k], self.configs[k], self._sink(k), self.health[k]
+        row = {"episode": m.episode, **row}
+        m.rows.append(row)
+        sink.log_metrics(episode_metrics(row), step=m.episode)
+        stop = None
+        if monitor.observe(row):  # a rule broke: say so in MLflow now, not at the end
+            sink.set_tags(monitor.tags())
+            stop = f"health: {monitor.stop_reason}" if monitor.stop_reason else None
+        if not all(math.isfinite(row[n]) for n in ("return", "explore")):
+            return f"non-finite return or α/σ at episode {m.episode}"
+        if m.episode % cfg.eval_every == 0 or m.episode == cfg.episodes:
+            result = self.evaluator.evaluate(self.greedy, [k])[k]
+            m.evals.append({"episode": m.episode, **result})
+            sink.log_metrics({f"eval/{n}": v for n, v in result.items()}, step=m.episode)
+            if monitor.observe_eval(m.evals[-1]):
+                sink.set_tags(monitor.tags())
+        if self.on_episode is not None:
+            self.on_episode(k, m.episode, row)
+        return stop
+
+    def finish(self, k: int) -> None:
+        """Phase *member end*, FINISHED: the member's tables, GIF and health verdict."""
+        m, cfg, sink = self.members[k], self.configs[k], self._sink(k)
+        sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
+        sink.log_table(pd.DataFrame(m.evals, columns=list(EVAL_COLUMNS)), EVAL_TABLE)
+        gif = greedy_gif(self.greedy, cfg, k) if cfg.gif else None
+        if gif is not None:
+            sink.log_bytes(gif, GREEDY_GIF)
+        m.status = "finished"
+        self._end(k)
+
+    def fail(self, k: int, reason: str) -> None:
+        """Phase *member end*, FAILED (a running member only): its health verdict."""
+        m = self.members[k]
+        if m.status == "running":
+            m.status, m.reason = "failed", reason
+            self._end(k)
+
+    def _end(self, k: int) -> None:
+        monitor, sink, m = self.health[k], self._sink(k), self.members[k]
+        found = from_rows(m.rows, m.evals, q_bounds(self.configs[k])[1])
+        metrics = {f"{ONSET_PREFIX}{n}": v for n, v in found.items() if math.isfinite(v)}
+        if metrics:
+            sink.log_metrics(metrics, step=m.episode)
+        tags = monitor.tags()
+        sink.set_tags(tags)
+        if tags.get("health") == "unhealthy":
+            sink.log_text(monitor.report_md(), HEALTH_REPORT)
+        if self.on_member_end is not None:
+            self.on_member_end(k, self.members[k])
+
+    def close(self) -> None:
+        """Release the evaluation envs."""
+        self.evaluator.close()

@@ -1,0 +1,91 @@
+"""``harness export`` and ``harness import``: a grid's FINISHED runs to a folder and back
+(docs/sharing.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from harness.contract import GREEDY_GIF
+from harness_cli.common import Help, RunBar, epilog, fail
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Write the FINISHED run of each of the grid's configurations to ``--out``."""
+    from harness.grids.grid import GridError, expand, load_grid
+
+    try:
+        grid = load_grid(args.file)
+    except GridError as exc:
+        return fail(str(exc))
+    from harness.store.archive import ArchiveError, export_runs, source_line
+    from harness.store.tracking import resolve_tracking_uri, store_exists
+
+    uri = resolve_tracking_uri()
+    if not store_exists(uri):
+        return fail(f"no MLflow store at {uri}: nothing to export")
+    specs = expand(grid)
+    bar = RunBar(f"export {grid.name}", args.no_progress)
+    try:
+        outcome = export_runs(grid.name, Path(args.out), [s.config_hash for s in specs], uri,
+                              source=source_line(uri),
+                              on_run=bar.tick,
+                              left_out=[GREEDY_GIF] if args.no_gif else [])
+    except ArchiveError as exc:
+        return fail(str(exc))
+    finally:
+        bar.close()
+    held = len({s.config_hash for s in specs} & {*outcome.done, *outcome.kept})
+    print(f"export {args.out}: {len(outcome.done)} run(s) written, {len(outcome.kept)} "
+          f"there already; {held} of the grid's {len(specs)} configurations")
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """Verify an export and create its runs in the store."""
+    # The manifest (format, own checksum, schema) before pandas, MLflow or torch load.
+    from harness.store.manifest import ArchiveError, read_manifest
+
+    try:
+        read_manifest(Path(args.folder), warn=lambda line: print(line, file=sys.stderr))
+    except ArchiveError as exc:
+        return fail(str(exc))
+    from harness.store.archive import import_runs
+    from harness.store.tracking import resolve_tracking_uri
+
+    bar = RunBar(f"import {args.folder}", args.no_progress)
+    try:
+        outcome = import_runs(Path(args.folder), resolve_tracking_uri(), on_run=bar.tick)
+    except ArchiveError as exc:
+        return fail(str(exc))
+    finally:
+        bar.close()
+    print(f"import {args.folder}: {len(outcome.done)} run(s) created, {len(outcome.kept)} "
+          "left as they were (FINISHED or RUNNING in the store, or claimed by a grid)")
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add ``export`` and ``import`` to the ``harness`` parser's subcommands."""
+    export = sub.add_parser("export", help="copy a grid's FINISHED runs into a folder",
+                            description="Write the FINISHED run the report reads (the "
+                            "latest to end) of each of the grid's configurations to FOLDER "
+                            "(docs/sharing.md); runs FOLDER holds already are kept.",
+                            formatter_class=Help, epilog=epilog("  0  exported"))
+    export.add_argument("file", metavar="FILE", help="grid YAML (its name is the experiment)")
+    export.add_argument("--out", required=True, metavar="FOLDER", help="export folder")
+    export.add_argument("--no-gif", action="store_true",
+                        help=f"leave each run's {GREEDY_GIF} out (the report does not read it)")
+    export.add_argument("--no-progress", action="store_true", help="no progress bar")
+    export.set_defaults(func=cmd_export)
+
+    imp = sub.add_parser("import", help="add an export's runs to the store",
+                         description="Verify an export (checksums, config hashes) and "
+                         "create its runs in the store, skipping configurations FINISHED "
+                         "or RUNNING there or claimed by a grid (docs/sharing.md).",
+                         formatter_class=Help, epilog=epilog("  0  imported"))
+    imp.add_argument("folder", metavar="FOLDER", help="a folder written by harness export")
+    imp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    imp.set_defaults(func=cmd_import)

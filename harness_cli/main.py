@@ -1,0 +1,38 @@
+"""``harness`` command line: run one configuration, a grid, the report, or the MLflow UI."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from harness_cli import archive, fields, grid, report, run, ui
+from harness_cli.common import ENVIRONMENT, Help, Parser
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = Parser(prog="harness", description=__doc__, formatter_class=Help,
+                    epilog=ENVIRONMENT)
+    sub = parser.add_subparsers(dest="cmd", required=True, parser_class=Parser,
+                                metavar="COMMAND", help="one of:")
+    # One line per command module, in the order `harness --help` lists them.
+    run.register(sub)
+    grid.register(sub)
+    report.register(sub)
+    archive.register(sub)  # export, import
+    ui.register(sub)
+    fields.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``harness`` console script."""
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # argparse printed its one-line error (or the help)
+        return int(exc.code or 0)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

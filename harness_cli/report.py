@@ -1,0 +1,65 @@
+"""``harness report``: rebuild the paper's tables, figures and claims from the store."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+from harness_cli.common import ENVIRONMENT, Help, fail
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Build the grid's report; its exit status (3: written but incomplete)."""
+    from harness.grids.grid import GridError, load_grid
+
+    try:  # a bad grid is refused before MLflow and the report's modules are imported
+        grid = load_grid(args.file)
+    except GridError as exc:
+        return fail(str(exc))
+    from harness.store.tracking import attach_report, git_commit, resolve_tracking_uri, store_exists
+    from reports.build import make_report
+    from reports.completeness import expected_runs, stderr_lines
+
+    out = Path(args.out) if args.out else Path("reports") / grid.name
+    uri = resolve_tracking_uri()
+    if not store_exists(uri):  # reading must not create an empty store
+        return fail(f"no MLflow store at {uri}: run the grid first (harness grid {args.file})")
+    try:
+        report = make_report(grid.name, uri, out, commit=git_commit(), profile=grid.profile,
+                             exclude_unhealthy=args.exclude_unhealthy,
+                             expected=expected_runs(grid),
+                             command=shlex.join(["harness", *sys.argv[1:]]))
+    except ValueError as exc:
+        return fail(str(exc))
+    print("\n".join(stderr_lines(report.completeness)), file=sys.stderr)
+    print(f"report written: {report.pdf}")
+    try:  # best effort: the report is written whatever MLflow says
+        parent = attach_report(grid.name, report.pdf, uri)
+    except Exception as exc:  # noqa: BLE001 (any store error: say it, keep the exit code)
+        print(f"warning: report not attached to the grid run: {type(exc).__name__}: "
+              f"{exc}".splitlines()[0][:300], file=sys.stderr)
+    else:
+        if parent:
+            print(f"report attached to grid run {parent} (report/report.pdf)")
+    return report.exit_code  # 3: written but incomplete (docs/report.md)
+
+
+def register(sub: Any) -> None:
+    """Add ``report`` to the ``harness`` parser's subcommands."""
+    from reports import EXIT_CODES  # a constant: imports nothing heavy
+
+    report = sub.add_parser("report", help="rebuild the paper's tables and figures",
+                            description="Rebuild the paper's tables, figures, claims and "
+                            "report.pdf from the store; name the grid's configurations "
+                            "that have no FINISHED run.", formatter_class=Help,
+                            epilog=textwrap.fill(EXIT_CODES, 79) + "\n\n" + ENVIRONMENT)
+    report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
+    report.add_argument("--out", help="output folder (default reports/<grid name>)")
+    report.add_argument("--exclude-unhealthy", action="store_true",
+                        help="rebuild tables and claims without the unhealthy runs "
+                        "(docs/health.md)")
+    report.set_defaults(func=cmd_report)

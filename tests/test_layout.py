@@ -1,0 +1,136 @@
+"""The layout of ``harness/`` and ``harness_cli/``: no import circle, no arrow from
+``harness`` back up to ``reports``, short modules (or a reason), light package files."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+PACKAGES = ("harness", "harness_cli")
+LONG = 300
+REASON = "Longer than 300 lines because"
+# Subpackages whose __init__ must import nothing (a refusal stays fast).
+EMPTY_INITS = ("harness", "harness.training", "harness.grids", "harness.store",
+               "harness.health", "harness_cli")
+
+
+def _modules(root: Path = REPO, packages: tuple[str, ...] = PACKAGES) -> dict[str, Path]:
+    """Dotted module name → file, for every ``.py`` under ``packages``."""
+    out: dict[str, Path] = {}
+    for package in packages:
+        for path in sorted((root / package).rglob("*.py")):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            out[".".join(parts)] = path
+    return out
+
+
+def _imported(name: str, path: Path) -> set[str]:
+    """Every name ``path`` imports, at any depth (a lazy import in a function counts)."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: from the package, level - 1 parents up
+                parts = package.split(".")
+                parts = parts[:len(parts) - node.level + 1]
+                base = ".".join([*parts, base] if base else parts)
+            out.add(base)
+            out.update(f"{base}.{alias.name}" for alias in node.names)
+    return out
+
+
+def import_graph(modules: dict[str, Path]) -> dict[str, set[str]]:
+    """Module → the modules of ``modules`` it imports (a name resolved to its longest
+    module prefix; importing a module's own package is no edge)."""
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        deps: set[str] = set()
+        for target in _imported(name, path):
+            while target and target not in modules:
+                target = target.rpartition(".")[0]
+            if target and target != name and not name.startswith(target + "."):
+                deps.add(target)
+        graph[name] = deps
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_cycle_finder_finds_a_circle_through_a_lazy_import(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from pkg.b import x\n")
+    (pkg / "b.py").write_text("def x():\n    from pkg import a\n")
+    (pkg / "c.py").write_text("from . import a\n")
+    graph = import_graph(_modules(tmp_path, ("pkg",)))
+    assert graph["pkg.c"] == {"pkg.a"}
+    assert cycles(graph) == [["pkg.a", "pkg.b"]]
+
+
+def test_no_import_circle_in_harness_or_its_cli() -> None:
+    assert cycles(import_graph(_modules())) == []
+
+
+def test_no_harness_module_imports_reports() -> None:
+    offenders = {name: sorted(t for t in _imported(name, path)
+                              if t == "reports" or t.startswith("reports."))
+                 for name, path in _modules(packages=("harness",)).items()}
+    assert {k: v for k, v in offenders.items() if v} == {}
+
+
+@pytest.mark.parametrize("name", sorted(_modules()))
+def test_every_module_is_short_or_says_why(name: str) -> None:
+    path = _modules()[name]
+    text = path.read_text(encoding="utf-8")
+    if len(text.splitlines()) > LONG:
+        docstring = ast.get_docstring(ast.parse(text)) or ""
+        assert REASON in " ".join(docstring.split()), (
+            f"{path.relative_to(REPO)}: {len(text.splitlines())} lines and no "
+            f"'{REASON} …' in its docstring")
+
+
+@pytest.mark.parametrize("name", EMPTY_INITS)
+def test_package_files_import_nothing(name: str) -> None:
+    path = _modules()[name]
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    imports = [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
+    assert not imports, f"{path.relative_to(REPO)} imports at line {imports[0].lineno}"

@@ -15,13 +15,15 @@ dynamics per env step, the yardstick of every mode.
 
 Times are CPU seconds of this process (``time.process_time``), so other processes on a
 shared machine distort them less than wall-clock time; figures are medians over rounds.
-Last line: ``env_step: ratio=<env/bare, dynamic-12> kinematic=<env µs kinematic /
-env µs dynamic-12>``.
+``ratio`` is env steps/s over bare steps/s (≤ 1; the env's own overhead), as before the
+modes existed. Last line: ``env_step: ratio=<dynamic-12's ratio> kinematic=<dynamic-12
+env µs / kinematic env µs>x`` (the kinematic arm's speed-up of the whole env step).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from collections.abc import Sequence
@@ -118,8 +120,9 @@ def env_loop(env, actions: np.ndarray, seed: int) -> float:
 def measure(modes: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str, float]]:
     """Median µs per step of each mode's env and bare loop, and of ``step12``.
 
-    Returns ``{mode: {"env": µs, "bare": µs, "ratio": env/bare}, "step12": {"bare": µs}}``
-    (``ratio`` the median of the per-round ratios); prints one line per round.
+    Returns ``{mode: {"env": µs, "bare": µs, "ratio": bare µs / env µs}, "step12":
+    {"bare": µs}}`` (``ratio``, = env steps/s over bare steps/s, the median of the
+    per-round ratios); prints one line per round.
     """
     made = {m: gym.make("UR5DynamicObstacle-v0", **MODES[m]) for m in modes}
     rng = np.random.default_rng(0)
@@ -147,7 +150,7 @@ def measure(modes: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str
         env.close()
     out: dict[str, dict[str, float]] = {"step12": {"bare": statistics.median(step12)}}
     for m in modes:
-        ratios = [e / b for e, b in zip(us[m]["env"], us[m]["bare"], strict=True)]
+        ratios = [b / e for e, b in zip(us[m]["env"], us[m]["bare"], strict=True)]
         out[m] = {"env": statistics.median(us[m]["env"]), "bare": statistics.median(us[m]["bare"]),
                   "ratio": statistics.median(ratios)}
     return out
@@ -159,7 +162,7 @@ def report(out: dict[str, dict[str, float]], modes: Sequence[str]) -> None:
     print(f"median (CPU µs per env step); stepSimulation x{TODAY_SUBSTEPS} alone: {s12:.0f} µs")
     for m in modes:
         o = out[m]
-        print(f"  {m:<10} env {o['env']:6.0f}  bare {o['bare']:5.0f}  env/bare {o['ratio']:.2f}"
+        print(f"  {m:<10} env {o['env']:6.0f}  bare {o['bare']:5.0f}  ratio {o['ratio']:.2f}"
               f"  env/step12 {o['env'] / s12:.2f}")
 
 
@@ -173,8 +176,8 @@ def main() -> None:
     modes = list(dict.fromkeys(["dynamic-12", *args.modes]))  # the reference always runs
     out = measure(modes, args.rounds, args.steps)
     report(out, modes)
-    kin = out["kinematic"]["env"] / out["dynamic-12"]["env"] if "kinematic" in out else float("nan")
-    print(f"env_step: ratio={out['dynamic-12']['ratio']:.2f} kinematic={kin:.2f}")
+    kin = out["dynamic-12"]["env"] / out["kinematic"]["env"] if "kinematic" in out else math.nan
+    print(f"env_step: ratio={out['dynamic-12']['ratio']:.2f} kinematic={kin:.2f}x")
 
 
 if __name__ == "__main__":

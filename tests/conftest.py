@@ -37,6 +37,7 @@ SLOW_FILES = frozenset({
 # Files whose other tests are pure: only these tests are slow (tests already marked
 # `@pytest.mark.slow` in their file need no entry).
 SLOW_TESTS = {
+    "test_env_physics.py": {"test_harness_run_trains_with_the_kinematic_arm"},
     "test_env_generic.py": {"test_pendulum_run_records_what_the_env_gives",
                             "test_cli_refuses_dynamic_on_a_guideless_env_and_records_nothing"},
     "test_health.py": {"test_healthy_smoke_run_is_not_flagged",

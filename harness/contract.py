@@ -34,6 +34,11 @@ COMMAND_FILE = "command.txt"
 GREEDY_GIF = "greedy_episode.gif"
 TRACEBACK_FILE = "traceback.txt"
 HEALTH_REPORT = "health.md"
+#: a member's trained actor (harness/training/policy_io.py): ``policy_<which>.pt`` (a
+#: ``torch.save`` of plain tensors) and ``policy_<which>.json`` (what it is, where from),
+#: ``final`` at its last episode and ``best`` at its best greedy evaluation
+POLICY_FILES = {w: (f"policy_{w}.pt", f"policy_{w}.json") for w in ("final", "best")}
+POLICY_FORMAT = 1  # the ``format`` of the JSON
 #: the columns of EVAL_TABLE (and the ``eval/<column>`` metrics): the greedy policy's
 #: reached/success rates and return on the fixed evaluation scenarios, and two baselines
 #: on the same scenarios, computed once per run: an arm at rest (``rest_return``) and the

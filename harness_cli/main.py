@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from harness_cli import archive, fields, grid, report, run, ui
+from harness_cli import archive, fields, grid, replay, report, run, ui
 from harness_cli.common import ENVIRONMENT, Help, Parser
 
 
@@ -20,6 +20,7 @@ def _parser() -> argparse.ArgumentParser:
     report.register(sub)
     archive.register(sub)  # export, import
     ui.register(sub)
+    replay.register(sub)
     fields.register(sub)
     return parser
 

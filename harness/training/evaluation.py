@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -24,9 +25,21 @@ from harness.training.env_adapter import (
     GUIDE,
     is_ur5,
     make_gym_env,
+    outcome_stats,
     reached_of,
     reset_episode,
 )
+
+
+@dataclass(frozen=True)
+class Played:
+    """Greedy episodes of one member: one row per episode (``return``, ``reached``,
+    ``collided``, ``steps``, ``success``) and the means an evaluation logs
+    (``reached_rate``, ``success_rate``, ``return``)."""
+
+    rows: list[dict[str, float]]
+    means: dict[str, float]
+
 
 Policy = Callable[[np.ndarray, Sequence[int]], np.ndarray]  # (obs [n, obs], members) → [n, act]
 GUIDE_ALONE: Policy | None = None
@@ -87,12 +100,28 @@ class Evaluator:
             result.update(self.baselines(m))
         return out
 
+    def play(self, policy: Policy, members: Sequence[int], episodes: int | None = None
+             ) -> dict[int, Played]:
+        """Greedy episodes for ``members`` in lock-step (the first ``episodes`` evaluation
+        scenarios; default the config's ``eval_episodes``): each episode's outcomes and
+        their means, the numbers :meth:`evaluate` reports (``harness replay``)."""
+        return self._episodes(policy, members, {m: self._env(m) for m in members}, episodes)
+
     def _play(self, policy: Policy | None, members: Sequence[int], by_member: dict[int, gym.Env]
               ) -> dict[int, dict[str, float]]:
+        return {m: played.means for m, played in
+                self._episodes(policy, members, by_member).items()}
+
+    def _episodes(self, policy: Policy | None, members: Sequence[int],
+                  by_member: dict[int, gym.Env], episodes: int | None = None
+                  ) -> dict[int, Played]:
         members = list(members)
-        episodes = self.configs[members[0]].eval_episodes
+        if episodes is None:
+            episodes = self.configs[members[0]].eval_episodes
         returns = np.zeros((len(members), episodes))
         reached = np.zeros((len(members), episodes))
+        collided = np.zeros((len(members), episodes))
+        steps = np.zeros((len(members), episodes), dtype=np.int64)
         for e in range(episodes):
             envs = [by_member[m] for m in members]
             starts = [reset_episode(env, self.configs[m], self.configs[m].seed + EVAL_SEED_OFFSET,
@@ -102,7 +131,7 @@ class Evaluator:
             infos = [info for _, info in starts]
             if policy is GUIDE_ALONE and any(GUIDE not in info for info in infos):
                 nan = math.nan
-                return {m: {"return": nan, "reached_rate": nan, "success_rate": nan}
+                return {m: Played([], {"return": nan, "reached_rate": nan, "success_rate": nan})
                         for m in members}
             live = np.ones(len(members), dtype=bool)
             while live.any():
@@ -115,14 +144,23 @@ class Evaluator:
                     obs[i], r, term, trunc, info = envs[i].step(actions[j])
                     infos[i] = info
                     returns[i, e] += r
+                    steps[i, e] += 1
                     if term or trunc:
                         live[i] = False
-                        reached[i, e] = reached_of(self.configs[members[i]], info)
-        return {m: {"reached_rate": float(reached[i].mean()),
-                    "success_rate": float(np.mean([
-                        success_of(self.configs[m], r, d)
-                        for r, d in zip(returns[i], reached[i], strict=True)])),
-                    "return": float(returns[i].mean())} for i, m in enumerate(members)}
+                        cfg = self.configs[members[i]]
+                        reached[i, e] = reached_of(cfg, info)
+                        collided[i, e] = outcome_stats(cfg, info, ("collided",))[0]
+        out = {}
+        for i, m in enumerate(members):
+            cfg = self.configs[m]
+            success = [success_of(cfg, r, d) for r, d in zip(returns[i], reached[i], strict=True)]
+            rows = [{"return": float(returns[i, e]), "reached": float(reached[i, e]),
+                     "collided": float(collided[i, e]), "steps": int(steps[i, e]),
+                     "success": success[e]} for e in range(episodes)]
+            means = {"reached_rate": float(reached[i].mean()),
+                     "success_rate": float(np.mean(success)), "return": float(returns[i].mean())}
+            out[m] = Played(rows, means)
+        return out
 
     def close(self) -> None:
         """Release the evaluation envs' PyBullet clients."""

@@ -29,6 +29,7 @@ from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig
 from harness.training.algos.base import gaussian_noise_schedule
 from harness.training.algos.td3 import NOISE_CLIP, POLICY_NOISE
 from harness.training.env_adapter import make_gym_env, outcome_stats, reset_episode
+from harness.training.policy_io import peer_snapshots
 from harness.training.population_env import STATS
 from harness.training.recorder import DIAGNOSTICS, EpisodeSums, Member, MemberSink, Recorder
 from harness.training.trainer import resolve_device
@@ -48,6 +49,12 @@ def require_sb3() -> Any:
     except ImportError:
         raise ValueError("algo: the sb3-* algorithms need stable-baselines3, the optional "
                          f"peers extra: {INSTALL}") from None
+
+
+def greedy_actions(model: Any, obs: np.ndarray) -> np.ndarray:
+    """An SB3 model's deterministic actions for ``obs [n, obs]``, clipped to [-1, 1]."""
+    actions, _ = model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+    return np.clip(actions, -1.0, 1.0)
 
 
 class EpisodeSeeded(gym.Wrapper):
@@ -138,7 +145,8 @@ class PeerTrainer:
         cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[cfg.algo]
         self.model = cls("MlpPolicy", env, **sb3_kwargs(cfg, act_dim))
         self.recorder = Recorder([cfg], [self.sink], self.members, self._greedy,
-                                 on_episode=self.on_episode, on_member_end=self.on_member_end)
+                                 on_episode=self.on_episode, on_member_end=self.on_member_end,
+                                 snapshot=peer_snapshots(self.model))
         self.sums = EpisodeSums([cfg])
         peer = self
 
@@ -159,8 +167,7 @@ class PeerTrainer:
 
     # -- per step, per episode ------------------------------------------------------------
     def _greedy(self, obs: np.ndarray, _members: Sequence[int]) -> np.ndarray:
-        actions, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
-        return np.clip(actions, -1.0, 1.0)
+        return greedy_actions(self.model, obs)
 
     def _explore(self) -> float:
         model = self.model

@@ -26,11 +26,13 @@ from harness.contract import (
     GREEDY_GIF,
     HEALTH_REPORT,
     ONSET_PREFIX,
+    POLICY_FILES,
 )
 from harness.health.monitor import HealthMonitor
 from harness.health.rules import q_bounds
 from harness.training.evaluation import Evaluator, Policy, greedy_gif, success_of
 from harness.training.onsets import from_rows
+from harness.training.policy_io import Snapshotter, describe, encode, is_new_best
 from harness.training.population_env import OUTCOMES, TERMS
 
 # Learner diagnostics logged per episode (means over the member's updates in it); see
@@ -116,15 +118,20 @@ class EpisodeSums:
 class Recorder:
     """The record of K members: one :class:`Member`, sink and health monitor each.
 
-    ``greedy(obs, members)`` is the learned policy alone, for evaluations and the GIF.
+    ``greedy(obs, members)`` is the learned policy alone, for evaluations and the GIF;
+    ``snapshot(k)`` member k's actor as it is now, saved as the member's best policy at
+    each evaluation that beats every earlier one and as its final policy at its end
+    (``harness.training.policy_io``; none saved without it).
     """
 
     def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
                  members: Sequence[Member], greedy: Policy, *,
                  on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
-                 on_member_end: Callable[[int, Member], None] | None = None) -> None:
+                 on_member_end: Callable[[int, Member], None] | None = None,
+                 snapshot: Snapshotter | None = None) -> None:
         self.configs, self.sinks, self.members = list(configs), list(sinks), list(members)
         self.greedy, self.on_episode, self.on_member_end = greedy, on_episode, on_member_end
+        self.snapshot = snapshot
         self.health = [HealthMonitor(c) for c in self.configs]
         for monitor, member in zip(self.health, self.members, strict=True):
             for row in member.rows:  # a restored member: its verdict so far
@@ -159,6 +166,8 @@ class Recorder:
             sink.log_metrics({f"eval/{n}": v for n, v in result.items()}, step=m.episode)
             if monitor.observe_eval(m.evals[-1]):
                 sink.set_tags(monitor.tags())
+            if is_new_best(m.evals):
+                self._save_policy(k, "best")
         if self.on_episode is not None:
             self.on_episode(k, m.episode, row)
         return stop
@@ -171,6 +180,7 @@ class Recorder:
         gif = greedy_gif(self.greedy, cfg, k) if cfg.gif else None
         if gif is not None:
             sink.log_bytes(gif, GREEDY_GIF)
+        self._save_policy(k, "final")
         m.status = "finished"
         self._end(k)
 
@@ -180,6 +190,17 @@ class Recorder:
         if m.status == "running":
             m.status, m.reason = "failed", reason
             self._end(k)
+
+    def _save_policy(self, k: int, which: str) -> None:
+        """Member k's actor now as its ``which`` policy (``policy_<which>.pt`` and its
+        JSON), described by its latest evaluation (the one it scored)."""
+        if self.snapshot is None:
+            return
+        snap, sink = self.snapshot(k), self._sink(k)
+        evals = self.members[k].evals
+        pt, meta = POLICY_FILES[which]
+        sink.log_bytes(encode(snap), pt)
+        sink.log_text(describe(self.configs[k], which, snap, evals[-1] if evals else None), meta)
 
     def _end(self, k: int) -> None:
         monitor, sink, m = self.health[k], self._sink(k), self.members[k]

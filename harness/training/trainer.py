@@ -41,6 +41,7 @@ from harness.training.algos import LEARNERS, Learner
 from harness.training.checkpoint import CheckpointMismatch
 from harness.training.ensemble import MaskedAdam, member_generators, per_member
 from harness.training.exploration import blend, blend_rate
+from harness.training.policy_io import learner_snapshots
 from harness.training.population_env import GUIDE, STATS, STATS_KEY, MemberEnvs
 from harness.training.recorder import (
     DIAGNOSTICS,
@@ -351,7 +352,8 @@ class Trainer:
         # The members' record; a restored member's health verdict so far is rebuilt from
         # its rows (its tags were set back then).
         self.recorder = Recorder(self.configs, self.sinks, self.members, self._greedy,
-                                 on_episode=self.on_episode, on_member_end=self.on_member_end)
+                                 on_episode=self.on_episode, on_member_end=self.on_member_end,
+                                 snapshot=learner_snapshots(self.learner))
         policy = _PopulationPolicy(self)
         env.active = self.active.numpy().copy()
         # The collector runs the policy once while it is built (to learn its outputs): that

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from harness_cli import archive, fields, grid, replay, report, run, ui
+from harness_cli import archive, fields, grid, plot, replay, report, run, ui
 from harness_cli.common import ENVIRONMENT, Help, Parser
 
 
@@ -18,6 +18,7 @@ def _parser() -> argparse.ArgumentParser:
     run.register(sub)
     grid.register(sub)
     report.register(sub)
+    plot.register(sub)
     archive.register(sub)  # export, import
     ui.register(sub)
     replay.register(sub)

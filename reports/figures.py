@@ -108,10 +108,10 @@ def curve_band(returns: list[np.ndarray], window: int | None = None
     return idx + w, est, low, high
 
 
-def key_legend(ax: object, handles: list, ncol: int) -> None:
+def key_legend(ax: object, handles: list, ncol: int, size: float = 6.5) -> None:
     """The marks' key in ``ax`` (an axes turned off): one legend, centred."""
     ax.axis("off")
-    ax.legend(handles=handles, loc="center", ncol=ncol, fontsize=6.5, frameon=False)
+    ax.legend(handles=handles, loc="center", ncol=ncol, fontsize=size, frameon=False)
 
 
 def _marks(ax: object, color: str, x: np.ndarray, m: np.ndarray, c: Curve) -> None:
@@ -124,15 +124,17 @@ def _marks(ax: object, color: str, x: np.ndarray, m: np.ndarray, c: Curve) -> No
                     mec="black", mew=0.6)
 
 
-def _paper(ax: object, color: str, level: float, conv: float, x_max: float) -> bool:
-    """The paper's mean return (dash-dot line, its value at the right edge) and its
+def _paper(ax: object, color: str, level: float, conv: float, x_max: float, slot: int
+           ) -> bool:
+    """The paper's mean return (dash-dot line, its value near the right edge: the
+    ``slot``-th curve's left of the one before, so close levels stay legible) and its
     convergence episode (a diamond at the top, or an arrow at the right edge with the
     episode when it lies beyond the curve); whether anything was drawn."""
     if not math.isnan(level):
         ax.axhline(level, color=color, ls=PAPER_DASH, lw=0.9, label="_paper")
-        ax.annotate(f"paper {level:.0f}", (0.995, level), xycoords=("axes fraction",
-                    "data"), xytext=(0, 1), textcoords="offset points", ha="right",
-                    va="bottom", fontsize=6, color=color)
+        ax.annotate(f"paper {level:.0f}", (0.995 - 0.16 * slot, level), xycoords=(
+                    "axes fraction", "data"), xytext=(0, 1), textcoords="offset points",
+                    ha="right", va="bottom", fontsize=6, color=color)  # side by side
     if not math.isnan(conv):
         if conv <= x_max:
             ax.plot([conv], [1.0], "D", color=color, ms=5, mec="black", mew=0.6,
@@ -152,8 +154,7 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
     (dotted line and a cross); the paper's mean return (dash-dot) and convergence
     episode (a diamond, or an arrow with the episode when beyond our curves) of the
     curves that are the paper's (:func:`paper_marks`). Each panel's legend (converged,
-    collapsed seeds / seeds and the level) sits under it, a key of the marks under all
-    (alone only).
+    collapsed seeds / seeds and the level) sits under it, a key of the marks under all.
 
     Alone (``fig`` None): a 12 × 4.7 in figure titled ``title``. Drawn into ``rect`` of
     ``fig`` (a page of the PDF): untitled, the page's caption says it."""
@@ -161,10 +162,10 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
     if fig is None:
         fig = Figure(figsize=(12, 4.7))
     left, bottom, right, top = rect or (0.065, 0.02, 0.99, 0.9)
-    # rows: the panels, their legends, the key (alone only: on a page the caption says it)
-    gs = fig.add_gridspec(3 if alone else 2, max(1, len(panels)), left=left, bottom=bottom,
-                          right=right, top=top, wspace=0.18, hspace=0.32 if alone else 0.45,
-                          height_ratios=(5, 0.85, 0.5) if alone else (5, 1.05))
+    # rows: the panels, their legends, the key (on a page: smaller)
+    gs = fig.add_gridspec(3, max(1, len(panels)), left=left, bottom=bottom, right=right,
+                          top=top, wspace=0.18, hspace=0.32 if alone else 0.6,
+                          height_ratios=(5, 0.85, 0.5) if alone else (5, 1.2, 0.55))
     bands = {algo: [(c, *curve_band(c.returns, window)) for c in curves if c.returns]
              for algo, curves in panels.items()}
     lows = [b[3].min() for bs in bands.values() for b in bs]
@@ -175,12 +176,12 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
         data_axes.append(ax)
         ax.set_title(LABELS.get(algo, algo))
         ax.set_xlabel("episode")
-        for color, (c, x, m, lo, hi) in zip(COLORS, drawn, strict=False):
+        for slot, (color, (c, x, m, lo, hi)) in enumerate(zip(COLORS, drawn, strict=False)):
             ax.plot(x, m, color=color, lw=1.2, label=_curve_label(c))
             ax.fill_between(x, lo, hi, color=color, alpha=0.25, lw=0)
             _marks(ax, color, x, m, c)
             level, conv = paper_marks(algo, c.label)
-            paper_any |= _paper(ax, color, level, conv, float(x[-1]))
+            paper_any |= _paper(ax, color, level, conv, float(x[-1]), slot)
             lows += [level] if not math.isnan(level) else []
             highs += [level] if not math.isnan(level) else []
         leg.axis("off")
@@ -205,8 +206,8 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
                 Line2D([], [], color="black", ls="", marker="D", ms=5,
                        label="paper: convergence episode, \u00a75.2.1 (a box with \u2192: "
                        "beyond our episodes)")]
+    key_legend(fig.add_subplot(gs[2, :]), key, ncol=3, size=6.5 if alone else 5.5)
     if alone:
-        key_legend(fig.add_subplot(gs[2, :]), key, ncol=3)
         fig.suptitle(title)
     return fig
 

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from reports.figures import (
-    BAND_TEXT,
     PDF_METADATA,
     Curve,
     SeedSeries,
@@ -30,9 +29,7 @@ from reports.validation import CAPTION as VALIDATION_CAPTION
 HEALTH_ROWS = 3  # configurations per page of the health figure
 CURVES_HEIGHT, HEALTH_ROW_HEIGHT = 2.8, 1.85  # inches (the curves: with their legends)
 CURVES_PAD = (0.6, 0.05, 0.1, 0.25)  # the legends under the panels are inside the area
-CURVES_CAPTION = (": smoothed return; " + BAND_TEXT + "; dashed line and dot: mean "
-                  "convergence episode; dotted line and cross: mean collapse episode "
-                  "(settled below its start); dash-dot: the paper's mean return")
+CURVES_CAPTION = ": smoothed return, IQM over seeds with its 95 % bootstrap band (marks: the key)"
 
 
 @dataclass

@@ -33,6 +33,7 @@ SLOW_FILES = frozenset({
     "test_archive.py", "test_cli_report.py", "test_concurrency.py", "test_input_limits.py",
     "test_launch.py", "test_launch_ray.py", "test_learning.py", "test_population.py",
     "test_guided_loop.py", "test_report.py", "test_store.py", "test_train.py",
+    "test_plot.py",
     "test_replay.py",
 })
 # Files whose other tests are pure: only these tests are slow (tests already marked

@@ -334,7 +334,7 @@ def profile(algo: str, steps: int, strategy: str) -> None:
              (1, "policy (action selection)", "harness/training/trainer.py", "forward"),
              (0, "replay add", "harness/training/replay_buffer.py", "add"),
              (0, "episode end (metrics, MLflow)", "harness/training/trainer.py", "_end_episode"),
-             (1, "MLflow log_metrics", "harness/store/tracking.py", "log_metrics")]
+             (1, "MLflow log_metrics", "harness/store/run_tracker.py", "log_metrics")]
     print("breakdown (cumulative seconds, share of the window, ms per env step):")
     top_level = 0.0
     for depth, label, file, name in parts:

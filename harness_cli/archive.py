@@ -20,8 +20,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         grid = load_grid(args.file)
     except GridError as exc:
         return fail(str(exc))
+    from harness.contract import resolve_tracking_uri
     from harness.store.archive import ArchiveError, export_runs, source_line
-    from harness.store.tracking import resolve_tracking_uri, store_exists
+    from harness.store.client import store_exists
 
     uri = resolve_tracking_uri()
     if not store_exists(uri):
@@ -52,8 +53,8 @@ def cmd_import(args: argparse.Namespace) -> int:
         read_manifest(Path(args.folder), warn=lambda line: print(line, file=sys.stderr))
     except ArchiveError as exc:
         return fail(str(exc))
+    from harness.contract import resolve_tracking_uri
     from harness.store.archive import import_runs
-    from harness.store.tracking import resolve_tracking_uri
 
     bar = RunBar(f"import {args.folder}", args.no_progress)
     try:

@@ -20,7 +20,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         grid = load_grid(args.file)
     except GridError as exc:
         return fail(str(exc))
-    from harness.store.tracking import attach_report, git_commit, resolve_tracking_uri, store_exists
+    from harness.contract import resolve_tracking_uri
+    from harness.store.client import store_exists
+    from harness.store.commit import git_commit
+    from harness.store.grid_run import attach_report
     from reports.build import make_report
     from reports.completeness import expected_runs, stderr_lines
 

@@ -15,7 +15,9 @@ from harness_cli.common import ENVIRONMENT, add_command
 
 def cmd_ui(args: argparse.Namespace) -> int:
     """Serve the MLflow UI until Ctrl-C or SIGTERM; the server's exit status."""
-    from harness.store.tracking import resolve_tracking_uri, store_exists, ui_links
+    from harness.contract import resolve_tracking_uri
+    from harness.store.client import store_exists
+    from harness.store.ui_links import ui_links
 
     uri = resolve_tracking_uri()
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,

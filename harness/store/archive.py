@@ -107,7 +107,8 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
     Raises :class:`ArchiveError` when ``out`` is something else than an export of
     ``experiment`` or the store has none of the runs.
     """
-    from harness.store.tracking import client, existing_runs
+    from harness.store.client import client
+    from harness.store.runs import existing_runs
 
     wanted = set(hashes)
     candidates = {h: runs for h, runs in existing_runs(experiment, tracking_uri).items()
@@ -181,7 +182,7 @@ def source_line(tracking_uri: str) -> str:
     (the store's address without a user or password: a manifest is committed)."""
     from urllib.parse import urlsplit, urlunsplit
 
-    from harness.store.tracking import git_commit
+    from harness.store.commit import git_commit
 
     parts = urlsplit(tracking_uri)
     if "@" in parts.netloc:
@@ -302,7 +303,7 @@ def _references(runs: list[tuple[_Entry, RunRecord, pd.DataFrame]],
     this store does not have) is left out, as ``harness export`` leaves such tags out;
     one naming no run of either is refused. Returns the tags to leave out, per config
     hash. Reads the store only when a tag needs it, and creates nothing."""
-    from harness.store.tracking import client, store_exists
+    from harness.store.client import client, store_exists
 
     exported = {r.tags.get(TAG_IMPORTED_RUN_ID) for _, r, _ in runs} - {None}
     drop: dict[str, set[str]] = {}
@@ -333,7 +334,8 @@ def _clear_partial(experiment: str, tracking_uri: str, claims: Any) -> None:
     """Delete what killed imports left: runs still carrying :data:`TAG_IMPORTING` and
     no config hash, each ended as KILLED first, so no RUNNING run stays behind. A run
     another import writes now is left alone (that import holds its claim)."""
-    from harness.store.tracking import client, existing_runs
+    from harness.store.client import client
+    from harness.store.runs import existing_runs
 
     mlflow_client = client(tracking_uri)
     for run in existing_runs(experiment, tracking_uri).get("", []):
@@ -363,7 +365,9 @@ def import_runs(folder: Path, tracking_uri: str,
     manifest = read_manifest(folder, warn)
     runs = _checked(folder, manifest)
     from harness.grids.ownership import Claims
-    from harness.store.tracking import client, ensure_experiment, existing_runs, restore_run
+    from harness.store.client import client, ensure_experiment
+    from harness.store.restore import restore_run
+    from harness.store.runs import existing_runs
 
     drop = _references(runs, tracking_uri)
     exp_id = ensure_experiment(manifest.experiment, tracking_uri)

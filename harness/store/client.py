@@ -1,0 +1,145 @@
+"""The store's client: a patient MLflow client, a fresh store built whole under a lock,
+and experiments created once with their artifacts inside the store's folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import cast
+from urllib.parse import unquote, urlparse
+
+from mlflow.entities import Param
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
+from harness.contract import (
+    EXPERIMENT_KIND,
+    TAG_EXPERIMENT_KIND,
+    experiment_dir,
+    resolve_tracking_uri,
+)
+from harness.grids.ownership import store_lock
+from harness.store.patient import patient
+
+BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
+PARAM_BATCH = 90  # and at most 100 params
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The file of a local sqlite store's URI; None for any other store."""
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
+_OPENED: set[str] = set()  # URIs whose store this process has opened (and so migrated)
+
+
+class StoreError(ValueError):
+    """A local store that cannot be opened (half-created by an older version, damaged)."""
+
+
+def client(tracking_uri: str | None = None) -> MlflowClient:
+    """An MLflow client whose calls wait out a locked sqlite store
+    (:func:`harness.store.patient.retry_locked`); the first open of a local sqlite store
+    in this process is made under ``ownership.store_lock``, so two processes never race
+    in MLflow's schema migration of a fresh database (``duplicate column name``), and a
+    fresh one is built whole beside its place first (:func:`_create_store`)."""
+    uri = tracking_uri or resolve_tracking_uri()
+    db = sqlite_path(uri)
+    if db is None or uri in _OPENED:
+        return patient_client(MlflowClient(uri))
+    with store_lock(db):
+        if not db.exists():
+            _create_store(db)
+        try:  # builds (and if need be migrates) the store, cached per URI
+            out = MlflowClient(uri)
+            out.get_experiment("0")
+        except Exception as exc:  # noqa: BLE001 (whatever sqlalchemy or MLflow raise)
+            first = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+            raise StoreError(
+                f"store {db} cannot be opened ({first}); it is half-created (a process was "
+                f"killed while an older version created it) or damaged: if it holds no runs "
+                f"you need, move it aside and rerun (mv {db} {db}.broken)") from None
+    _OPENED.add(uri)
+    return patient_client(out)
+
+
+def _create_store(db: Path) -> None:
+    """Create and migrate a fresh sqlite store in a temporary file beside ``db``, then
+    rename it into place: a process killed meanwhile leaves no store, only a temporary
+    file that the next creation (under the same lock) removes.
+
+    Its ``Default`` experiment keeps its artifacts under the store's folder
+    (``artifacts/Default``), not in ``./mlruns`` of whatever folder the command ran in.
+    """
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    for stale in db.parent.glob(f"{db.name}.creating-*"):  # an earlier creation, killed
+        stale.unlink(missing_ok=True)
+    tmp = db.with_name(f"{db.name}.creating-{os.getpid()}")
+    root = experiment_dir(db.parent / "artifacts", "Default").as_uri()
+    store = SqlAlchemyStore(f"sqlite:///{tmp}", root)
+    store.engine.dispose()
+    os.replace(tmp, db)
+
+
+def patient_client(mlflow_client: MlflowClient) -> MlflowClient:
+    """``mlflow_client`` with every call waiting out a locked sqlite store."""
+    # The wrapper has the client's methods, so callers keep treating it as one.
+    return cast(MlflowClient, patient(mlflow_client))
+
+
+def store_exists(tracking_uri: str | None = None) -> bool:
+    """False only for a local sqlite store whose file is not there yet."""
+    path = sqlite_path(tracking_uri or resolve_tracking_uri())
+    return path is None or path.exists()
+
+
+def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
+    """Create (if needed) the store and the experiment ``name``; return its id.
+
+    Call this in the driver before any worker starts: sqlite races in its schema
+    migration when several processes open a fresh database at once (the first open is
+    made under a file lock, see :func:`client`).
+    The experiment is tagged as a model-training one (``mlflow.experimentKind``), so
+    MLflow 3's UI opens it on the runs table rather than its GenAI (traces) page.
+    """
+    uri = tracking_uri or resolve_tracking_uri()
+    db = sqlite_path(uri)
+    mlflow_client = client(uri)
+    exp = mlflow_client.get_experiment_by_name(name)
+    if exp is not None:
+        _check_artifacts_inside(exp.name, exp.artifact_location, db)
+        if TAG_EXPERIMENT_KIND not in exp.tags:  # created before the tag was set
+            mlflow_client.set_experiment_tag(exp.experiment_id, TAG_EXPERIMENT_KIND,
+                                             EXPERIMENT_KIND)
+        return exp.experiment_id
+    location = None
+    if db is not None:
+        location = experiment_dir(db.parent / "artifacts", name).as_uri()
+    try:
+        return mlflow_client.create_experiment(
+            name, artifact_location=location, tags={TAG_EXPERIMENT_KIND: EXPERIMENT_KIND})
+    except MlflowException:  # created meanwhile by another process
+        exp = mlflow_client.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def _check_artifacts_inside(name: str, location: str, db: Path | None) -> None:
+    """Refuse an experiment of a local store whose artifacts live outside its folder
+    (``Default`` of a store created before :func:`_create_store`: ``./mlruns/0``)."""
+    if db is None or not location.startswith("file:"):
+        return
+    where = Path(unquote(urlparse(location).path)).resolve()
+    if not where.is_relative_to(db.parent.resolve()):
+        raise StoreError(f"experiment {name!r} of {db} keeps its artifacts in {where}, outside "
+                         f"{db.parent} (a store made by an older version): use another "
+                         "--experiment name")
+
+
+def log_params(mlflow_client: MlflowClient, run_id: str, params: dict[str, str]) -> None:
+    """Log ``params`` on ``run_id`` in batches of :data:`PARAM_BATCH`."""
+    pairs = [Param(k, v) for k, v in params.items()]
+    for i in range(0, len(pairs), PARAM_BATCH):
+        mlflow_client.log_batch(run_id, params=pairs[i : i + PARAM_BATCH])

@@ -1,0 +1,104 @@
+"""The runs of an experiment as the launcher sees them: listed by config hash, their
+status, and the orphans (RUNNING runs whose process is gone) marked KILLED."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from mlflow.exceptions import MlflowException
+
+from harness.contract import (
+    TAG_CONFIG_HASH,
+    TAG_HEARTBEAT,
+    TAG_HOST,
+    TAG_KILLED_REASON,
+    TAG_PID,
+    TAG_PROGRESS,
+    iter_runs,
+    resolve_tracking_uri,
+)
+from harness.store.client import client, store_exists
+from harness.store.liveness import process_alive
+
+
+@dataclass(frozen=True)
+class RunInfoLite:
+    """What the launcher needs to know of an existing run."""
+
+    run_id: str
+    status: str
+    run_name: str
+    start_time: int
+    tags: dict[str, str] = field(default_factory=dict)
+
+
+def existing_runs(experiment: str, tracking_uri: str | None = None,
+                  grid_runs: bool = False) -> dict[str, list[RunInfoLite]]:
+    """All runs of ``experiment`` keyed by their ``config_hash`` tag, and the parent runs
+    of grid invocations (which have none) under ``""`` when ``grid_runs``. Creates
+    nothing."""
+    uri = tracking_uri or resolve_tracking_uri()
+    if not store_exists(uri):
+        return {}
+    mlflow_client = client(uri)
+    exp = mlflow_client.get_experiment_by_name(experiment)
+    if exp is None:
+        return {}
+    out: dict[str, list[RunInfoLite]] = {}
+    for run in iter_runs(mlflow_client, exp.experiment_id, grid_runs=grid_runs):
+        tags = dict(run.data.tags)
+        lite = RunInfoLite(run.info.run_id, run.info.status, run.info.run_name or "",
+                           run.info.start_time or 0, tags)
+        out.setdefault(tags.get(TAG_CONFIG_HASH, ""), []).append(lite)
+    return out
+
+
+def episodes_done(experiment: str, hashes: set[str], tracking_uri: str | None = None) -> int:
+    """Episodes recorded so far by the newest run of each of ``hashes`` (progress bars)."""
+    newest: dict[str, RunInfoLite] = {}
+    for key, runs in existing_runs(experiment, tracking_uri).items():
+        if key in hashes and runs:
+            newest[key] = max(runs, key=lambda r: r.start_time)
+    return sum(int(r.tags.get(TAG_PROGRESS, "0") or 0) for r in newest.values())
+
+
+def run_status(run_id: str | None, tracking_uri: str | None = None) -> str | None:
+    """Status of an active run ``run_id`` (RUNNING, FINISHED, ...), None when there is none."""
+    if not run_id:
+        return None
+    try:
+        run = client(tracking_uri or resolve_tracking_uri()).get_run(run_id)
+    except MlflowException:
+        return None
+    return run.info.status if run.info.lifecycle_stage == "active" else None
+
+
+
+def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s: float = 120.0,
+                 dry_run: bool = False) -> list[str]:
+    """Mark RUNNING runs whose process is gone as KILLED; return their ids.
+
+    A run is an orphan when its process ran on this host and is dead, or (for runs of
+    other hosts) when its heartbeat is older than ``stale_after_s``. The parent run of a
+    grid invocation whose driver died is one too.
+    """
+    uri = tracking_uri or resolve_tracking_uri()
+    orphans = []
+    now = time.time()
+    for runs in existing_runs(experiment, uri, grid_runs=True).values():
+        for run in runs:
+            if run.status != "RUNNING":
+                continue
+            alive = process_alive(run.tags.get(TAG_HOST, ""), run.tags.get(TAG_PID, ""))
+            beat = float(run.tags.get(TAG_HEARTBEAT, run.start_time / 1000))
+            if alive is False or (alive is None and now - beat > stale_after_s):
+                orphans.append(run.run_id)
+    if not dry_run:
+        mlflow_client = client(uri)
+        for run_id in orphans:
+            mlflow_client.set_tag(run_id, TAG_KILLED_REASON,
+                                  "process died without ending the run")
+            mlflow_client.set_terminated(run_id, status="KILLED")
+    return orphans
+

@@ -9,7 +9,9 @@ keeps ``pid@host since <unix time>`` of the last holder, which the plan shows fo
 configuration that is "running elsewhere". Two drivers on one machine (or on machines
 that share ``HARNESS_HOME``) never train one configuration at once; across hosts with
 separate ``HARNESS_HOME`` folders the RUNNING run's heartbeat is the guard
-(``docs/grids.md``).
+(``docs/grids.md``), and on a Ray cluster the cluster's claim registry
+(``harness.grids.ray_claims``: a :class:`Claims` that also leases each key there, and a
+lookup that :func:`holder` asks after the local lock).
 
 :func:`store_lock` serialises the first open of a local sqlite store (MLflow migrates a
 fresh database's schema when it first opens it; two processes at once race in that).
@@ -21,8 +23,8 @@ import fcntl
 import os
 import socket
 import time
-from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 from harness.contract import experiment_dir, harness_home
@@ -34,8 +36,25 @@ def claims_dir(experiment: str) -> Path:
     return experiment_dir(harness_home() / "claims", experiment)
 
 
-def _holder_text() -> str:
+def holder_text() -> str:
+    """Who this process is, as a claim names its holder: ``pid@host since <unix time>``."""
     return f"{os.getpid()}@{socket.gethostname()} since {time.time():.0f}\n"
+
+
+#: Claim registries beyond the local locks (``harness.grids.ray_claims``: a cluster's),
+#: asked by :func:`holder` in turn: ``lookup(experiment, key)`` → holder or None.
+_LOOKUPS: list[Callable[[str, str], str | None]] = []
+
+
+def add_holder_lookup(lookup: Callable[[str, str], str | None]) -> None:
+    """Have :func:`holder` also ask ``lookup`` (until :func:`remove_holder_lookup`)."""
+    _LOOKUPS.append(lookup)
+
+
+def remove_holder_lookup(lookup: Callable[[str, str], str | None]) -> None:
+    """Stop asking ``lookup`` (a no-op when it was not added)."""
+    with suppress(ValueError):
+        _LOOKUPS.remove(lookup)
 
 
 class Claims:
@@ -56,7 +75,7 @@ class Claims:
             os.close(fd)
             return False
         os.ftruncate(fd, 0)
-        os.pwrite(fd, _holder_text().encode(), 0)
+        os.pwrite(fd, holder_text().encode(), 0)
         self.held[key] = fd
         return True
 
@@ -86,10 +105,22 @@ class Claims:
 
 
 def holder(experiment: str, key: str) -> str | None:
-    """Who holds the claim on ``key`` (``pid@host since …``), None when nobody does.
+    """Who holds the claim on ``key`` (``pid@host since …``), None when nobody does: the
+    local lock's holder, else the first registry lookup that names one.
 
     Read-only: a missing file (or folder) is not created.
     """
+    local = _local_holder(experiment, key)
+    if local is not None:
+        return local
+    for lookup in list(_LOOKUPS):
+        found = lookup(experiment, key)
+        if found:
+            return found
+    return None
+
+
+def _local_holder(experiment: str, key: str) -> str | None:
     path = claims_dir(experiment) / f"{key}.lock"
     try:
         fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)

@@ -1,14 +1,16 @@
 """Checkpoints: everything a population needs to continue exactly where it stopped.
 
 One file per population (a single run is a population of one):
-``$HARNESS_HOME/checkpoints/<experiment>/<population key>/checkpoint.pt`` with the
+``<state root>/checkpoints/<experiment>/<population key>/checkpoint.pt`` with the
 members' config hashes beside it in ``members.txt`` (so the launcher can find which
-population a stopped configuration belongs to without loading tensors). Written
-atomically, read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors),
-and checked against the population's own structure (:func:`mismatch`,
-``Trainer.check_state``) before anything is restored: a checkpoint that does not fit is
-refused and kept, like one that cannot be read.
-"""
+population a stopped configuration belongs to without loading tensors). The state root
+is ``$HARNESS_HOME`` by default, or the folder or fsspec URI named by
+``HARNESS_STATE_URI`` (``harness.store.state_uri``: a store every node of a cluster
+reaches, so a population killed on one node resumes on another). Written atomically,
+read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors), and checked
+against the population's own structure (:func:`mismatch`, ``Trainer.check_state``)
+before anything is restored: a checkpoint that does not fit is refused and kept, like
+one that cannot be read."""
 
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from typing import Any
 import torch
 
 from harness.config import RunConfig
-from harness.contract import atomic_write, experiment_dir, harness_home
+from harness.store.state_uri import StateLocation, experiment_folder, write_atomic
 
 FORMAT = 2
 MANIFEST = "members.txt"
@@ -36,15 +38,17 @@ def population_key(configs: RunConfig | Sequence[RunConfig]) -> str:
     return "pop-" + hashlib.sha256(",".join(sorted(hashes)).encode()).hexdigest()[:12]
 
 
-def checkpoint_path(experiment: str, configs: RunConfig | Sequence[RunConfig]) -> Path:
-    """Where the population of ``configs`` (in any order) keeps its checkpoint."""
-    root = experiment_dir(harness_home() / "checkpoints", experiment)
+def checkpoint_path(experiment: str,
+                    configs: RunConfig | Sequence[RunConfig]) -> StateLocation:
+    """Where the population of ``configs`` (in any order) keeps its checkpoint: a
+    :class:`~pathlib.Path`, or a ``StatePath`` under a remote ``HARNESS_STATE_URI``."""
+    root = experiment_folder("checkpoints", experiment)
     return root / population_key(configs) / "checkpoint.pt"
 
 
 def populations(experiment: str) -> dict[str, list[str]]:
     """Existing checkpoints of ``experiment``: population key → member config hashes."""
-    root = experiment_dir(harness_home() / "checkpoints", experiment)
+    root = experiment_folder("checkpoints", experiment)
     out = {}
     for manifest in sorted(root.glob(f"*/{MANIFEST}")):
         if (manifest.parent / "checkpoint.pt").exists():
@@ -52,18 +56,22 @@ def populations(experiment: str) -> dict[str, list[str]]:
     return out
 
 
-def save(path: Path, payload: dict[str, Any], members: Sequence[str] = ()) -> None:
+def save(path: StateLocation, payload: dict[str, Any], members: Sequence[str] = ()) -> None:
     """Write ``payload`` (and the members' manifest) atomically: never half a checkpoint."""
     if members:
-        atomic_write(path.parent / MANIFEST, lambda fh: fh.write("\n".join(members).encode()))
-    atomic_write(path, lambda fh: torch.save({"format": FORMAT, **payload}, fh))
+        write_atomic(path.parent / MANIFEST, lambda fh: fh.write("\n".join(members).encode()))
+    write_atomic(path, lambda fh: torch.save({"format": FORMAT, **payload}, fh))
 
 
-def load(path: Path) -> dict[str, Any] | None:
+def load(path: StateLocation) -> dict[str, Any] | None:
     """The checkpoint at ``path``, or None when there is none."""
     if not path.exists():
         return None
-    payload = torch.load(path, weights_only=True, map_location="cpu")
+    if isinstance(path, Path):
+        payload = torch.load(path, weights_only=True, map_location="cpu")
+    else:  # a remote store: a seekable reader of the object
+        with path.open_read() as fh:
+            payload = torch.load(fh, weights_only=True, map_location="cpu")
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"{path}: checkpoint format {found} is not {FORMAT}")
@@ -127,7 +135,7 @@ def mismatch(expected: Any, found: Any, where: str = "",
     return None
 
 
-def remove(path: Path) -> None:
+def remove(path: StateLocation) -> None:
     """Delete a population's checkpoint, manifest and folder (once no member is left to
     resume); a folder holding anything else is kept.
 
@@ -136,7 +144,7 @@ def remove(path: Path) -> None:
     """
     path.unlink(missing_ok=True)
     (path.parent / MANIFEST).unlink(missing_ok=True)
-    for name in (path.name, MANIFEST):  # contract.atomic_write's <name>XXXX.tmp
+    for name in (path.name, MANIFEST):  # state_uri.write_atomic's <name>XXXX.tmp
         for stale in path.parent.glob(f"{name}*.tmp"):
             stale.unlink(missing_ok=True)
     try:

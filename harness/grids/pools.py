@@ -10,7 +10,12 @@ systems, and a backstop), so a driver killed even with kill -9 leaves no worker 
 a worker in a run ends it KILLED (its last checkpoint kept) and exits within
 ``_ORPHAN_GRACE_S``; an idle one exits at once. Workers are in their own process group:
 a Ctrl-C in the terminal reaches the driver only, which then stops them with one
-SIGTERM each (:meth:`LocalPool.interrupt`).
+SIGTERM each (:meth:`LocalPool.interrupt`; the pool's processes are known through the
+spawn context that creates them, :class:`_RecordingContext`).
+
+Ray is started or joined with ``RAY_raylet_start_wait_time_s`` raised
+(:data:`RAY_START_WAIT_S`): Ray gives a starting node's raylet 30 s to register with the
+GCS, which a loaded machine can exceed (docs/cluster.md, "Ray start-up under load").
 
 Longer than 300 lines because the two backends (the local spawn pool and Ray) and the
 workers' orphan handling share one job protocol, kept in one place.
@@ -36,6 +41,8 @@ _REPO_ROOT = str(Path(__file__).resolve().parents[2])
 _ONE_THREAD = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 _PR_SET_PDEATHSIG = 1
 _ORPHAN_GRACE_S = 10.0  # a worker whose driver died: time to end its runs KILLED
+#: Seconds Ray waits for a starting node's raylet to register (its default: 30).
+RAY_START_WAIT_S = "120"
 
 
 @dataclass(frozen=True)
@@ -214,6 +221,26 @@ class Pool(Protocol):
     def close(self, wait: bool = True) -> None: ...
 
 
+class _RecordingContext:
+    """The spawn context, remembering the processes it creates: a ProcessPoolExecutor
+    creates its workers through its context's ``Process``, so the pool's workers are
+    known without reading the executor's private state."""
+
+    def __init__(self) -> None:
+        self._ctx = multiprocessing.get_context("spawn")
+        self.processes: list[Any] = []
+
+    def Process(self, *args: Any, **kwargs: Any) -> Any:  # noqa: N802 (the context's API)
+        """A spawn process, remembered (the dead ones are forgotten as new ones come)."""
+        proc = self._ctx.Process(*args, **kwargs)
+        self.processes = [p for p in self.processes if p.pid is None or p.is_alive()]
+        self.processes.append(proc)
+        return proc
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._ctx, name)
+
+
 class LocalPool:
     """A spawn process pool, rebuilt when a worker dies abruptly."""
 
@@ -223,12 +250,13 @@ class LocalPool:
         self.current: set[cf.Future] = set()  # futures of the pool now in use
 
     def _new(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+        self.context = _RecordingContext()
+        return cf.ProcessPoolExecutor(self.workers, mp_context=self.context,  # type: ignore[arg-type]
                                       initializer=_worker_init, initargs=(os.getpid(),))
 
     def pids(self) -> list[int]:
         """The worker processes alive now."""
-        return [p.pid for p in (self.pool._processes or {}).values() if p.is_alive()]
+        return [p.pid for p in self.context.processes if p.pid is not None and p.is_alive()]
 
     def interrupt(self, hard: bool = False) -> None:
         """Stop the workers: SIGTERM (their runs end KILLED), or SIGKILL when ``hard``."""
@@ -278,11 +306,14 @@ class LocalPool:
 class RayPool:
     """One ``@ray.remote(num_cpus=1)`` task per population, on a local Ray or a cluster."""
 
-    def __init__(self, workers: int | None, address: str | None) -> None:
+    def __init__(self, workers: int | None, address: str | None, hold: bool = False) -> None:
         import ray
 
-        self.ray = ray
+        self.ray, self.hold = ray, hold  # hold: close() keeps Ray up until shutdown()
         self.owned = not ray.is_initialized()
+        # Read by Ray's C++ GCS client when it first waits for a node (the raylet this
+        # ray.init starts, or the driver's own node): 30 s by default.
+        os.environ.setdefault("RAY_raylet_start_wait_time_s", RAY_START_WAIT_S)
         if self.owned:
             kwargs: dict[str, Any] = dict(include_dashboard=False, logging_level=logging.WARNING)
             if address:
@@ -319,12 +350,21 @@ class RayPool:
         except Exception as exc:  # WorkerCrashedError, TaskCancelledError, ...
             if isinstance(exc, self.ray.exceptions.TaskCancelledError):
                 return _killed(job, "interrupted (task cancelled)")
-            if isinstance(exc, self.ray.exceptions.WorkerCrashedError):
-                return died(job, f"{type(exc).__name__}: {exc}")
+            lost = (self.ray.exceptions.WorkerCrashedError, self.ray.exceptions.NodeDiedError,
+                    self.ray.exceptions.LocalRayletDiedError)
+            if isinstance(exc, lost):  # its runs are left RUNNING: orphans to mark, resume
+                return died(job, "worker process died (killed, out of memory or its node "
+                                 f"lost); a rerun of the grid resumes it: {type(exc).__name__}: "
+                                 f"{str(exc).splitlines()[0] if str(exc) else ''}")
             return JobResult([MemberOutcome("FAILED", reason=f"{type(exc).__name__}: {exc}")
                               for _ in job.configs])
 
     def close(self, wait: bool = True) -> None:
+        if self.owned and not self.hold:
+            self.ray.shutdown()
+
+    def shutdown(self) -> None:
+        """Disconnect from (or stop) the Ray this pool started, also when it was held."""
         if self.owned:
             self.ray.shutdown()
 

@@ -21,8 +21,7 @@ from typing import Any
 
 import yaml
 from yaml.composer import Composer, ComposerError
-from yaml.constructor import ConstructorError, SafeConstructor
-from yaml.resolver import Resolver
+from yaml.constructor import ConstructorError
 
 from harness.contract import short
 
@@ -88,21 +87,15 @@ class _Checks(Composer):
         return super().construct_yaml_int(node)
 
 
-try:
-    from yaml._yaml import CParser
-except ImportError:  # PyYAML built without libyaml
-    CParser = None
-
-if CParser is not None:
-    class _StrictLoader(_Checks, CParser, SafeConstructor, Resolver):  # type: ignore[misc]
-        """libyaml's parser (C: the events come fast) under PyYAML's own composer (Python,
-        before CParser's in the MRO, so each event is checked before anything is built)."""
+if hasattr(yaml, "CSafeLoader"):  # PyYAML built with libyaml
+    class _StrictLoader(_Checks, yaml.CSafeLoader):  # type: ignore[misc]
+        """libyaml's safe loader (C: the events come fast) under PyYAML's own composer
+        (Python, before libyaml's in the MRO, so each event is checked before anything
+        is built)."""
 
         def __init__(self, stream: str) -> None:
-            CParser.__init__(self, stream)
-            Composer.__init__(self)
-            SafeConstructor.__init__(self)
-            Resolver.__init__(self)
+            yaml.CSafeLoader.__init__(self, stream)
+            Composer.__init__(self)  # the Python composer's state (CSafeLoader has none)
 else:
     class _StrictLoader(_Checks, yaml.SafeLoader):  # type: ignore[no-redef]
         """``yaml.SafeLoader`` with the checks."""

@@ -29,6 +29,7 @@ os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 # Artifacts of a run.
 EPISODES_TABLE = "episodes.parquet"
 EVAL_TABLE = "eval.parquet"
+EPISODES_CSV, EVAL_CSV = "episodes.csv", "eval.csv"  # the same tables, for the UI's preview
 CONFIG_FILE = "config.yaml"
 COMMAND_FILE = "command.txt"
 GREEDY_GIF = "greedy_episode.gif"
@@ -75,6 +76,9 @@ TAG_EXPERIMENT_KIND, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_de
 # Metric keys: ``<prefix><name>``, step = episode (1-based); summaries at step 0.
 EPISODE_PREFIX, LOSS_PREFIX, LEARNER_PREFIX = "episode/", "loss/", "learner/"
 EVAL_PREFIX, SUMMARY_PREFIX = "eval/", "summary/"
+#: a run's key numbers for the MLflow UI, named to sort first (harness/store/ui_summary.py)
+KEY_PREFIX = "a_summary/"
+TAG_NOTE = "mlflow.note.content"  # a run's description in the MLflow UI (Markdown)
 
 
 def harness_home() -> Path:

@@ -402,7 +402,7 @@ def _open_grid_run(grid: Grid, uri: str, command: str, source: Any, plan_text: s
 
 def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Outcome],
                     stopped: bool) -> None:
-    from harness.store import tracking
+    from harness.store import tracking, ui_summary
 
     status = ("KILLED" if stopped or any(o.status == "KILLED" for o in outcomes)
               else "FINISHED" if all(o.status in ("FINISHED", "RUNNING") for o in outcomes)
@@ -410,6 +410,7 @@ def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Out
     try:
         mlflow_client = tracking.client(uri)
         mlflow_client.log_text(run_id, summary_text + "\n", "summary.txt")
+        ui_summary.log_grid_summary(mlflow_client, run_id, [o.run_id for o in outcomes])
         mlflow_client.set_terminated(run_id, status=status)
     except Exception as exc:
         print(f"warning: grid run {run_id}: {type(exc).__name__}: {exc}".splitlines()[0],

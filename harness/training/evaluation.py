@@ -169,8 +169,15 @@ class Evaluator:
         self._envs.clear()
 
 
+GIF_WIDTH = 640
+"""The least width of the GIF: a smaller render (the UR5 env's 320 × 240) is enlarged by
+the whole factor that reaches it (nearest pixel; 640 × 480, twice the file size), so the
+MLflow UI shows it readable."""
+
+
 def greedy_gif(policy: Policy, config: RunConfig, member: int, every: int = 2) -> bytes | None:
-    """The first evaluation scenario played greedily, rendered headless every ``every`` steps.
+    """The first evaluation scenario played greedily, rendered headless every ``every`` steps
+    (enlarged to :data:`GIF_WIDTH`).
 
     None when another env than the UR5 one cannot render here (a missing renderer, such
     as pygame for gymnasium's classic-control envs): the run goes on without its GIF.
@@ -195,5 +202,8 @@ def greedy_gif(policy: Policy, config: RunConfig, member: int, every: int = 2) -
     finally:
         env.close()
     buf = io.BytesIO()
-    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=50 * every, loop=0)
+    video = np.stack(frames)
+    scale = max(1, -(-GIF_WIDTH // video.shape[2]))
+    video = video.repeat(scale, axis=1).repeat(scale, axis=2)
+    iio.imwrite(buf, video, extension=".gif", duration=50 * every, loop=0)
     return buf.getvalue()

@@ -20,16 +20,21 @@ import pandas as pd
 
 from harness.config import RunConfig
 from harness.contract import (
+    EPISODES_CSV,
     EPISODES_TABLE,
     EVAL_COLUMNS,
+    EVAL_CSV,
     EVAL_TABLE,
     GREEDY_GIF,
     HEALTH_REPORT,
+    KEY_PREFIX,
     ONSET_PREFIX,
     POLICY_FILES,
+    TAG_NOTE,
 )
 from harness.health.monitor import HealthMonitor
 from harness.health.rules import q_bounds
+from harness.store.ui_summary import member_note, member_summary
 from harness.training.evaluation import Evaluator, Policy, greedy_gif, success_of
 from harness.training.onsets import from_rows
 from harness.training.policy_io import Snapshotter, describe, encode, is_new_best
@@ -175,8 +180,11 @@ class Recorder:
     def finish(self, k: int) -> None:
         """Phase *member end*, FINISHED: the member's tables, GIF and health verdict."""
         m, cfg, sink = self.members[k], self.configs[k], self._sink(k)
-        sink.log_table(pd.DataFrame(m.rows), EPISODES_TABLE)
-        sink.log_table(pd.DataFrame(m.evals, columns=list(EVAL_COLUMNS)), EVAL_TABLE)
+        for frame, table, csv in ((pd.DataFrame(m.rows), EPISODES_TABLE, EPISODES_CSV),
+                                  (pd.DataFrame(m.evals, columns=list(EVAL_COLUMNS)),
+                                   EVAL_TABLE, EVAL_CSV)):
+            sink.log_table(frame, table)
+            sink.log_text(frame.to_csv(index=False), csv)  # what the MLflow UI previews
         gif = greedy_gif(self.greedy, cfg, k) if cfg.gif else None
         if gif is not None:
             sink.log_bytes(gif, GREEDY_GIF)
@@ -205,11 +213,15 @@ class Recorder:
     def _end(self, k: int) -> None:
         monitor, sink, m = self.health[k], self._sink(k), self.members[k]
         found = from_rows(m.rows, m.evals, q_bounds(self.configs[k])[1])
-        metrics = {f"{ONSET_PREFIX}{n}": v for n, v in found.items() if math.isfinite(v)}
-        if metrics:
-            sink.log_metrics(metrics, step=m.episode)
         tags = monitor.tags()
-        sink.set_tags(tags)
+        key = member_summary(m.rows, m.evals, tags.get("health", ""))
+        metrics = {**{f"{ONSET_PREFIX}{n}": v for n, v in found.items()},
+                   **{f"{KEY_PREFIX}{n}": v for n, v in key.items()}}
+        sink.log_metrics({n: v for n, v in metrics.items() if math.isfinite(v)},
+                         step=m.episode)
+        sink.set_tags({**tags, TAG_NOTE: member_note(
+            self.configs[k], m.status.upper(), m.reason, m.episode, key,
+            tags.get("health_rules", ""))})
         if tags.get("health") == "unhealthy":
             sink.log_text(monitor.report_md(), HEALTH_REPORT)
         if self.on_member_end is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from typing import Any
@@ -38,6 +39,8 @@ def cmd_grid(args: argparse.Namespace) -> int:
         return fail("--no-gif: only with --export DIR (it says what the export leaves out)")
     from harness.grids.launch import run_grid
 
+    if args.state_uri:  # the launcher and its workers read it from the environment
+        os.environ["HARNESS_STATE_URI"] = args.state_uri
     command = args.command or shlex.join(["harness", *sys.argv[1:]])
     return run_grid(args.file, workers=args.workers, backend=args.backend,
                     dry_run=args.dry_run, ray_address=args.ray_address,
@@ -76,6 +79,10 @@ def register(sub: Any) -> None:
                       "cluster (--ray-address)")
     grid.add_argument("--ray-address", default=None,
                       help="Ray cluster address (e.g. auto, ray://host:10001); default local Ray")
+    grid.add_argument("--state-uri", default=None, metavar="URI",
+                      help="where checkpoints go: a folder or fsspec URI every node reaches "
+                      "(e.g. s3://bucket/harness; default $HARNESS_STATE_URI, else "
+                      "$HARNESS_HOME; docs/cluster.md)")
     grid.add_argument("--dry-run", action="store_true",
                       help="list what would run (and in which population), the estimated "
                       "time per study and the committed export's runs; change nothing")

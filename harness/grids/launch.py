@@ -3,7 +3,8 @@
 The driver validates the grid fully, then creates the MLflow store and experiment (sqlite
 races when workers open a fresh database at once), marks orphans (runs left RUNNING by a
 dead process) KILLED, claims what it will train (``harness.grids.ownership``: one owner per
-configuration; what another driver holds is "running elsewhere"), skips every
+configuration; on a Ray cluster also in the cluster's registry, ``harness.grids.ray_claims``;
+what another driver holds is "running elsewhere"), skips every
 configuration that already has a FINISHED run, packs the rest into populations
 (``harness.grids.planning.pack``) and hands them to a pool (``harness.grids.pools``), at most
 ``workers`` at a time, under one parent MLflow "grid run" for the invocation. A
@@ -42,6 +43,7 @@ from harness.grids.ownership import Claims
 from harness.grids.planning import Planned, Population, pack, plan
 from harness.grids.pools import Job, JobResult, LocalPool, Pool, RayPool
 from harness.grids.selection import Selection, parse_selection
+from harness.store.state_uri import STATE_URI_ENV, resolved_state_uri
 
 Backend = Literal["local", "ray"]
 
@@ -201,6 +203,11 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
+    try:  # HARNESS_STATE_URI (--state-uri): a scheme fsspec does not know is refused here
+        resolved_state_uri()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     from harness.store import tracking
     from harness.store.archive import ArchiveError, ExportAfterPopulation
 
@@ -225,12 +232,24 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
         print(_estimate_text(grid, planned, populations, k, n_workers))
         return 0
     stop = _Stop()
-    claims = Claims(grid.name)
+    claims: Claims | None = None
     pool: Pool | None = None
     with _handle_signals(stop):
         try:
-            # Workers import torch & co. while the driver creates the store and plans.
-            pool = stop.pool = LocalPool(n_workers) if backend == "local" else None
+            if backend == "ray" and ray_address:
+                # A cluster: join it first, its registry holds the claims across hosts.
+                try:
+                    pool = stop.pool = RayPool(workers, ray_address, hold=True)
+                except Exception as exc:  # e.g. no Ray cluster at the address given
+                    print(f"error: backend ray: {type(exc).__name__}: {exc}", file=sys.stderr)
+                    return 2
+                from harness.grids.ray_claims import RayClaims
+
+                claims = RayClaims(grid.name, pool.ray)
+            else:
+                claims = Claims(grid.name)
+                # Workers import torch & co. while the driver creates the store and plans.
+                pool = stop.pool = LocalPool(n_workers) if backend == "local" else None
             if isinstance(pool, LocalPool):
                 pool.warm()
             return _launch(grid, pool, uri, k=k, workers=workers, backend=backend,
@@ -241,7 +260,10 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
         finally:
             if pool is not None:
                 pool.close()  # a no-op when the run closed it already
-            claims.close()  # only now: the workers are gone
+            if claims is not None:
+                claims.close()  # only now: the workers are gone
+            if isinstance(pool, RayPool):
+                pool.shutdown()  # after the registry's claims are released
 
 
 #: Where committed exports live: ``exports/<grid name>/`` of this checkout.
@@ -324,6 +346,12 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
         print(f"warning: the Ray workers log to {uri}: on a multi-node cluster set "
               "MLFLOW_TRACKING_URI to a tracking server every node can reach",
               file=sys.stderr)
+    state = resolved_state_uri()
+    if backend == "ray" and ray_address and state is None:
+        print(f"warning: checkpoints go to {harness_home() / 'checkpoints'} of the node "
+              "that trains: on nodes with their own disks set --state-uri (or "
+              "HARNESS_STATE_URI) to a folder or store every node can reach "
+              "(docs/cluster.md)", file=sys.stderr)
     try:  # the store is created (if need be, under a file lock), claims taken, then read
         tracking.ensure_experiment(grid.name, uri)
         planned, orphans = plan(grid, uri, stale_after_s, dry_run=False, claims=claims,
@@ -357,7 +385,10 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
         parent = _open_grid_run(grid, uri, command, source,
                                 _plan_text(grid, planned, orphans, populations, marked=True))
         reopen = {p.spec.config_hash: p.run_id for p in planned if p.action == "resume"}
-        env = {"MLFLOW_TRACKING_URI": uri, "HARNESS_HOME": str(harness_home())}
+        # With a state store the workers keep nothing durable on their node: its own
+        # HARNESS_HOME stays theirs (scratch); without one, the driver's is passed on.
+        env = {"MLFLOW_TRACKING_URI": uri,
+               **({STATE_URI_ENV: state} if state else {"HARNESS_HOME": str(harness_home())})}
         links = {TAG_PARENT_RUN: parent, TAG_GRID_RUN: parent} if parent else {}
         jobs = [Job(configs=[s.config.model_dump() for s in p.specs],
                     studies=[list(s.studies) for s in p.specs], experiment=grid.name,

@@ -3,8 +3,9 @@
 A run is fully described by one :class:`RunConfig`; its :meth:`RunConfig.config_hash`
 names it stably across processes and machines, so a grid can tell which runs are done.
 
-Longer than 300 lines because RunConfig's fields, with their ranges and descriptions,
-are the one schema of a run; issue 25 groups them.
+Longer than 300 lines because RunConfig's 43 fields, with their ranges and descriptions,
+are the one schema of a run: :data:`FIELD_GROUPS` groups them by name, since nested
+models would change the dump every config hash is made from.
 """
 
 from __future__ import annotations
@@ -59,10 +60,6 @@ REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
 UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale", "bootstrap_guide",
             "target_clip")
 
-# Fields that change how a run is executed or recorded, not what it computes: they are
-# left out of the config hash, so a run resumed on a GPU or with other logging is the
-# same run.
-NOT_HASHED: frozenset[str] = frozenset({"device", "checkpoint_every", "gif", "threads"})
 # Fields that only mean something to one algorithm are hashed only for it, so adding one
 # leaves the other algorithms' recorded runs recognisable.
 _ALGO_ONLY = {"sac_target_q": "sac", "sac_alpha": "sac", "alpha_min": "sac", "alpha_max": "sac"}
@@ -78,6 +75,28 @@ REMEDY_DEFAULTS: dict[str, Any] = {
     "bootstrap_guide": False, "warmup_steps": 0, "noise_after_blend": False,
 }
 _DEFAULT_NOT_HASHED |= {"schedule_episodes": None, **REMEDY_DEFAULTS}
+# RunConfig's fields by what they are about. A population's members share the
+# algorithm, the schedule, the execution and the remedies (MEMBER_SHARED: the networks'
+# and the update's shapes, the lock-step loop); each member has its own run, env and
+# exploration. tests/test_config_groups.py checks that every field is in one group.
+FIELD_GROUPS: dict[str, tuple[str, ...]] = {
+    "run": ("seed", "profile"),
+    "env": ("reward", "r_time_far", "return_cap", "action_scale", "env", "env_options"),
+    "exploration": ("strategy", "noise_mu", "noise_kappa", "noise_floor", "alpha_init",
+                    "alpha_min", "alpha_max", "schedule_episodes"),
+    "algorithm": ("algo", "hidden", "batch_size", "buffer_size", "updates_per_step", "lr",
+                  "tau", "gamma", "policy_delay", "sac_target_q", "sac_alpha",
+                  "update_order"),
+    "schedule": ("episodes", "max_steps", "eval_every", "eval_episodes"),
+    "execution": ("checkpoint_every", "gif", "device", "threads"),
+    "remedies": tuple(REMEDY_DEFAULTS),
+}
+MEMBER_SHARED: tuple[str, ...] = tuple(f for group in ("algorithm", "schedule", "execution",
+                                                       "remedies") for f in FIELD_GROUPS[group])
+# The execution fields change how a run is executed or recorded, not what it computes:
+# they are left out of the config hash, so a run resumed on a GPU or with other logging
+# is the same run.
+NOT_HASHED: frozenset[str] = frozenset(FIELD_GROUPS["execution"])
 # The readings (docs/readings.md), each with the value that reproduces the code from
 # before the field existed. A reading is left out of the hash while it has that value, so
 # every run recorded before the field existed keeps its hash (and is resumed, not

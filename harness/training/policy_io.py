@@ -204,9 +204,10 @@ def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> R
         exp = client.get_experiment_by_name(experiment)
         if exp is None:
             raise PolicyError(f"--experiment {short(experiment)}: no such experiment")
-        ids = [exp.experiment_id]
+        names = {exp.experiment_id: exp.name}
     else:
-        ids = [e.experiment_id for e in client.search_experiments()]
+        names = {e.experiment_id: e.name for e in client.search_experiments()}
+    ids = list(names)
     if _RUN_ID.fullmatch(ref):
         try:
             run = client.get_run(ref)
@@ -226,8 +227,9 @@ def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> R
         raise PolicyError(f"run {short(ref)}: no training run has this id, name or "
                           "config-hash prefix")
     if len(found) > 1:
-        names = ", ".join(f"{r.info.run_id[:8]} ({r.info.run_name})" for r in found.values())
-        raise PolicyError(f"run {short(ref)}: ambiguous, {len(found)} runs match ({names}); "
+        which = ", ".join(f"{r.info.run_id[:8]} ({r.info.run_name} in "
+                          f"{names.get(r.info.experiment_id, '?')})" for r in found.values())
+        raise PolicyError(f"run {short(ref)}: ambiguous, {len(found)} runs match ({which}); "
                           "give a run id, a longer prefix or --experiment")
     return next(iter(found.values()))
 

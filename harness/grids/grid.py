@@ -18,6 +18,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from harness import strict_yaml
+from harness.config import error_message
 from harness.contract import ECHO_MAX, short
 from harness.grids.expansion import RunSpec, expand, grid_axis_fields
 from harness.grids.schema import AXES, MAX_RUNS, Axes, Grid, Study
@@ -96,7 +97,7 @@ def _message(err: Mapping[str, Any]) -> str:
         return "required key is missing"
     if kind == "too_short":
         return "must not be empty"
-    return f"{err['msg']} (got {short(err.get('input'))})"
+    return error_message(err)  # the one formatter of a pydantic error (harness.config)
 
 
 def parse_grid(data: Any, source: str | None = None) -> Grid:

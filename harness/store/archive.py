@@ -37,7 +37,7 @@ import pandas as pd
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from harness.config import ENV_PREFIX, RunConfig
+from harness.config import ENV_PREFIX, RunConfig, error_line
 from harness.contract import CONFIG_FILE, TAG_CONFIG_HASH, TAG_GRID_RUN, TAG_PARENT_RUN, short
 from harness.store.manifest import (
     ARTIFACTS_DIR,
@@ -50,7 +50,6 @@ from harness.store.manifest import (
     Manifest,
     _Entry,
     check_tree,
-    first_error,
     read_manifest,
     run_files,
     write_manifest,
@@ -89,11 +88,11 @@ class Outcome:
 
 
 def _chosen(runs: list[Any], mlflow_client: Any) -> Any:
-    """The FINISHED run the report would read of one configuration: the latest to end
-    (``reports.fetch``: end time, then start time, then run id)."""
-    done = [mlflow_client.get_run(r.run_id) for r in runs if r.status == "FINISHED"]
-    return max(done, key=lambda r: (r.info.end_time or 0, r.info.start_time or 0,
-                                    r.info.run_id))
+    """The FINISHED run the report would read of one configuration (``latest_finished``)."""
+    from harness.store.runs import latest_finished
+
+    return latest_finished(mlflow_client.get_run(r.run_id) for r in runs
+                           if r.status == "FINISHED")
 
 
 def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri: str,
@@ -239,6 +238,8 @@ def _check_metrics(path: Path) -> pd.DataFrame:
 
 def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, pd.DataFrame]]:
     """Every run of the export, read and verified: files, checksums, schema, hash."""
+    from mlflow.utils.mlflow_tags import MLFLOW_RUN_NAME
+
     runs = []
     for entry in manifest.runs:
         base = folder / entry.config_hash
@@ -246,17 +247,17 @@ def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, 
         try:
             record = RunRecord.model_validate_json((base / RUN_FILE).read_bytes())
         except ValidationError as exc:
-            raise first_error(exc, base / RUN_FILE) from None
+            raise ArchiveError(f"{base / RUN_FILE}: {error_line(exc)}") from None
         config_path = base / ARTIFACTS_DIR / CONFIG_FILE
         try:
             written = yaml.safe_load(config_path.read_text(encoding="utf-8"))
             config = RunConfig(**written)
         except ValidationError as exc:
-            raise first_error(exc, config_path) from None
+            raise ArchiveError(f"{config_path}: {error_line(exc)}") from None
         except (yaml.YAMLError, TypeError, UnicodeDecodeError) as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ArchiveError(f"{config_path}: {first}") from None
-        if record.tags.get("mlflow.runName", record.run_name) != record.run_name:
+        if record.tags.get(MLFLOW_RUN_NAME, record.run_name) != record.run_name:
             raise ArchiveError(f"{base / RUN_FILE}: run_name {short(record.run_name)} is "
                                "not its mlflow.runName tag")
         recomputed = config.config_hash()

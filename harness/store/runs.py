@@ -4,7 +4,9 @@ status, and the orphans (RUNNING runs whose process is gone) marked KILLED."""
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 from mlflow.exceptions import MlflowException
 
@@ -102,3 +104,16 @@ def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s
             mlflow_client.set_terminated(run_id, status="KILLED")
     return orphans
 
+
+#: "The latest FINISHED run" of a configuration, the one the report reads and an export
+#: carries: the latest to end, then to start, then the greatest run id (the columns
+#: ``reports.fetch`` sorts its runs by).
+LATEST_ORDER = ("end_time", "start_time", "run_id")
+
+
+def latest_finished(runs: Iterable[Any]) -> Any | None:
+    """The latest FINISHED of ``runs`` (MLflow ``Run`` objects) by :data:`LATEST_ORDER`;
+    None when none is FINISHED."""
+    done = [r for r in runs if r.info.status == "FINISHED"]
+    return max(done, default=None, key=lambda r: (r.info.end_time or 0,
+                                                  r.info.start_time or 0, r.info.run_id))

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.contract import GREEDY_GIF
-from harness_cli.common import Help, RunBar, epilog, fail
+from harness_cli.common import RunBar, add_command, epilog, fail
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -70,11 +70,11 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``export`` and ``import`` to the ``harness`` parser's subcommands."""
-    export = sub.add_parser("export", help="copy a grid's FINISHED runs into a folder",
-                            description="Write the FINISHED run the report reads (the "
-                            "latest to end) of each of the grid's configurations to FOLDER "
-                            "(docs/sharing.md); runs FOLDER holds already are kept.",
-                            formatter_class=Help, epilog=epilog("  0  exported"))
+    export = add_command(sub, "export", "copy a grid's FINISHED runs into a folder",
+                         "Write the FINISHED run the report reads (the latest to end) of "
+                         "each of the grid's configurations to FOLDER (docs/sharing.md); "
+                         "runs FOLDER holds already are kept.", epilog("  0  exported"),
+                         fill=False)
     export.add_argument("file", metavar="FILE", help="grid YAML (its name is the experiment)")
     export.add_argument("--out", required=True, metavar="FOLDER", help="export folder")
     export.add_argument("--no-gif", action="store_true",
@@ -82,11 +82,11 @@ def register(sub: Any) -> None:
     export.add_argument("--no-progress", action="store_true", help="no progress bar")
     export.set_defaults(func=cmd_export)
 
-    imp = sub.add_parser("import", help="add an export's runs to the store",
-                         description="Verify an export (checksums, config hashes) and "
-                         "create its runs in the store, skipping configurations FINISHED "
-                         "or RUNNING there or claimed by a grid (docs/sharing.md).",
-                         formatter_class=Help, epilog=epilog("  0  imported"))
+    imp = add_command(sub, "import", "add an export's runs to the store",
+                      "Verify an export (checksums, config hashes) and create its runs in "
+                      "the store, skipping configurations FINISHED or RUNNING there or "
+                      "claimed by a grid (docs/sharing.md).", epilog("  0  imported"),
+                      fill=False)
     imp.add_argument("folder", metavar="FOLDER", help="a folder written by harness export")
     imp.add_argument("--no-progress", action="store_true", help="no progress bar")
     imp.set_defaults(func=cmd_import)

@@ -68,11 +68,12 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {self.prog}: {message}\n")
 
 
-def add_command(sub: Any, name: str, text: str, description: str,
-                epilog_text: str) -> argparse.ArgumentParser:
-    """A subcommand whose description is filled to 79 columns (``sub``: the
-    ``add_subparsers`` action of the ``harness`` parser)."""
-    return sub.add_parser(name, help=text, description=textwrap.fill(description, 79),
+def add_command(sub: Any, name: str, text: str, description: str, epilog_text: str,
+                fill: bool = True) -> argparse.ArgumentParser:
+    """A subcommand (``sub``: the ``add_subparsers`` action of the ``harness`` parser)
+    whose description is filled to 79 columns, or left to argparse (``fill=False``)."""
+    return sub.add_parser(name, help=text,
+                          description=textwrap.fill(description, 79) if fill else description,
                           epilog=epilog_text, formatter_class=Help)
 
 

@@ -9,7 +9,7 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from harness_cli.common import ENVIRONMENT, Help, fail
+from harness_cli.common import ENVIRONMENT, add_command, fail
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -55,11 +55,11 @@ def register(sub: Any) -> None:
     """Add ``report`` to the ``harness`` parser's subcommands."""
     from reports import EXIT_CODES  # a constant: imports nothing heavy
 
-    report = sub.add_parser("report", help="rebuild the paper's tables and figures",
-                            description="Rebuild the paper's tables, figures, claims and "
-                            "report.pdf from the store; name the grid's configurations "
-                            "that have no FINISHED run.", formatter_class=Help,
-                            epilog=textwrap.fill(EXIT_CODES, 79) + "\n\n" + ENVIRONMENT)
+    report = add_command(sub, "report", "rebuild the paper's tables and figures",
+                         "Rebuild the paper's tables, figures, claims and report.pdf from "
+                         "the store; name the grid's configurations that have no FINISHED "
+                         "run.", textwrap.fill(EXIT_CODES, 79) + "\n\n" + ENVIRONMENT,
+                         fill=False)
     report.add_argument("file", help="grid YAML (its name is the MLflow experiment)")
     report.add_argument("--out", help="output folder (default reports/<grid name>)")
     report.add_argument("--exclude-unhealthy", action="store_true",

@@ -295,7 +295,7 @@ def test_ui_links_open_each_experiment_on_its_runs_table(store: str) -> None:
     exp_id = MlflowClient(store).get_run(run_id).info.experiment_id
     assert tracking.ui_links("http://127.0.0.1:5000", store) == [
         ("withruns", f"http://127.0.0.1:5000/#/experiments/{exp_id}/runs"
-                     "?workflowType=machine_learning")]
+                     "?workflowType=machine_learning&viewStateShareKey=harness")]
 
 
 def test_a_new_run_names_its_owner_from_its_creation(store: str,

@@ -4,6 +4,7 @@ tables, a readable GIF, and a grid parent's summary. Real training, real sqlite 
 from __future__ import annotations
 
 import io
+import json
 import math
 from pathlib import Path
 
@@ -69,8 +70,9 @@ def test_the_grid_parent_run_carries_the_grid_summary(store: str) -> None:
     metrics = {k[len(KEY_PREFIX):]: v for k, v in run.data.metrics.items()}
     members = [client.get_run(r.run_id).data.metrics for r in results]
     assert metrics["runs"] == metrics["finished"] == 3 and metrics["failed"] == 0
-    assert metrics["success_rate"] == sum(m["summary/success_rate"] for m in members) / 3
-    assert math.isclose(metrics["mean_return"],
+    assert metrics["train_success_rate"] == sum(m["summary/success_rate"]
+                                                for m in members) / 3
+    assert math.isclose(metrics["train_return"],
                         sum(m["summary/mean_return"] for m in members) / 3)
     unhealthy = sum(client.get_run(r.run_id).data.tags["health"] == "unhealthy"
                     for r in results)
@@ -97,3 +99,19 @@ def test_a_grid_leaves_its_summary_on_its_parent_run(store: str, tmp_path: Path)
     metrics = parents[0].data.metrics
     assert metrics[f"{KEY_PREFIX}runs"] == metrics[f"{KEY_PREFIX}finished"] == 2
     assert parents[0].data.tags[TAG_NOTE].startswith("**2 runs**: 2 finished, 0 failed")
+
+
+def test_the_printed_links_open_a_shared_view_of_the_key_columns(store: str) -> None:
+    train(make_config("sac", "smoke", episodes=2), experiment="view")
+    client = MlflowClient(store)
+    exp = client.get_experiment_by_name("view")
+    links = tracking.ui_links("http://127.0.0.1:5000", store)
+    assert links == [("view", f"http://127.0.0.1:5000/#/experiments/{exp.experiment_id}/runs"
+                      "?workflowType=machine_learning&viewStateShareKey=harness")]
+    state = json.loads(client.get_experiment(exp.experiment_id).tags[
+        "mlflow.sharedViewState.harness"])
+    run = client.search_runs([exp.experiment_id])[0]
+    shown = {c.split(".", 1)[1].strip("`") for c in state["selectedColumns"]}
+    assert {f"{KEY_PREFIX}eval_return", f"{KEY_PREFIX}train_return", "algo", "health"} <= shown
+    assert {k for k in run.data.metrics if k.startswith(KEY_PREFIX)} <= shown
+    assert tracking.ui_links("http://127.0.0.1:5000", store) == links  # written once

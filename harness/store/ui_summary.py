@@ -8,10 +8,16 @@ description (``mlflow.note.content``, the run page's *Description*); the parent 
 ``harness grid`` gets the same for the grid: how many runs, finished, failed, unhealthy,
 their mean success and return. None of this is read by the report, and none of it is
 part of a config hash (tags and metrics only).
+
+MLflow's runs table shows no metric or tag column until one is picked by hand; the links
+``harness ui`` prints open a *shared view* (:func:`shared_view`: an experiment tag
+``mlflow.sharedViewState.<key>`` holding the columns, and ``viewStateShareKey=<key>`` in
+the URL) with the key numbers and the configuration's tags as columns.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
@@ -21,6 +27,7 @@ import numpy as np
 from harness.contract import KEY_PREFIX, TAG_NOTE
 
 if TYPE_CHECKING:
+    from mlflow.entities import Experiment
     from mlflow.tracking import MlflowClient
 
     from harness.config import RunConfig
@@ -89,27 +96,29 @@ def grid_summary(client: MlflowClient, run_ids: Sequence[str]
     def numbers(members: list) -> dict[str, float]:
         done = [r for r in members if r.info.status == "FINISHED"]
         metric = lambda r, k: r.data.metrics.get(k, math.nan)  # noqa: E731
+        # Named as the members' key numbers where the meaning is theirs (their mean).
         return {"runs": float(len(members)), "finished": float(len(done)),
                 "failed": float(sum(r.info.status == "FAILED" for r in members)),
                 "unhealthy": float(sum(r.data.tags.get("health") == "unhealthy"
                                        for r in members)),
-                "success_rate": _mean([metric(r, "summary/success_rate") for r in done]),
-                "mean_return": _mean([metric(r, "summary/mean_return") for r in done]),
+                "train_success_rate": _mean([metric(r, "summary/success_rate")
+                                             for r in done]),
+                "train_return": _mean([metric(r, "summary/mean_return") for r in done]),
                 "eval_return": _mean([metric(r, "eval/return") for r in done])}
 
     total = numbers(runs)
     lines = [f"**{int(total['runs'])} runs**: {int(total['finished'])} finished, "
              f"{int(total['failed'])} failed, {int(total['unhealthy'])} unhealthy; finished "
-             f"runs' training success {_pct(total['success_rate'])}, mean return "
-             f"{_num(total['mean_return'])}, last greedy return "
+             f"runs' training success {_pct(total['train_success_rate'])}, mean return "
+             f"{_num(total['train_return'])}, last greedy return "
              f"{_num(total['eval_return'])}.", "",
              "| algo strategy | runs | finished | unhealthy | success | mean return | "
              "greedy return |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for name, members in sorted(groups.items()):
         g = numbers(members)
         lines.append(f"| {name} | {int(g['runs'])} | {int(g['finished'])} | "
-                     f"{int(g['unhealthy'])} | {_pct(g['success_rate'])} | "
-                     f"{_num(g['mean_return'])} | {_num(g['eval_return'])} |")
+                     f"{int(g['unhealthy'])} | {_pct(g['train_success_rate'])} | "
+                     f"{_num(g['train_return'])} | {_num(g['eval_return'])} |")
     return {k: v for k, v in total.items() if math.isfinite(v)}, "\n".join(lines) + "\n"
 
 
@@ -125,3 +134,26 @@ def log_grid_summary(client: MlflowClient, parent_run_id: str, run_ids: Sequence
     client.log_batch(parent_run_id,
                      metrics=[Metric(KEY_PREFIX + k, v, ts, 0) for k, v in metrics.items()],
                      tags=[RunTag(TAG_NOTE, note)])
+
+
+# -- the runs table's columns ------------------------------------------------------------
+SHARED_VIEW_KEY = "harness"
+_VIEW_TAG = "mlflow.sharedViewState."  # MLflow UI's experiment tag of a shared view
+#: the columns of the shared view: the configuration's tags, then the key numbers of
+#: members and grid runs alike
+VIEW_COLUMNS = (
+    *(f"tags.`{t}`" for t in ("algo", "strategy", "reward", "seed", "health")),
+    *(f"metrics.`{KEY_PREFIX}{m}`" for m in (
+        "eval_return", "best_eval_return", "eval_success_rate", "train_success_rate",
+        "train_return", "unhealthy", "runs", "finished", "failed")))
+
+
+def shared_view(client: MlflowClient, experiment: Experiment) -> str:
+    """The URL query that opens ``experiment``'s runs table on the harness's columns
+    (``&viewStateShareKey=harness``), its shared-view tag written first when missing or
+    stale (checked in headless Chromium against MLflow 3.18, docs/mlflow_schema.md)."""
+    state = json.dumps({"selectedColumns": list(VIEW_COLUMNS)}, separators=(",", ":"))
+    tag = _VIEW_TAG + SHARED_VIEW_KEY
+    if experiment.tags.get(tag) != state:
+        client.set_experiment_tag(experiment.experiment_id, tag, state)
+    return f"&viewStateShareKey={SHARED_VIEW_KEY}"

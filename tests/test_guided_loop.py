@@ -25,7 +25,7 @@ from harness.training.evaluation import Evaluator
 from harness.training.exploration import blend
 from harness.training.onsets import onsets
 from harness.training.runner import train
-from harness.training.trainer import Trainer, _PopulationPolicy
+from harness.training.trainer import Trainer
 
 REPO = Path(__file__).resolve().parents[1]
 ALGOS = ["ddpg", "td3", "sac"]
@@ -120,11 +120,8 @@ def test_the_noise_goes_inside_or_after_the_blend(after: bool) -> None:
     t.learner.sigma[0] = 0.3
     obs = torch.linspace(-1, 1, 12).view(1, 12)
     guide = torch.full((1, 6), 0.5)
-    from tensordict import TensorDict
-
-    td = TensorDict({"observation": obs, GUIDE: guide}, batch_size=[1])
     start = t.gens[0].get_state()
-    out = _PopulationPolicy(t)(td)["action"]
+    out = t.act(obs, guide)
     t.gens[0].set_state(start)
     noise = per_member(t.gens, [True], (6,), "cpu")
     with torch.no_grad():

@@ -5,13 +5,14 @@ its own seed: its episode n is drawn from ``default_rng([seed, n])`` (the env's 
 seeding), so a member meets the same obstacle paths whatever population it runs in,
 and a resumed member starts again at the episode after its checkpoint.
 
-Resets are per member (TorchRL's ``_reset`` mask, sent by the collector when a
-member's episode ends). A member marked inactive (paused at a checkpoint barrier,
-finished or failed) is not stepped: its entries repeat its current observation with a
-zero reward, and the loop ignores them. The IK guide and the episode's task-level
-outcome travel as two tensors, ``guide [K, act]`` and ``stats [K, len(STATS)]``; on an
-env that has no guide it stays zero (only ``random`` runs there), and a stat the env
-does not give is NaN (``harness.training.env_adapter``).
+Resets are per member (TorchRL's ``_reset`` mask; the training loop's lock-step
+rollout, ``harness.training.rollout``, calls the array-level :meth:`MemberEnvs.step_members`
+and :meth:`MemberEnvs.reset_members` that ``_step`` and ``_reset`` wrap). A member marked
+inactive (paused at a checkpoint barrier, finished or failed) is not stepped: its entries
+repeat its current observation with a zero reward, and the loop ignores them. The IK
+guide and the episode's task-level outcome travel as two tensors, ``guide [K, act]`` and
+``stats [K, len(STATS)]``; on an env that has no guide it stays zero (only ``random``
+runs there), and a stat the env does not give is NaN (``harness.training.env_adapter``).
 """
 
 from __future__ import annotations
@@ -60,8 +61,9 @@ class MemberEnvs(EnvBase):
         flag = Categorical(2, shape=(k, 1), dtype=torch.bool)
         self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(),
                                    shape=(k,))
-        self._obs = np.zeros((k, self.obs_dim), dtype=np.float32)
-        self._guide = np.zeros((k, self.act_dim), dtype=np.float32)
+        # Each member's current observation and guide (updated in place by a step or reset).
+        self.obs = np.zeros((k, self.obs_dim), dtype=np.float32)
+        self.guide = np.zeros((k, self.act_dim), dtype=np.float32)
 
     def _reset_member(self, k: int) -> None:
         # The first reset fixes the seeded sequence and its place.
@@ -69,47 +71,59 @@ class MemberEnvs(EnvBase):
                                   self.next_episode[k], first=not self._seeded[k])
         self._seeded[k] = True
         self.next_episode[k] += 1
-        self._obs[k] = obs
+        self.obs[k] = obs
         if GUIDE in info:
-            self._guide[k] = info[GUIDE]
+            self.guide[k] = info[GUIDE]
+
+    def reset_members(self, mask: np.ndarray) -> None:
+        """Start the next episode of each member in ``mask`` ([K] bool)."""
+        for i in np.flatnonzero(mask):
+            self._reset_member(int(i))
+
+    def step_members(self, actions: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step each :attr:`active` member with its row of ``actions [K, act]``; return
+        ``reward``, ``terminated``, ``truncated`` ``[K]`` and ``stats [K, len(STATS)]``
+        (zeros for members not stepped). :attr:`obs` and :attr:`guide` are updated."""
+        k = self.batch_size[0]
+        reward = np.zeros(k, dtype=np.float32)
+        terminated = np.zeros(k, dtype=bool)
+        truncated = np.zeros(k, dtype=bool)
+        stats = np.zeros((k, len(STATS)), dtype=np.float32)
+        for i in np.flatnonzero(self.active):
+            obs, r, term, trunc, info = self.envs[i].step(actions[i])
+            self.obs[i] = obs
+            if GUIDE in info:
+                self.guide[i] = info[GUIDE]
+            reward[i], terminated[i], truncated[i] = r, term, trunc
+            stats[i] = outcome_stats(self.configs[i], info, STATS)
+        return reward, terminated, truncated, stats
 
     def _reset(self, tensordict: TensorDictBase | None = None, **_: Any) -> TensorDictBase:
         k = self.batch_size[0]
         mask = np.ones(k, dtype=bool)
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(k).cpu().numpy()
-        for i in np.flatnonzero(mask):
-            self._reset_member(int(i))
+        self.reset_members(mask)
         false = torch.zeros(k, 1, dtype=torch.bool)
         return TensorDict({
-            "observation": torch.from_numpy(self._obs.copy()),
-            GUIDE: torch.from_numpy(self._guide.copy()),
+            "observation": torch.from_numpy(self.obs.copy()),
+            GUIDE: torch.from_numpy(self.guide.copy()),
             STATS_KEY: torch.zeros(k, len(STATS)),
             "done": false, "terminated": false.clone(), "truncated": false.clone(),
         }, batch_size=self.batch_size)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        k = self.batch_size[0]
-        actions = tensordict["action"].detach().cpu().numpy()
-        reward = np.zeros((k, 1), dtype=np.float32)
-        terminated = np.zeros((k, 1), dtype=bool)
-        truncated = np.zeros((k, 1), dtype=bool)
-        stats = np.zeros((k, len(STATS)), dtype=np.float32)
-        for i in np.flatnonzero(self.active):
-            obs, r, term, trunc, info = self.envs[i].step(actions[i])
-            self._obs[i] = obs
-            if GUIDE in info:
-                self._guide[i] = info[GUIDE]
-            reward[i, 0], terminated[i, 0], truncated[i, 0] = r, term, trunc
-            stats[i] = outcome_stats(self.configs[i], info, STATS)
-        done = terminated | truncated
+        reward, terminated, truncated, stats = self.step_members(
+            tensordict["action"].detach().cpu().numpy())
+        terminated, truncated = terminated.reshape(-1, 1), truncated.reshape(-1, 1)
         return TensorDict({
-            "observation": torch.from_numpy(self._obs.copy()),
-            GUIDE: torch.from_numpy(self._guide.copy()),
+            "observation": torch.from_numpy(self.obs.copy()),
+            GUIDE: torch.from_numpy(self.guide.copy()),
             STATS_KEY: torch.from_numpy(stats),
-            "reward": torch.from_numpy(reward),
-            "done": torch.from_numpy(done), "terminated": torch.from_numpy(terminated),
-            "truncated": torch.from_numpy(truncated),
+            "reward": torch.from_numpy(reward.reshape(-1, 1)),
+            "done": torch.from_numpy(terminated | truncated),
+            "terminated": torch.from_numpy(terminated), "truncated": torch.from_numpy(truncated),
         }, batch_size=self.batch_size)
 
     def _set_seed(self, seed: int | None) -> None:

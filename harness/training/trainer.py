@@ -1,8 +1,8 @@
 """The one training loop (paper Algorithm 1), for a population of K members in lock-step.
 
-Every frame, TorchRL's ``Collector`` asks the population policy for one action per
-member (the algorithm's exploratory action blended with the IK guide, Eq. 4–5) and
-steps every member's env once; each active member stores its executed transition and,
+Every frame, the population acts (each member's exploratory action blended with its IK
+guide, Eq. 4–5: ``harness.training.acting``) and every active member's env steps once
+(``harness.training.rollout``); each active member stores its executed transition and,
 once its buffer holds more than one batch, gets one gradient update — all members' in
 one stacked call. A single run is a population of one.
 
@@ -31,18 +31,16 @@ from typing import Any
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
-from torchrl.collectors import Collector
 
 from harness.config import RunConfig, check_device
 from harness.training import checkpoint
+from harness.training.acting import explore
 from harness.training.algos import LEARNERS, Learner
 from harness.training.checkpoint import CheckpointMismatch
 from harness.training.ensemble import MaskedAdam, member_generators, per_member
-from harness.training.exploration import blend, blend_rate
+from harness.training.exploration import blend_rate
 from harness.training.policy_io import learner_snapshots
-from harness.training.population_env import GUIDE, STATS, STATS_KEY, MemberEnvs
+from harness.training.population_env import STATS, MemberEnvs
 from harness.training.recorder import (
     DIAGNOSTICS,
     LOSS_GROUPS,
@@ -53,6 +51,7 @@ from harness.training.recorder import (
     Recorder,
 )
 from harness.training.replay_buffer import MemberReplay
+from harness.training.rollout import LockStepRollout
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
@@ -81,53 +80,6 @@ def _member_problem(m: Any, cfg: RunConfig) -> str | None:
                                             for k, v in r.items()) for r in rows):
             return f"{name} must be at most {episode} mappings of names to numbers"
     return None
-
-
-class _PopulationPolicy(TensorDictModuleBase):
-    """Exploratory action of each active member blended with its guide (Eq. 5), in [-1, 1].
-
-    Inactive members get a zero action (their env is not stepped). A member whose action
-    is not finite is reported to the trainer, which fails it.
-    """
-
-    def __init__(self, trainer: Trainer) -> None:
-        super().__init__()
-        self.trainer = trainer
-        self.in_keys = ["observation", GUIDE]
-        self.out_keys = ["action"]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        t = self.trainer
-        with torch.no_grad():
-            obs = tensordict.get("observation").to(t.device)
-            active_list = t.active.tolist()
-            noise = per_member(t.gens, active_list, (t.learner.explore_noise_dim,), t.device)
-            guide = tensordict.get(GUIDE).to(t.device)
-            rate = t.step_rates().to(t.device).view(-1, 1)
-            # One row per member: harness.training.ensemble.memberwise keeps a member's element-wise
-            # results the same whatever K is.
-            action = t.learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
-            if t.cfg.noise_after_blend:
-                # The exploration's deviation from the greedy action at full weight after
-                # the blend (DDPG/TD3: σ noise, not rate · σ; SAC: its sample's), docs/remedies.md
-                greedy = t.learner.greedy(obs.unsqueeze(1))[:, 0]
-                action = (blend(greedy, guide, rate) + (action - greedy)).clamp(-1.0, 1.0)
-            else:
-                action = blend(action, guide, rate)
-            warm = t.active & (t.env_steps < t.cfg.warmup_steps)
-            if bool(warm.any()):  # uniform-random actions, executed as they are
-                uniform = per_member(t.gens, warm.tolist(), (t.learner.act_dim,), t.device,
-                                     kind="uniform")
-                action = torch.where(warm.to(t.device).view(-1, 1), uniform, action)
-            active = t.active.to(t.device).view(-1, 1)
-            finite = torch.isfinite(action).all(-1, keepdim=True)
-            if not bool((finite | ~active).all()):
-                t.pending_failures += [
-                    (k, "non-finite action") for k in
-                    torch.nonzero((~finite & active).flatten().cpu()).flatten().tolist()]
-            action = torch.where(active & finite, action, torch.zeros((), device=t.device))
-        tensordict.set("action", action)
-        return tensordict
 
 
 class Trainer:
@@ -349,49 +301,45 @@ class Trainer:
     def run(self) -> list[Member]:
         """Train every running member to its last episode; return the members."""
         env = MemberEnvs(self.configs, [m.episode - 1 for m in self.members])
+        rollout = LockStepRollout(env, self.device, next_guide=self.cfg.bootstrap_guide)
         # The members' record; a restored member's health verdict so far is rebuilt from
         # its rows (its tags were set back then).
         self.recorder = Recorder(self.configs, self.sinks, self.members, self._greedy,
                                  on_episode=self.on_episode, on_member_end=self.on_member_end,
                                  snapshot=learner_snapshots(self.learner))
-        policy = _PopulationPolicy(self)
-        env.active = self.active.numpy().copy()
-        # The collector runs the policy once while it is built (to learn its outputs): that
-        # call must not consume the members' random streams.
-        streams = [g.get_state() for g in self.gens]
-        collector = Collector(env, policy, frames_per_batch=self.k, total_frames=-1,
-                              policy_device=self.device, env_device="cpu",
-                              storing_device=self.device, auto_register_policy_transforms=False,
-                              trust_policy=True)
-        for g, state in zip(self.gens, streams, strict=True):
-            g.set_state(state)
         acc = EpisodeSums(self.configs)
         try:
-            for td in collector:
-                stepped = torch.from_numpy(env.active.copy())
-                td = td.reshape(self.k)
-                self.replay.add(_frame(td, self.replay), stepped.to(self.device))
+            while any(m.status == "running" for m in self.members):
+                frame = rollout.step(self.act(rollout.obs, rollout.guide),
+                                     self.active.numpy().copy())
+                stepped = torch.from_numpy(frame.stepped)
+                self.replay.add(frame.transition, stepped.to(self.device))
                 self.env_steps += stepped.long()
                 self.episode_steps += stepped.long()
                 self._update()
-                nxt = td["next"]
-                acc.add(nxt["reward"].reshape(-1).cpu().numpy(), nxt[STATS_KEY].cpu().numpy(),
-                        stepped.numpy())
-                done = (td["next", "done"].reshape(-1).cpu() & stepped).nonzero().flatten()
+                acc.add(frame.reward, frame.stats, frame.stepped)
+                done = np.flatnonzero(frame.done).tolist()
                 self.episode_steps[done] = 0
-                for k in done.tolist():
+                for k in done:
                     self._end_episode(k, acc.finish(k, float(self.rates[k]),
                                                     self._explore_value(k), self._losses(k)))
                 self._fail_pending()
                 self._maybe_checkpoint()
-                if not any(m.status == "running" for m in self.members):
-                    break
                 self._refresh()
-                env.active = self.active.numpy().copy()
         finally:
-            collector.shutdown()
+            rollout.close()
             self.recorder.close()
         return self.members
+
+    def act(self, obs: torch.Tensor, guide: torch.Tensor) -> torch.Tensor:
+        """The population's actions for the frame's ``obs`` and ``guide``
+        (``harness.training.acting``); a member whose action is not finite is failed at
+        the frame's end."""
+        warm = self.active & (self.env_steps < self.cfg.warmup_steps)
+        action, failed = explore(self.learner, self.cfg, self.gens, self.active, warm,
+                                 self.step_rates(), obs, guide)
+        self.pending_failures += [(k, "non-finite action") for k in failed]
+        return action
 
     def _explore_value(self, k: int) -> float:
         return float(self.learner.explore_value()[k])
@@ -481,16 +429,6 @@ class _EpisodeMeans:
                 self.sums[name][k] = 0.0
                 self.counts[name][k] = 0.0
         return out
-
-
-def _frame(td: TensorDictBase, replay: MemberReplay) -> dict[str, torch.Tensor]:
-    """The stored transition (Algorithm 1, line 8: the executed action) of every member,
-    and the guide's action at s' where the replay keeps it (``bootstrap_guide``)."""
-    nxt = td["next"]
-    extra = {"next_guide": nxt[GUIDE]} if "next_guide" in replay.data else {}
-    return {**extra, "obs": td["observation"], "action": td["action"],
-            "reward": nxt["reward"].reshape(-1), "terminated": nxt["terminated"].reshape(-1),
-            "next_obs": nxt["observation"]}
 
 
 assert STATS == EpisodeSums.LAYOUT  # the env's stats layout is what the sums read

@@ -1,0 +1,53 @@
+"""The population's exploratory action in a frame (paper Eq. 4–5), one stacked forward.
+
+Each active member's own exploratory action (the algorithm's, with noise drawn from the
+member's generator) is blended with its IK guide at its step's rate; members still in
+their uniform warm-up (``warmup_steps``) act uniformly at random instead; inactive members
+get a zero action and draw nothing. A member whose action is not finite is named in the
+result so the loop can fail it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from harness.config import RunConfig
+from harness.training.algos import Learner
+from harness.training.ensemble import per_member
+from harness.training.exploration import blend
+
+
+@torch.no_grad()
+def explore(learner: Learner, cfg: RunConfig, gens: Sequence[torch.Generator],
+            active: torch.Tensor, warm: torch.Tensor, rate: torch.Tensor, obs: torch.Tensor,
+            guide: torch.Tensor) -> tuple[torch.Tensor, list[int]]:
+    """``(action [K, act] in [-1, 1], members whose action is not finite)``.
+
+    ``active`` and ``warm`` are ``[K]`` bool (CPU), ``rate [K]`` each member's blend rate
+    at this step, ``obs [K, obs]`` and ``guide [K, act]`` the frame's.
+    """
+    device = learner.device
+    obs, guide = obs.to(device), guide.to(device)
+    noise = per_member(gens, active.tolist(), (learner.explore_noise_dim,), device)
+    rate = rate.to(device).view(-1, 1)
+    # One row per member: harness.training.ensemble.memberwise keeps a member's
+    # element-wise results the same whatever K is.
+    action = learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
+    if cfg.noise_after_blend:
+        # The exploration's deviation from the greedy action at full weight after the
+        # blend (DDPG/TD3: σ noise, not rate · σ; SAC: its sample's), docs/remedies.md
+        greedy = learner.greedy(obs.unsqueeze(1))[:, 0]
+        action = (blend(greedy, guide, rate) + (action - greedy)).clamp(-1.0, 1.0)
+    else:
+        action = blend(action, guide, rate)
+    if bool(warm.any()):  # uniform-random actions, executed as they are
+        uniform = per_member(gens, warm.tolist(), (learner.act_dim,), device, kind="uniform")
+        action = torch.where(warm.to(device).view(-1, 1), uniform, action)
+    on = active.to(device).view(-1, 1)
+    finite = torch.isfinite(action).all(-1, keepdim=True)
+    failed: list[int] = []
+    if not bool((finite | ~on).all()):
+        failed = torch.nonzero((~finite & on).flatten().cpu()).flatten().tolist()
+    return torch.where(on & finite, action, torch.zeros((), device=device)), failed

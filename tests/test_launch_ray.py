@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,10 @@ def test_ray_backend_runs_the_grid_to_completion(
     # No MLFLOW_TRACKING_URI and a relative HARNESS_HOME: the driver resolves the sqlite
     # path and hands it to the Ray workers, whose working directory is not ours.
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    # Ray's 30 s for a starting raylet to register: the launcher raises it (issue 24's
+    # "timed out during startup" under load); the variable is restored after the test.
+    monkeypatch.setenv("RAY_raylet_start_wait_time_s", "0")
+    monkeypatch.delenv("RAY_raylet_start_wait_time_s")
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("HARNESS_HOME", "home")
     path = tmp_path / "g.yaml"
@@ -34,6 +39,7 @@ def test_ray_backend_runs_the_grid_to_completion(
     assert not ray.is_initialized()
     assert run_grid(path, workers=2, backend="ray", progress=False) == 0
     assert not ray.is_initialized()  # the launcher shut down the Ray it started
+    assert os.environ["RAY_raylet_start_wait_time_s"] == "120"
     assert "grid rayed: 2 runs: 2 FINISHED" in capsys.readouterr().out
 
     uri = f"sqlite:///{tmp_path / 'home' / 'mlflow.db'}"

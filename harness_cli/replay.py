@@ -3,7 +3,7 @@
 Loads ``policy_final.pt`` (or ``policy_best.pt``) of an MLflow run, rebuilds its env
 from the run's ``config.yaml`` and plays its evaluation scenarios, printing each
 episode and the means (equal to the run's ``eval/*`` for the same scenarios); ``--gif``
-writes the first one as a GIF (``harness.training.policy_io``, docs/training.md).
+writes the first one as a GIF (``harness.training.policy_replay``, docs/training.md).
 """
 
 from __future__ import annotations
@@ -83,7 +83,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if not store_exists(uri):  # reading must not create an empty store
         return fail(f"no MLflow store at {uri}: nothing to replay")
     from harness.training.evaluation import greedy_gif
-    from harness.training.policy_io import PolicyError, find_run, load_policy, replay
+    from harness.training.policy_io import PolicyError
+    from harness.training.policy_replay import find_run, load_policy, replay
 
     try:
         mlflow_client = client(uri)

@@ -24,15 +24,12 @@ from harness.store.tracking import RunTracker
 from harness.training.env_adapter import EVAL_SEED_OFFSET, make_gym_env, reset_episode
 from harness.training.policy_io import (
     PolicyError,
-    build_policy,
     decode,
     encode,
-    find_run,
     is_new_best,
     learner_snapshots,
-    load_policy,
-    replay,
 )
+from harness.training.policy_replay import build_policy, find_run, load_policy, replay
 from harness.training.runner import train, train_population
 from harness.training.trainer import Trainer
 from harness_cli.main import main

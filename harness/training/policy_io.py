@@ -1,20 +1,17 @@
-"""A member's trained actor, kept with its MLflow run, and played back: ``harness replay``.
+"""A member's trained actor as its MLflow run keeps it: what is saved, and how it is read.
 
-Saving (the recorder, the one MLflow writer, calls it): each member leaves two actors,
-``policy_final.pt`` (at its last episode) and ``policy_best.pt`` (at the greedy
-evaluation with the highest ``eval/return``; a tie keeps the earlier), each a
-``torch.save`` of a flat mapping of plain tensors, with a JSON beside it
-(``policy_final.json``, ``policy_best.json``) naming the algorithm, widths, dimensions,
-the evaluation it came from and the config hash. A member of a stacked population keeps
-its parameters in row k of the actor's flat ``[K, P]`` tensor (``harness.training.ensemble``):
-that row is saved as it is, and loaded into a population of one, whose greedy actions are
-member k's bit for bit (members are K-independent). A stable-baselines3 peer saves its
-actor's ``state_dict``.
-
-Loading reads the tensors with ``torch.load(weights_only=True)`` (no code is unpickled)
-and rebuilds the run's config from its ``config.yaml``; :func:`replay` plays it on the
-run's evaluation scenarios (``harness.training.evaluation.Evaluator``), so its numbers are
-the run's ``eval/*``.
+The recorder (the one MLflow writer) saves two actors per member, ``policy_final.pt``
+(at its last episode) and ``policy_best.pt`` (at the greedy evaluation with the highest
+``eval/return``; a tie keeps the earlier: :func:`is_new_best`), each a ``torch.save`` of
+a flat mapping of plain tensors (:func:`encode`), with a JSON beside it
+(``policy_final.json``, ``policy_best.json``: :func:`describe`) naming the algorithm,
+widths, dimensions, the evaluation it came from and the config hash. A member of a
+stacked population keeps its parameters in row k of the actor's flat ``[K, P]`` tensor
+(``harness.training.ensemble``): that row is saved as it is (:func:`learner_snapshots`),
+and loaded into a population of one it acts as member k did, bit for bit (members are
+K-independent). A stable-baselines3 peer saves its actor's ``state_dict``
+(:func:`peer_snapshots`). :func:`decode` reads a file with ``torch.load(weights_only=True)``:
+no code is unpickled. Playing one back: ``harness.training.policy_replay``.
 """
 
 from __future__ import annotations
@@ -22,36 +19,20 @@ from __future__ import annotations
 import io
 import json
 import math
-import re
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-import yaml
-from pydantic import ValidationError
 
-from harness.config import PEER_PREFIX, RunConfig, error_line
-from harness.contract import (
-    CONFIG_FILE,
-    POLICY_FILES,
-    POLICY_FORMAT,
-    TAG_CONFIG_HASH,
-    TAG_RUN_KIND,
-    short,
-)
-from harness.training.evaluation import Evaluator, Policy
+from harness.contract import POLICY_FORMAT
 
 if TYPE_CHECKING:
-    from mlflow.entities import Run
-    from mlflow.tracking import MlflowClient
-
+    from harness.config import RunConfig
     from harness.training.algos import Learner
 
-_PEER_KEY = "sb3."  # the prefix of a peer actor's tensors (its own state_dict's names)
+PEER_KEY = "sb3."  # the prefix of a peer actor's tensors (its own state_dict's names)
 
 
 class PolicyError(ValueError):
@@ -82,7 +63,7 @@ def learner_snapshots(learner: Learner) -> Snapshotter:
 def peer_snapshots(model: Any) -> Snapshotter:
     """A stable-baselines3 model's actor (``model.actor.state_dict()``), on the CPU."""
     def snap(_k: int) -> ActorSnapshot:
-        state = {_PEER_KEY + n: t.detach().to("cpu", copy=True)
+        state = {PEER_KEY + n: t.detach().to("cpu", copy=True)
                  for n, t in model.actor.state_dict().items()}
         space = model.observation_space, model.action_space
         return ActorSnapshot(state, int(np.prod(space[0].shape)), int(np.prod(space[1].shape)))
@@ -134,166 +115,3 @@ def decode(data: bytes) -> dict[str, torch.Tensor]:
             isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
         raise PolicyError("not a saved policy (expected a mapping of names to tensors)")
     return state
-
-
-def build_policy(config: RunConfig, tensors: dict[str, torch.Tensor], obs_dim: int,
-                 act_dim: int, device: str = "cpu") -> Policy:
-    """The greedy policy of ``tensors`` for ``config`` (clamped to [-1, 1], as in training)."""
-    if config.algo.startswith(PEER_PREFIX):
-        return _peer_policy(config, tensors)
-    from harness.training.algos import LEARNERS
-    from harness.training.ensemble import member_generators
-
-    torch.set_num_threads(config.threads)
-    dev = torch.device(device)
-    learner = LEARNERS[config.algo]([config], obs_dim, act_dim, dev,
-                                    member_generators([config.seed], dev))
-    row = tensors.get("actor")
-    want = learner.actor.flat.shape[1]
-    if set(tensors) != {"actor"} or row is None or tuple(row.shape) != (want,):
-        found = {n: tuple(t.shape) for n, t in tensors.items()}
-        raise PolicyError(f"the saved actor {short(found)} is not the one its config builds "
-                          f"({config.algo}, hidden {config.hidden}: actor ({want},))")
-    with torch.no_grad():
-        learner.actor.flat.copy_(row.to(dev, learner.actor.flat.dtype).view(1, want))
-
-    def greedy(obs: np.ndarray, members: Sequence[int]) -> np.ndarray:
-        # One member, its observations as a batch: [1, n, obs] (n = 1 in evaluations).
-        x = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=dev).unsqueeze(0)
-        with torch.no_grad():
-            return learner.greedy(x)[0].clamp(-1.0, 1.0).cpu().numpy()
-    return greedy
-
-
-def _peer_policy(config: RunConfig, tensors: dict[str, torch.Tensor]) -> Policy:
-    from harness.training.env_adapter import make_gym_env
-    from harness.training.peers import greedy_actions, require_sb3, sb3_kwargs
-
-    sb3 = require_sb3()
-    env = make_gym_env(config)
-    try:
-        kwargs = {**sb3_kwargs(config, int(env.action_space.shape[0])), "buffer_size": 1,
-                  "device": "cpu"}
-        cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[config.algo]
-        model = cls("MlpPolicy", env, **kwargs)
-    finally:
-        env.close()
-    state = {n.removeprefix(_PEER_KEY): t for n, t in tensors.items()}
-    try:
-        model.actor.load_state_dict(state)
-    except RuntimeError as exc:
-        raise PolicyError(f"the saved actor is not the one its config builds "
-                          f"({str(exc).splitlines()[0][:120]})") from None
-    return lambda obs, _members: greedy_actions(model, obs)
-
-
-# -- the store side: which run, its config and policy --------------------------------------
-_REF = re.compile(r"[A-Za-z0-9_.,=+-]{1,250}")
-_RUN_ID = re.compile(r"[0-9a-f]{32}")
-_HASH_PREFIX = re.compile(r"[0-9a-f]{1,12}")
-
-
-def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> Run:
-    """The one training run that ``ref`` names: its run id, its name or a prefix of its
-    config hash (in ``experiment`` only, when given); else :class:`PolicyError`."""
-    from mlflow.exceptions import MlflowException
-
-    if not _REF.fullmatch(ref):
-        raise PolicyError(f"run {short(ref)}: not a run id, run name or config-hash prefix")
-    if experiment is not None:
-        exp = client.get_experiment_by_name(experiment)
-        if exp is None:
-            raise PolicyError(f"--experiment {short(experiment)}: no such experiment")
-        names = {exp.experiment_id: exp.name}
-    else:
-        names = {e.experiment_id: e.name for e in client.search_experiments()}
-    ids = list(names)
-    if _RUN_ID.fullmatch(ref):
-        try:
-            run = client.get_run(ref)
-        except MlflowException:
-            run = None
-        if run is not None and run.info.experiment_id in ids:
-            return run
-    queries = [f"tags.`mlflow.runName` = '{ref}'"]
-    if _HASH_PREFIX.fullmatch(ref):
-        queries.append(f"tags.`{TAG_CONFIG_HASH}` LIKE '{ref}%'")
-    found: dict[str, Run] = {}
-    for query in queries:
-        for run in client.search_runs(ids, filter_string=query, max_results=50):
-            if run.data.tags.get(TAG_RUN_KIND) != "grid":
-                found[run.info.run_id] = run
-    if not found:
-        raise PolicyError(f"run {short(ref)}: no training run has this id, name or "
-                          "config-hash prefix")
-    if len(found) > 1:
-        which = ", ".join(f"{r.info.run_id[:8]} ({r.info.run_name} in "
-                          f"{names.get(r.info.experiment_id, '?')})" for r in found.values())
-        raise PolicyError(f"run {short(ref)}: ambiguous, {len(found)} runs match ({which}); "
-                          "give a run id, a longer prefix or --experiment")
-    return next(iter(found.values()))
-
-
-@dataclass(frozen=True)
-class SavedPolicy:
-    """A run's saved policy, its config (rebuilt from ``config.yaml``) and description."""
-
-    run: Run
-    config: RunConfig
-    meta: dict[str, Any]
-    policy: Policy
-
-
-def load_policy(client: MlflowClient, run: Run, which: str = "final",
-                device: str = "cpu") -> SavedPolicy:
-    """Load ``policy_<which>.pt`` of ``run`` (``which``: ``final`` or ``best``)."""
-    pt, meta_name = POLICY_FILES[which]
-    have = {a.path for a in client.list_artifacts(run.info.run_id)}
-    label = f"run {run.info.run_id} ({run.info.run_name})"
-    if pt not in have or meta_name not in have:
-        hint = ("it was recorded before policies were saved" if not have & {
-            p for pair in POLICY_FILES.values() for p in pair} else "it did not get that far")
-        raise PolicyError(f"{label} has no saved {which} policy ({pt}): {hint}")
-    with tempfile.TemporaryDirectory() as tmp:
-        def read(name: str) -> bytes:
-            return Path(client.download_artifacts(run.info.run_id, name, tmp)).read_bytes()
-        data, meta_text, config_text = read(pt), read(meta_name), read(CONFIG_FILE)
-    try:
-        config = RunConfig(**yaml.safe_load(config_text))
-    except ValidationError as exc:
-        raise PolicyError(f"{label}: its {CONFIG_FILE} is not a config of this code: "
-                          f"{error_line(exc)}") from None
-    try:
-        meta = json.loads(meta_text)
-        dims = int(meta["obs_dim"]), int(meta["act_dim"])
-    except (ValueError, KeyError, TypeError):
-        raise PolicyError(f"{label}: {meta_name} cannot be read") from None
-    try:
-        policy = build_policy(config, decode(data), *dims, device=device)
-    except PolicyError as exc:
-        raise PolicyError(f"{label}: {pt}: {exc}") from None
-    return SavedPolicy(run, config, meta, policy)
-
-
-def replay(saved: SavedPolicy, episodes: int | None = None, seed: int | None = None
-           ) -> tuple[list[dict[str, float]], dict[str, float]]:
-    """Greedy episodes of ``saved`` on its run's evaluation scenarios: one row per episode
-    (return, reached, collided, steps, success) and their means (``return``,
-    ``reached_rate``, ``success_rate`` as an evaluation logs them; ``collided_rate``,
-    ``steps``).
-
-    ``episodes`` defaults to the run's ``eval_episodes`` and ``seed`` (whose evaluation
-    scenarios are played) to the run's seed: then the means are the run's ``eval/*`` at
-    the evaluation the policy came from.
-    """
-    config = saved.config
-    if seed is not None:
-        config = config.model_copy(update={"seed": seed})
-    evaluator = Evaluator([config])
-    try:
-        played = evaluator.play(saved.policy, [0], episodes)[0]
-    finally:
-        evaluator.close()
-    extra = {"collided_rate": float(np.mean([r["collided"] for r in played.rows])),
-             "steps": float(np.mean([r["steps"] for r in played.rows]))}
-    return played.rows, {**played.means, **extra}

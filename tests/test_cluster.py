@@ -212,7 +212,7 @@ def test_a_second_driver_finds_the_cluster_registry_claims_and_a_dead_drivers_la
     grid = _grid(tmp_path / "held.yaml", "held")
     hashes = [s.config_hash for s in expand(load_grid(grid))]
     monkeypatch.setenv("HARNESS_HOME", str(tmp_path / "mine"))  # not the driver's flocks
-    mine = RayClaims("held", ray, lease_s=2.0)
+    mine = RayClaims("held", ray)
     assert mine.claim(hashes)
     try:
         out = cluster.driver(grid, tmp_path / "other")
@@ -223,20 +223,41 @@ def test_a_second_driver_finds_the_cluster_registry_claims_and_a_dead_drivers_la
         exp = MlflowClient(cluster.tracking_uri).get_experiment_by_name("held")
         assert not MlflowClient(cluster.tracking_uri).search_runs([exp.experiment_id])
     finally:
-        # A driver that dies stops renewing: its leases lapse, the next one may claim.
-        mine._stop.set()
-        mine._thread.join()
+        mine.close()
     actor = registry(ray)
-    assert ray.get(actor.holder.remote(f"held/{hashes[0]}")).endswith("(ray registry)")
-    time.sleep(2.5)
-    assert ray.get(actor.holder.remote(f"held/{hashes[0]}")) is None
+
+    def who() -> str | None:
+        return ray.get(actor.holder.remote(f"held/{hashes[0]}"))
+
+    assert who() is None  # released on close
+    # A driver killed -9 stops renewing: its leases (4 s here) lapse, the next one claims.
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, cluster.address, *hashes], stdout=subprocess.PIPE,
+        text=True, start_new_session=True,
+        env=dict(cluster.env, HARNESS_HOME=str(tmp_path / "holder")))
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        time.sleep(5.0)  # longer than its lease: held still, because it renews
+        assert (who() or "").endswith("(ray registry)")
+    finally:
+        _kill_tree(holder)
+    deadline = time.time() + 30
+    while who() is not None and time.time() < deadline:
+        time.sleep(0.2)
+    assert who() is None
     monkeypatch.setenv("HARNESS_HOME", str(tmp_path / "next"))
     after = RayClaims("held", ray)
     try:
         assert after.claim(hashes)
     finally:
         after.close()
-    assert ray.get(actor.holder.remote(f"held/{hashes[0]}")) is None  # released on close
+
+
+#: A driver that holds the registry's claims on argv[2:] (4 s leases) until it is killed.
+HOLD = ("import sys, time, ray; ray.init(address=sys.argv[1], logging_level='ERROR'); "
+        "from harness.grids.ray_claims import RayClaims; "
+        "c = RayClaims('held', ray, lease_s=4.0); assert c.claim(sys.argv[2:]); "
+        "print('held', flush=True); time.sleep(300)")
 
 
 def _node_pids(cluster: Cluster, name: str) -> set[int]:

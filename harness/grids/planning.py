@@ -27,8 +27,6 @@ from harness.store import tracking
 from harness.training import checkpoint
 from harness.training.algos import SHARED_FIELDS
 
-MAX_AUTO_K = 32  # memory: each member holds two PyBullet worlds and its replay buffer
-
 
 @dataclass
 class Planned:
@@ -137,29 +135,46 @@ def _claim(experiment: str, planned: list[Planned], claims: Claims) -> None:
         claims.claim([key])
 
 
-# -- cost model (docs/populations.md): seconds per lock-step frame of a population ------
-ENV_STEP_S = 0.00066  # one member's env step (measured: benchmarks/population.py)
-UPDATE_OVERHEAD_S = {"ddpg": 0.0009, "td3": 0.0009, "sac": 0.0015}  # per stacked update
-UPDATE_MEMBER_S = {"ddpg": 0.00025, "td3": 0.00025, "sac": 0.00045}  # per member, 64/64
+# -- cost model (docs/populations.md, docs/profiles.md): CPU seconds of a population -----
+# Measured as process CPU time on one core of this machine with the lock-step rollout
+# (so a loaded machine's smaller share of its cores is not in them: MACHINE_FACTOR is),
+# at the quick profile (width 64, batch 64): the env step and the updates by
+# ``benchmarks/population.py --costs``, the frame's rest as what whole runs at K = 1, 6
+# and 12 took beyond those (docs/profiles.md).
+ENV_STEP_S = 0.00065  # one member's env step (PyBullet's sub-steps, reward, guide)
+FRAME_S = 0.0025  # a lock-step frame's acting, replay writes and bookkeeping, whatever K
+MEMBER_FRAME_S = 0.00025  # the same, per member (its noise, replay row, episode record)
+UPDATE_OVERHEAD_S = {"ddpg": 0.0025, "td3": 0.0025, "sac": 0.0045}  # per stacked update
+UPDATE_MEMBER_S = {"ddpg": 0.00035, "td3": 0.00035, "sac": 0.00055}  # per member, 64/64
+START_S = 1.0  # a population's start-up (its process, MLflow runs, PyBullet worlds)
+START_MEMBER_S = 0.3  # the same, per member
+GRID_START_S = 8.0  # once per grid: the MLflow store (created or opened) and the pool
+MAX_AUTO_K = 12  # K = auto tries up to 12 members a population (docs/populations.md)
 
 
 def population_cost(configs: list[RunConfig]) -> float:
-    """Estimated wall seconds of a population (used only to choose K and the order)."""
-    cfg = configs[0]
+    """Estimated CPU seconds of a population on one core: its frames (env steps, acting,
+    bookkeeping, the stacked update), its greedy evaluations and its start-up; used to
+    choose K, the order, and (× :data:`MACHINE_FACTOR`) the estimates."""
+    cfg, k = configs[0], len(configs)
     work = (cfg.hidden ** 2 * cfg.batch_size) / (64 ** 2 * 64)
     per_member = UPDATE_MEMBER_S.get(cfg.algo, 0.0005) * work ** 0.8
-    frame = (ENV_STEP_S * len(configs) + cfg.updates_per_step
-             * (UPDATE_OVERHEAD_S.get(cfg.algo, 0.0015) + per_member * len(configs)))
-    return cfg.episodes * cfg.max_steps * frame
+    frame = (FRAME_S + (ENV_STEP_S + MEMBER_FRAME_S) * k + cfg.updates_per_step
+             * (UPDATE_OVERHEAD_S.get(cfg.algo, 0.0045) + per_member * k))
+    # Each member's evaluations (every eval_every episodes and at its last), played alone
+    # with the population's stacked greedy forward, and the two baselines played once.
+    evals = math.ceil(cfg.episodes / cfg.eval_every) + 2
+    eval_steps = evals * cfg.eval_episodes * cfg.max_steps * k
+    return (cfg.episodes * cfg.max_steps * frame + eval_steps * (ENV_STEP_S + FRAME_S)
+            + START_S + START_MEMBER_S * k)
 
 
-#: How much slower than :func:`population_cost` this 2-core machine trains (measured,
-#: docs/profiles.md): session 6, a TD3 population of 5 at the standard profile, 4.2 ms a
-#: member-step where the model gives 1.09 ms (3.9×); session 5, a SAC population of 8,
-#: 35 ms a frame where it gives ≈ 10 ms (3.5×). The model's constants were measured on
-#: an idle machine at the quick profile. Estimates before a grid (``--dry-run``) multiply
-#: the model by this; the ETA during a grid replaces it by the rate measured then.
-MACHINE_FACTOR = 3.7
+#: How much longer than :func:`population_cost` a population takes on this 2-core machine
+#: in wall time (measured, docs/profiles.md): the model is CPU time on one core, which a
+#: worker has to itself on an idle machine (×≈ 1.1); with a study on both cores a worker
+#: gets about half of one (× 2–2.5). Estimates before a grid (``--dry-run``) multiply the
+#: model by this; the ETA during a grid replaces it by the rate measured then.
+MACHINE_FACTOR = 2.0
 
 
 def member_steps(configs: list[RunConfig]) -> int:
@@ -168,8 +183,9 @@ def member_steps(configs: list[RunConfig]) -> int:
 
 
 def estimate_s(costs: list[float], workers: int, factor: float = MACHINE_FACTOR) -> float:
-    """Wall seconds of populations of model ``costs`` on ``workers`` on this machine."""
-    return makespan(costs, workers) * factor
+    """Wall seconds of populations of model ``costs`` on ``workers`` on this machine (and
+    the grid's own start-up, when there is anything to do)."""
+    return (makespan(costs, workers) + (GRID_START_S if costs else 0.0)) * factor
 
 
 def makespan(costs: list[float], workers: int) -> float:

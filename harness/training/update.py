@@ -1,0 +1,175 @@
+"""The stacked update: one gradient step for every member that can take one, in one call.
+
+A member updates once its replay holds more than one batch and its warm-up is over
+(paper Algorithm 1, one update per env step). Each samples its own batch and noise from
+its own generator; the learner's losses are ``[K]`` vectors, so a member whose loss is
+not finite is left out of the step (and reported, to be failed) while the others step;
+each optimiser group steps only the members that are due (TD3's delayed actor). The
+per-episode means of the losses, gradient norms and the learner's diagnostics are kept on
+the device (no sync per update) and read once per episode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import torch
+
+from harness.config import RunConfig
+from harness.training.algos import Learner
+from harness.training.ensemble import MaskedAdam, per_member
+from harness.training.recorder import LOSS_GROUPS
+from harness.training.replay_buffer import MemberReplay
+
+
+class EpisodeMeans:
+    """Per-member running sums over the episode, kept on the device (no sync per update).
+
+    One row of ``[names, K]`` sums and counts per name; :meth:`add_rows` adds several
+    names in one masked ``index_add_`` (each element gets one addition, as ``+=`` would).
+    """
+
+    def __init__(self, k: int, device: torch.device) -> None:
+        self.k, self.device = k, device
+        self.rows: dict[str, int] = {}
+        self.sums = torch.zeros(0, k, device=device)
+        self.counts = torch.zeros(0, k, device=device)
+
+    def _index(self, names: Sequence[str]) -> torch.Tensor:
+        new = [n for n in names if n not in self.rows]
+        if new:
+            for n in new:
+                self.rows[n] = len(self.rows)
+            pad = torch.zeros(len(new), self.k, device=self.device)
+            self.sums, self.counts = torch.cat([self.sums, pad]), torch.cat([self.counts, pad])
+        return torch.tensor([self.rows[n] for n in names], device=self.device)
+
+    def add_rows(self, names: Sequence[str], values: Sequence[torch.Tensor],
+                 masks: Sequence[torch.Tensor]) -> None:
+        """Add each ``values[i] [K]`` to name ``names[i]``'s sums for the members in
+        ``masks[i]`` (names distinct)."""
+        if not names:
+            return
+        index = self._index(names)
+        mask = torch.stack(list(masks))
+        stacked = torch.stack([v.to(torch.float32) for v in values])
+        self.sums.index_add_(0, index, torch.where(mask, stacked, 0.0))
+        self.counts.index_add_(0, index, mask.to(torch.float32))
+
+    def add(self, name: str, values: torch.Tensor, mask: torch.Tensor) -> None:
+        """Add ``values [K]`` to the sums of the members in ``mask``."""
+        self.add_rows([name], [values], [mask])
+
+    def take(self, k: int, names: Sequence[str]) -> dict[str, float]:
+        """Means of member ``k`` (NaN where nothing was added), then its sums reset."""
+        out = {}
+        for name in names:
+            row = self.rows.get(name)
+            n = float(self.counts[row, k]) if row is not None else 0.0
+            out[name] = float(self.sums[row, k]) / n if n else math.nan
+            if row is not None:
+                self.sums[row, k] = 0.0
+                self.counts[row, k] = 0.0
+        return out
+
+
+def grad_norm(params: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Per member: the 2-norm of the gradient over a group's member-first parameters."""
+    total = None
+    for p in params:
+        if p.grad is not None:
+            sq = p.grad.pow(2).flatten(1).sum(-1)
+            total = sq if total is None else total + sq
+    return total.sqrt() if total is not None else torch.zeros(params[0].shape[0])
+
+
+def make_optimizers(learner: Learner, lr: float) -> dict[str, MaskedAdam]:
+    """One member-masked Adam per optimiser group of the learner."""
+    return {g: MaskedAdam(p, lr=lr) for g, p in learner.groups().items()}
+
+
+class StackedUpdate:
+    """Algorithm 1's update for K members; :meth:`__call__` is one update step.
+
+    ``updates`` counts each member's updates; ``means`` holds the episode's loss and
+    diagnostic sums; ``episode_of(k)`` names a member's episode in a failure's reason.
+    """
+
+    def __init__(self, cfg: RunConfig, learner: Learner, optimizers: dict[str, MaskedAdam],
+                 replay: MemberReplay, gens: Sequence[torch.Generator],
+                 episode_of: Callable[[int], int]) -> None:
+        self.cfg, self.learner, self.optimizers, self.replay = cfg, learner, optimizers, replay
+        self.gens, self.episode_of = gens, episode_of
+        self.device = learner.device
+        self.updates = torch.zeros(learner.k, dtype=torch.long)
+        self.means = EpisodeMeans(learner.k, self.device)
+        phases = getattr(cfg, "update_order", "simultaneous")
+        self.critic_first = phases == "critic_first"
+
+    def __call__(self, can: torch.Tensor) -> list[tuple[int, str]]:
+        """Update the members in ``can`` ([K] bool, CPU); return the members whose loss was
+        not finite, with the reason (they were left out of the step)."""
+        if not bool(can.any()):
+            return []
+        cfg, learner = self.cfg, self.learner
+        self.updates += can.long()
+        due_cpu = learner.due(self.updates, can)
+        due = {g: m.to(self.device) for g, m in due_cpu.items()}
+        can_list = can.tolist()
+        batch = self.replay.sample(cfg.batch_size, can_list, self.gens)
+        noise = torch.empty(0)
+        if learner.noise_dim:
+            noise = per_member(self.gens, can_list, (cfg.batch_size, learner.noise_dim),
+                               self.device)
+        groups = [g for g in self.optimizers if bool(due_cpu[g].any())]
+        phases = [groups]
+        if self.critic_first:
+            phases = [[g for g in groups if g == "critic"], [g for g in groups if g != "critic"]]
+        failures: list[tuple[int, str]] = []
+        for phase in phases:
+            if phase:
+                failures += self._step_groups(batch, noise, phase, due)
+        learner.soft_update(due["target"], cfg.tau)
+        return failures
+
+    def _step_groups(self, batch: dict[str, torch.Tensor], noise: torch.Tensor,
+                     groups: list[str], due: dict[str, torch.Tensor]) -> list[tuple[int, str]]:
+        losses = self.learner.losses(batch, noise, groups)
+        failures = []
+        bad = torch.zeros(self.learner.k, dtype=torch.bool, device=self.device)
+        for g, value in losses.items():
+            bad |= due[g] & ~torch.isfinite(value)
+        if bool(bad.any()):
+            for k in torch.nonzero(bad.cpu()).flatten().tolist():
+                names = [g for g, v in losses.items() if not math.isfinite(float(v[k].detach()))]
+                failures.append(
+                    (k, f"non-finite {names[0]} loss ({float(losses[names[0]][k].detach())}) at "
+                        f"update {int(self.updates[k])}, episode {self.episode_of(k)}"))
+            due = {g: m & ~bad for g, m in due.items()}
+        total = sum(torch.where(due[g], v, 0.0).sum() for g, v in losses.items())
+        for g in groups:
+            self.optimizers[g].zero_grad()
+        total.backward()  # type: ignore[union-attr]
+        self._record(losses, due)
+        for g in groups:
+            self.optimizers[g].step(due[g])
+            self.learner.after_step(g, due[g])
+        return failures
+
+    @torch.no_grad()
+    def _record(self, losses: dict[str, torch.Tensor], due: dict[str, torch.Tensor]) -> None:
+        """The update's losses, gradient norms and the learner's diagnostics into the means."""
+        names, values, masks = [], [], []
+        for g in LOSS_GROUPS:
+            if g in losses:
+                names += [f"loss_{g}", f"grad_{g}"]
+                values += [losses[g].detach(), grad_norm(self.optimizers[g].params)]
+                masks += [due[g], due[g]]
+        for name, (g, value) in self.learner.stats.items():
+            if g in losses:
+                names.append(name)
+                values.append(value)
+                masks.append(due[g])
+        self.means.add_rows(names, values, masks)
+        self.learner.stats = {}

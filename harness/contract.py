@@ -30,6 +30,8 @@ os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 EPISODES_TABLE = "episodes.parquet"
 EVAL_TABLE = "eval.parquet"
 EPISODES_CSV, EVAL_CSV = "episodes.csv", "eval.csv"  # the same tables, for the UI's preview
+#: each table's CSV copy: derived, so an export leaves it out and an import rewrites it
+CSV_COPIES = {EPISODES_TABLE: EPISODES_CSV, EVAL_TABLE: EVAL_CSV}
 CONFIG_FILE = "config.yaml"
 COMMAND_FILE = "command.txt"
 GREEDY_GIF = "greedy_episode.gif"

@@ -75,6 +75,11 @@ def _artifacts(uri: str, run) -> dict[str, str]:
 def test_round_trip_keeps_every_run_and_a_resumed_grid_redoes_nothing(
         exported: dict[str, Path], store: str, tmp_path: Path,
         capsys: pytest.CaptureFixture) -> None:
+    # The CSV copies of the tables are left out of the export (the parquet tables are
+    # there) and written again by the import, byte for byte (checked with every artifact).
+    exported_files = {p.name for p in exported["export"].rglob("*") if p.is_file()}
+    assert {"episodes.parquet", "eval.parquet"} <= exported_files
+    assert not {"episodes.csv", "eval.csv"} & exported_files
     assert cli_main(["import", str(exported["export"])]) == 0
     assert "3 run(s) created, 0 left" in capsys.readouterr().out
     source, copy = _runs(f"sqlite:///{exported['source']}"), _runs(store)

@@ -38,7 +38,14 @@ import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from harness.config import ENV_PREFIX, RunConfig, error_line
-from harness.contract import CONFIG_FILE, TAG_CONFIG_HASH, TAG_GRID_RUN, TAG_PARENT_RUN, short
+from harness.contract import (
+    CONFIG_FILE,
+    CSV_COPIES,
+    TAG_CONFIG_HASH,
+    TAG_GRID_RUN,
+    TAG_PARENT_RUN,
+    short,
+)
 from harness.store.manifest import (
     ARTIFACTS_DIR,
     FORMAT,
@@ -141,7 +148,9 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
             partial / METRICS_FILE, index=False, compression="zstd")
         (partial / ARTIFACTS_DIR).mkdir()
         mlflow_client.download_artifacts(run.info.run_id, "", str(partial / ARTIFACTS_DIR))
-        for name in manifest.left_out:
+        # The CSV copies are the parquet tables again (twice the bytes): an import
+        # rewrites them (harness/store/restore.py).
+        for name in [*manifest.left_out, *CSV_COPIES.values()]:
             (partial / ARTIFACTS_DIR / name).unlink(missing_ok=True)
         entry = _Entry(config_hash=key, run_name=record.run_name, source=source,
                        files=run_files(partial))

@@ -71,6 +71,14 @@ class EpisodeSeeded(gym.Wrapper):
         return out
 
 
+def normal_noise(act_dim: int, sigma: float) -> Any:
+    """SB3's Gaussian action noise of scale ``sigma`` (its σ is not public: the schedule
+    makes a new one per episode)."""
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    return NormalActionNoise(np.zeros(act_dim), np.full(act_dim, sigma))
+
+
 def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
     """SB3's constructor arguments for ``config`` (docs/validation.md, the mapping table).
 
@@ -78,8 +86,6 @@ def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
     ``learning_starts = batch_size``); one update per env step times
     ``updates_per_step``; both actor and critic ``[hidden, hidden]``.
     """
-    from stable_baselines3.common.noise import NormalActionNoise
-
     base = config.algo.removeprefix(PEER_PREFIX)
     kwargs: dict[str, Any] = dict(
         learning_rate=config.lr, buffer_size=config.buffer_size,
@@ -91,8 +97,7 @@ def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
         alpha = config.alpha_init
         kwargs["ent_coef"] = f"auto_{alpha}" if config.sac_alpha == "tuned" else alpha
     else:
-        sigma = gaussian_noise_schedule(config, 1)
-        kwargs["action_noise"] = NormalActionNoise(np.zeros(act_dim), np.full(act_dim, sigma))
+        kwargs["action_noise"] = normal_noise(act_dim, gaussian_noise_schedule(config, 1))
     if base == "td3":
         kwargs.update(policy_delay=config.policy_delay, target_policy_noise=POLICY_NOISE,
                       target_noise_clip=NOISE_CLIP)
@@ -114,6 +119,7 @@ class PeerTrainer:
         self.cfg, self.sink = configs[0], sinks[0]
         self.on_episode, self.on_member_end = on_episode, on_member_end
         self.members = [Member()]
+        self.sigma = gaussian_noise_schedule(self.cfg, 1)  # the exploration σ of DDPG/TD3
 
     @classmethod
     def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
@@ -175,7 +181,7 @@ class PeerTrainer:
             if getattr(model, "log_ent_coef", None) is not None:
                 return float(model.log_ent_coef.detach().exp().item())
             return float(model.ent_coef_tensor.item())
-        return float(model.action_noise._sigma[0])
+        return self.sigma
 
     def _on_step(self, local: dict[str, Any]) -> bool:
         stats = outcome_stats(self.cfg, local["infos"][0], STATS)
@@ -205,5 +211,7 @@ class PeerTrainer:
             self.recorder.finish(0)
             return
         m.episode += 1
-        if cfg.algo != "sb3-sac":  # ours' per-episode σ schedule
-            self.model.action_noise._sigma[:] = gaussian_noise_schedule(cfg, m.episode)
+        if cfg.algo != "sb3-sac":  # ours' per-episode σ schedule: a fresh noise of that σ
+            self.sigma = gaussian_noise_schedule(cfg, m.episode)  # (the same draws)
+            self.model.action_noise = normal_noise(self.model.action_space.shape[0],
+                                                   self.sigma)

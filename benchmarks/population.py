@@ -10,8 +10,16 @@ compared. Wall time includes everything a user waits for (store creation, evalua
 tables, the processes' start-up).
 
     .venv/bin/python benchmarks/population.py [--episodes 40] [--workers 2] [--repeats 1]
+    .venv/bin/python benchmarks/population.py --costs [--profile quick]
 
-Last line: ``population: speedup=<alone / populations>``.
+It also prints a member-step's cost per core in populations (wall time × workers over the
+member-steps: the issue's ≤ 1.5 ms at K = 6). ``--costs`` instead measures the cost
+model's constants (``harness/grids/planning.py``) as process CPU time on one core, so a
+loaded machine's smaller share of its cores stays out of them: one member's env step, and
+the stacked update of each algorithm at K = 1, 6 and 12 (its overhead and per-member
+slope), on replay rows of random numbers.
+
+Last line: ``population: speedup=<alone / populations>`` (``--costs``: the constants).
 """
 
 from __future__ import annotations
@@ -22,6 +30,10 @@ import statistics
 import tempfile
 import time
 
+import numpy as np
+import torch
+
+from harness.config import make_config
 from harness.grids.launch import run_grid
 
 
@@ -49,13 +61,75 @@ def wall_s(episodes: int, workers: int, population: int | str, algo: str) -> flo
     return elapsed
 
 
+def env_step_cpu_s(profile: str, steps: int = 600) -> float:
+    """CPU seconds of one member's env step under uniform random actions."""
+    from harness.training.population_env import MemberEnvs
+
+    env = MemberEnvs([make_config("sac", profile, seed=0, strategy="dynamic")], [0])
+    rng = np.random.default_rng(0)
+    every = np.ones(1, dtype=bool)
+    env.reset_members(every)
+    spent = 0.0
+    for _ in range(steps):
+        action = rng.uniform(-1.0, 1.0, (1, env.act_dim)).astype(np.float32)
+        t0 = time.process_time()
+        _, terminated, truncated, _ = env.step_members(action)
+        spent += time.process_time() - t0
+        if terminated[0] or truncated[0]:
+            env.reset_members(every)
+    env.close()
+    return spent / steps
+
+
+def update_cpu_s(algo: str, k: int, profile: str, updates: int = 60) -> float:
+    """CPU seconds of one stacked update of ``k`` members on random replay rows."""
+    from harness.training.trainer import Trainer
+
+    configs = [make_config(algo, profile, seed=s, device="cpu") for s in range(k)]
+    trainer = Trainer.fresh(configs, [None] * k)
+    g = torch.Generator().manual_seed(0)
+    obs, act = trainer.learner.obs_dim, trainer.learner.act_dim
+    every = torch.ones(k, dtype=torch.bool)
+    for _ in range(2 * configs[0].batch_size):
+        trainer.replay.add({"obs": torch.randn(k, obs, generator=g),
+                            "action": torch.rand(k, act, generator=g) * 2 - 1,
+                            "reward": torch.randn(k, generator=g), "terminated": torch.zeros(k),
+                            "next_obs": torch.randn(k, obs, generator=g)}, every)
+    for _ in range(5):
+        trainer.update(every)
+    t0 = time.process_time()
+    for _ in range(updates):
+        trainer.update(every)
+    return (time.process_time() - t0) / updates
+
+
+def costs(profile: str) -> None:
+    """Print the cost model's constants measured now (module docstring)."""
+    torch.set_num_threads(1)
+    env = statistics.median(env_step_cpu_s(profile) for _ in range(3))
+    print(f"{profile}: env step {1e3 * env:.3f} ms CPU")
+    for algo in ("ddpg", "td3", "sac"):
+        at = {k: statistics.median(update_cpu_s(algo, k, profile) for _ in range(3))
+              for k in (1, 6, 12)}
+        slope = (at[12] - at[1]) / 11
+        print(f"{algo}: update K=1 {1e3 * at[1]:.2f} ms, K=6 {1e3 * at[6]:.2f} ms, K=12 "
+              f"{1e3 * at[12]:.2f} ms CPU = {1e3 * (at[1] - slope):.2f} ms + "
+              f"{1e3 * slope:.3f} ms a member", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--algo", choices=("ddpg", "td3", "sac"), default="sac")
+    parser.add_argument("--costs", action="store_true",
+                        help="measure the cost model's constants instead (CPU time)")
+    parser.add_argument("--profile", default="quick", help="the profile --costs measures")
     args = parser.parse_args()
+    if args.costs:
+        costs(args.profile)
+        return
     alone, together = [], []
     steps = 12 * args.episodes * 30
     for i in range(args.repeats):
@@ -67,6 +141,8 @@ def main() -> None:
     a, t = statistics.median(alone), statistics.median(together)
     print(f"12 quick {args.algo} runs x {args.episodes} episodes on {args.workers} workers: "
           f"alone {a:.1f} s, populations {t:.1f} s")
+    print(f"a member-step in populations: {1e3 * t * args.workers / steps:.2f} ms per core "
+          f"(wall × {args.workers} workers / {steps} member-steps)")
     print(f"population: speedup={a / t:.2f}")
 
 

@@ -4,8 +4,8 @@ One thread, width 256 / batch 256 (the paper profile), one gradient update per e
 step, on ``UR5DynamicObstacle-v0``. Measured side by side in one process, alternately
 within each repeat (the order reversed on odd repeats, so drift hits every side alike):
 
-- **ours SAC / TD3**: the real ``harness.training.runner.train`` (env, TorchRL collector, action
-  selection, replay, update, per-episode MLflow logging), timed from the episode ends
+- **ours SAC / TD3**: the real ``harness.training.runner.train`` (env, lock-step rollout,
+  action selection, replay, update, per-episode MLflow logging), timed from the episode ends
   its ``on_episode`` hook reports: the window opens at the first episode end after
   ``WARM_STEPS`` (> one batch, so every timed step has its update) and closes at the end
   of the last timed episode; one more episode follows, untimed, so the final greedy
@@ -321,17 +321,16 @@ def profile(algo: str, steps: int, strategy: str) -> None:
         print(f"  {tt:8.3f} {1e3 * tt / n:8.3f} {ct:8.3f} {nc:8d}  {where(key)}")
     # Coarse breakdown: cumulative time of a few named places (those that exist now);
     # the top-level lines are disjoint, indented ones are parts of the line above them.
-    parts = [(0, "update (loss, backward, Adam, soft update)", "harness/training/trainer.py",
-              "_update"),
+    parts = [(0, "update (loss, backward, Adam, soft update)", "harness/training/update.py",
+              "__call__"),
              (1, "losses (forward)", f"harness/training/algos/{algo}.py", "losses"),
              (1, "backward", "torch/_tensor.py", "backward"),
              (1, "optimiser step", "harness/training/ensemble.py", "step"),
              (1, "replay sample", "harness/training/replay_buffer.py", "sample"),
-             (0, "collector (env + policy + TorchRL)", "torchrl/collectors/_single.py",
-              "iterator"),
+             (0, "rollout (env steps and resets)", "harness/training/rollout.py", "step"),
              (1, "env step (PyBullet, reward, guide)", "envs/env.py", "step"),
              (1, "env reset", "envs/env.py", "reset"),
-             (1, "policy (action selection)", "harness/training/trainer.py", "forward"),
+             (0, "policy (action selection)", "harness/training/acting.py", "explore"),
              (0, "replay add", "harness/training/replay_buffer.py", "add"),
              (0, "episode end (metrics, MLflow)", "harness/training/trainer.py", "_end_episode"),
              (1, "MLflow log_metrics", "harness/store/run_tracker.py", "log_metrics")]
@@ -398,7 +397,7 @@ def main() -> None:
     med = {k: statistics.median(v) for k, v in rates.items()}
     print(f"median over {args.repeats} repeats, {args.steps} timed steps each, one thread, "
           f"width {WIDTH}, batch {BATCH}, ours' strategy {args.strategy}:")
-    print(f"  ours SAC (env + collector + update + MLflow): {med['ours_sac']:6.1f} env steps/s")
+    print(f"  ours SAC (env + rollout + update + MLflow):   {med['ours_sac']:6.1f} env steps/s")
     print(f"  SB3 SAC (same env and hyper-parameters):     {med['sb3_sac']:6.1f} env steps/s")
     print(f"  plain-torch SAC-v1 update floor (no env):    {med['plain']:6.1f} updates/s")
     ceiling = 1.0 / (1.0 / med["plain"] + 1.0 / med["env"])

@@ -36,6 +36,30 @@ def test_wording_keeps_the_hash_and_code_changes_it(tmp_path: Path) -> None:
     assert training_code_hash(root) != base
 
 
+def test_every_module_a_run_imports_is_fingerprinted() -> None:
+    """A module the training path imports, at any depth, decides numbers unless it only
+    records them: each one is in TRAINING_CODE (a module split out of the loop and left
+    out would let its changes keep the code hash)."""
+    from tests.test_layout import _modules, import_graph
+
+    modules = _modules()
+    graph = import_graph(modules)
+    seen, todo = set(), ["harness.training.runner", "harness.training.trainer"]
+    while todo:
+        name = todo.pop()
+        if name not in seen:
+            seen.add(name)
+            todo += graph.get(name, ())
+    covered = {p.resolve() for part in TRAINING_CODE for p in
+               ((ROOT / part).rglob("*.py") if (ROOT / part).is_dir() else [ROOT / part])}
+    records = ("harness.store.", "harness.contract", "harness.strict_yaml",
+               "harness.grids.ownership")
+    missing = sorted(n for n in seen if modules[n].resolve() not in covered
+                     and not n.startswith(records) and modules[n].name != "__init__.py")
+    assert missing == []
+    assert (ROOT / "harness/training/rollout.py").resolve() in covered
+
+
 def test_the_title_page_warns_when_runs_of_several_code_versions_are_pooled() -> None:
     one = pd.DataFrame({"code_hash": ["aaa", "aaa"]})
     assert code_versions(one) == "aaa (2 runs)"

@@ -14,13 +14,11 @@ import hashlib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-# What a run's curve depends on: the env, the learners, the loop, exploration, replay,
-# evaluation, the env adapter and registry, and the config (defaults and profiles).
-TRAINING_CODE = ("envs", "harness/training/algos", "harness/training/trainer.py",
-                 "harness/training/ensemble.py", "harness/training/population_env.py",
-                 "harness/training/exploration.py", "harness/training/replay_buffer.py",
-                 "harness/training/evaluation.py", "harness/training/env_adapter.py",
-                 "harness/training/env_registry.py", "harness/config.py")
+# What a run's curve depends on: the env, the whole training room (learners, rollout,
+# update, exploration, replay, evaluation, env adapter and registry, the peers), the health
+# rules (they end a run) and the config (defaults and profiles). A whole folder, so that
+# a module split out of the loop is fingerprinted too (tests/test_fingerprint.py).
+TRAINING_CODE = ("envs", "harness/training", "harness/health", "harness/config.py")
 
 
 def _without_docstrings(tree: ast.AST) -> ast.AST:

@@ -339,7 +339,19 @@ def test_the_bar_draws_on_a_terminal_that_reports_no_size(
         bar.episodes = {spec.config_hash: 1}
         bar.show("runs 0/1 done")
         bar.close()
-    text = os.read(master, 65536).decode(errors="replace")
+    # Read to the end: one read can return part of what was written when the kernel has
+    # not yet moved the rest across the pty (its flush runs later on a loaded machine);
+    # with the slave side closed, the master reads what is left, then EIO.
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
     os.close(master)
+    text = b"".join(chunks).decode(errors="replace")
     assert "grid tiny:  50%|" in text and "1/2 ep" in text, text
     assert " ep/s, ETA " in text and ", , " not in text, text

@@ -37,6 +37,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from harness.interrupts import Interrupted
+
 _REPO_ROOT = str(Path(__file__).resolve().parents[2])
 _ONE_THREAD = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 _PR_SET_PDEATHSIG = 1
@@ -104,8 +106,6 @@ def _on_term(signum: int, _frame: Any) -> None:
         return  # one stop is enough; a second signal must not break the KILLED ending
     _Worker.stopping = True
     if _Worker.in_job:
-        from harness.training.runner import Interrupted
-
         raise Interrupted(signal.Signals(signum).name)
     if os.getppid() != _Worker.parent:
         os._exit(128 + signum)
@@ -152,9 +152,7 @@ def execute_job(job: Job) -> JobResult:
         return result
     except KeyboardInterrupt:
         return _killed(job, "interrupted before training began")
-    except BaseException as exc:  # Interrupted (a SIGTERM) outside training's own handler
-        if type(exc).__name__ != "Interrupted":  # harness.training.runner's, not imported here
-            raise
+    except Interrupted as exc:  # a SIGTERM outside training's own handler
         return _killed(job, f"interrupted ({exc}) before training began")
     finally:
         _Worker.in_job = False

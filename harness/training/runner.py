@@ -23,6 +23,7 @@ import numpy as np
 from harness.config import RunConfig
 from harness.contract import TRACEBACK_FILE, check_experiment_name, stop_signals
 from harness.grids.ownership import Claims, holder
+from harness.interrupts import Interrupted
 from harness.store.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
 from harness.training import checkpoint
 from harness.training.algos import SHARED_FIELDS
@@ -41,14 +42,6 @@ class TrainResult:
     reason: str | None = None
     skipped: bool = False  # an identical FINISHED run existed: nothing was trained
     tracking_s: float = 0.0  # wall time spent in MLflow calls
-
-
-class Interrupted(BaseException):
-    """SIGTERM/SIGINT arrived: running members end KILLED, the checkpoint kept.
-
-    A BaseException, like KeyboardInterrupt: library code that catches ``Exception``
-    (MLflow's store re-wraps errors) must not turn a stop into a failure.
-    """
 
 
 def _interrupt(signum: int, _frame: Any) -> None:

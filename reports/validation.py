@@ -1,11 +1,12 @@
 """The validation page: each of our learners against stable-baselines3's on the same task.
 
 A grid that holds peer runs (``algo: sb3-*``, ``ablations/validation.yaml``) gets, per
-algorithm that has both sides: the learning curves (training return per episode, mean
-over seeds with its 95 % bootstrap band), the final greedy return (the last greedy
-evaluation, on the run's fixed scenarios) with its interval, the wall time per run, and
-a verdict: ours *within* the peer's interval, *better* (above it) or *worse* (below it).
-A grid without peer runs gets no page.
+algorithm that has both sides: the learning curves (training return per episode,
+smoothed, IQM over seeds with its 95 % bootstrap band: :func:`reports.figures.curves_figure`),
+the final greedy return (the last greedy evaluation, on the run's fixed scenarios; mean
+over seeds) with its interval, the wall time per run, and a verdict: ours *within* the
+peer's interval, *better* (above it) or *worse* (below it). A grid without peer runs gets
+no page.
 """
 
 from __future__ import annotations
@@ -97,8 +98,8 @@ def validation_table(runs: pd.DataFrame) -> Table:
 
 #: the validation section of the PDF: its table and its figure's panels (algo → curves)
 Section = tuple[Table, dict[str, list[Curve]]]
-CAPTION = ("Validation: training return per episode, ours vs stable-baselines3, mean over "
-           "seeds with its 95 % bootstrap band")
+CAPTION = ("Validation: training return per episode (moving average), ours vs "
+           "stable-baselines3, IQM over seeds with its 95 % bootstrap band")
 
 
 def panels(data: GridData, runs: pd.DataFrame) -> dict[str, list[Curve]]:

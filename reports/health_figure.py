@@ -146,15 +146,40 @@ def _health_panel(ax: object, col: str, groups: dict[str, list[SeedSeries]],
         ax.set_ylim(lim[0], lim[1])
 
 
+def _wrap(text: str, width: int = 44) -> str:
+    """``text`` wrapped at spaces to lines of about ``width`` characters (the column's)."""
+    lines, line = [], ""
+    for word in text.split(" "):
+        if len(line) + len(word) > width:
+            lines.append(line)
+            line = ""
+        line += ("" if not line else " ") + word
+    return "\n".join([*lines, line])
+
+
+def _names(groups: dict[str, list[SeedSeries]]) -> tuple[list[str], list[str]]:
+    """Each group's legend name and the axis values every group of the row shares: with
+    several groups (e.g. a remedies grid's arms), a name keeps only the values that tell
+    it from the others (a name cut at the column's edge could hide them), the shared
+    ones are said once; names wrapped between values to the column."""
+    parts = [re.split(r"-(?=[A-Za-z_][\w.]*=)", g) if g else [] for g in groups]
+    shared = ([x for x in parts[0] if all(x in p for p in parts[1:])]
+              if len(parts) > 1 else [])
+    names = [_wrap(", ".join(x for x in p if x not in shared), 40)
+             or ("the shared values" if shared else "all runs") for p in parts]
+    return names, shared
+
+
 def _row_legend(ax: object, label: str, groups: dict[str, list[SeedSeries]]) -> None:
     """The row's legend, titled with the configuration's full name: per group its
-    runs and unhealthy runs; then the rules broken, with how many runs broke each."""
+    name (:func:`_names`), runs and unhealthy runs; then the axis values the groups
+    share and the rules broken, with how many runs broke each."""
     ax.axis("off")
     handles, counts = [], {}
-    for color, (group, seeds) in zip(cycle(len(groups)),
-                                     groups.items(), strict=False):
+    names, shared = _names(groups)
+    for color, name, seeds in zip(cycle(len(groups)), names, groups.values(),
+                                  strict=False):
         bad = sum(s.unhealthy for s in seeds)
-        name = ", ".join(re.split(r"-(?=[A-Za-z_][\w.]*=)", group)) or "all runs"
         handles.append(Patch(color=color, alpha=0.6, label=f"{name}\n{len(seeds)} runs, "
                              f"{bad} unhealthy"))
         for s in seeds:
@@ -162,16 +187,11 @@ def _row_legend(ax: object, label: str, groups: dict[str, list[SeedSeries]]) -> 
                 counts[r] = counts.get(r, 0) + 1
     leg = ax.legend(handles=handles, loc="upper left", fontsize=6.5, frameon=False,
                     title=label, title_fontsize=7.5, alignment="left")
-    text = "rules broken (runs): " + (", ".join(f"{r} {n}" for r, n in counts.items())
-                                      if counts else "none")
-    lines, line = [], ""
-    for word in text.split(" "):  # wrapped to the column
-        if len(line) + len(word) > 44:
-            lines.append(line)
-            line = ""
-        line += ("" if not line else " ") + word
-    ax.text(0.0, 0.0, "\n".join([*lines, line]), transform=ax.transAxes, va="bottom",
-            fontsize=6.2)
+    text = _wrap("rules broken (runs): " + (", ".join(f"{r} {n}" for r, n in counts.items())
+                                            if counts else "none"))
+    if shared:
+        text = _wrap("all lines: " + ", ".join(shared)) + "\n" + text
+    ax.text(0.0, 0.0, text, transform=ax.transAxes, va="bottom", fontsize=6.2)
     ax.add_artist(leg)
 
 

@@ -13,19 +13,23 @@ tables, the processes' start-up).
     .venv/bin/python benchmarks/population.py --costs [--profile quick]
 
 It also prints a member-step's cost per core in populations (wall time × workers over the
-member-steps: the issue's ≤ 1.5 ms at K = 6). ``--costs`` instead measures the cost
-model's constants (``harness/grids/planning.py``) as process CPU time on one core, so a
-loaded machine's smaller share of its cores stays out of them: one member's env step, and
-the stacked update of each algorithm at K = 1, 6 and 12 (its overhead and per-member
-slope), on replay rows of random numbers.
+member-steps: the issue's ≤ 1.5 ms at K = 6), and both passes' CPU time (this process and
+its pool's, from ``getrusage``): ``cpu_speedup`` is the ratio a loaded machine cannot
+move much, ``speedup`` (wall) what a user waits on an idle one. ``--costs`` instead
+measures the cost model's constants (``harness/grids/planning.py``) as process CPU time
+on one core, so a loaded machine's smaller share of its cores stays out of them: one
+member's env step, and the stacked update of each algorithm at K = 1, 6 and 12 (its
+overhead and per-member slope), on replay rows of random numbers.
 
-Last line: ``population: speedup=<alone / populations>`` (``--costs``: the constants).
+Last lines: ``population: cpu_speedup=<alone / populations, CPU time>`` and
+``population: speedup=<alone / populations, wall time>`` (``--costs``: the constants).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import tempfile
 import time
@@ -48,17 +52,28 @@ def grid(episodes: int, algo: str) -> dict:
     }
 
 
-def wall_s(episodes: int, workers: int, population: int | str, algo: str) -> float:
-    """Seconds for the whole grid in a fresh store."""
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children that have ended (the pool's)."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def wall_s(episodes: int, workers: int, population: int | str, algo: str) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of every process) for the whole grid in a fresh store.
+
+    The CPU seconds are what the grid cost the machine whatever else ran on it: on a
+    shared machine the wall time swings with the neighbours' load, the CPU time far less.
+    """
     with tempfile.TemporaryDirectory() as home:
         os.environ["HARNESS_HOME"] = home
         os.environ.pop("MLFLOW_TRACKING_URI", None)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         code = run_grid(grid(episodes, algo), workers=workers, population=population,
                         progress=False)
-        elapsed = time.perf_counter() - t0
+        elapsed, cpu = time.perf_counter() - t0, _cpu_s() - c0
     assert code == 0, f"grid failed (population={population})"
-    return elapsed
+    return elapsed, cpu
 
 
 def env_step_cpu_s(profile: str, steps: int = 600) -> float:
@@ -130,19 +145,25 @@ def main() -> None:
     if args.costs:
         costs(args.profile)
         return
-    alone, together = [], []
+    alone, together, alone_cpu, together_cpu = [], [], [], []
     steps = 12 * args.episodes * 30
     for i in range(args.repeats):
-        alone.append(wall_s(args.episodes, args.workers, 1, args.algo))
-        together.append(wall_s(args.episodes, args.workers, "auto", args.algo))
-        print(f"repeat {i}: one run per process {alone[-1]:.1f} s "
-              f"({steps / alone[-1]:.0f} member-steps/s), populations {together[-1]:.1f} s "
-              f"({steps / together[-1]:.0f} member-steps/s)", flush=True)
+        for out, cpu_out, population in ((alone, alone_cpu, 1), (together, together_cpu, "auto")):
+            wall, cpu = wall_s(args.episodes, args.workers, population, args.algo)
+            out.append(wall)
+            cpu_out.append(cpu)
+        print(f"repeat {i}: one run per process {alone[-1]:.1f} s wall, {alone_cpu[-1]:.1f} s "
+              f"CPU ({steps / alone[-1]:.0f} member-steps/s); populations {together[-1]:.1f} s "
+              f"wall, {together_cpu[-1]:.1f} s CPU ({steps / together[-1]:.0f} member-steps/s)",
+              flush=True)
     a, t = statistics.median(alone), statistics.median(together)
+    ac, tc = statistics.median(alone_cpu), statistics.median(together_cpu)
     print(f"12 quick {args.algo} runs x {args.episodes} episodes on {args.workers} workers: "
-          f"alone {a:.1f} s, populations {t:.1f} s")
+          f"alone {a:.1f} s wall / {ac:.1f} s CPU, populations {t:.1f} s wall / {tc:.1f} s CPU")
     print(f"a member-step in populations: {1e3 * t * args.workers / steps:.2f} ms per core "
-          f"(wall × {args.workers} workers / {steps} member-steps)")
+          f"(wall × {args.workers} workers / {steps} member-steps), {1e3 * tc / steps:.2f} ms "
+          f"CPU (every process's CPU time / member-steps)")
+    print(f"population: cpu_speedup={ac / tc:.2f}")
     print(f"population: speedup={a / t:.2f}")
 
 

@@ -30,7 +30,11 @@ within each repeat (the order reversed on odd repeats, so drift hits every side 
   floor it gives the ceiling of any learner on this env, 1 / (1/floor + 1/env), and so
   the highest ``ratio`` one could reach (the env's own cost is in ours, not in the floor).
 
-    .venv/bin/python benchmarks/train_throughput.py [--steps 400] [--repeats 2]
+    .venv/bin/python benchmarks/train_throughput.py [--steps 400] [--repeats 2] [--clock cpu|wall]
+
+Each window is timed in the process's CPU time by default (``--clock cpu``; every side is
+one thread in this process, MLflow's writes included), so a neighbour's load on a shared
+machine slows the wall clock but not the rates; "steps/s" are then steps per CPU-second.
     .venv/bin/python benchmarks/train_throughput.py --profile [--algo sac|td3] [--steps 400]
 
 ``--profile`` runs ours SAC (or ``--algo td3``) once under cProfile for the timed window
@@ -70,6 +74,16 @@ LR, TAU, GAMMA, BUFFER, ALPHA = 4e-4, 0.005, 0.99, 1_000_000, 0.9
 MAX_STEPS = 100  # per episode: short episodes give the window fine-grained edges
 WARM_STEPS = 300  # ≥ 3 episodes: updates start at step BATCH + 1, the window after this
 TD3_SIGMA = 0.95  # ours' σ = 1.0 · 0.99^(episode − 1) over the timed episodes
+# Every window is timed by one clock: the process's CPU time by default, so that the
+# neighbours' load on a shared machine (which swung one run's SB3 SAC from 57 to 9 steps/s)
+# stays out of the ratios; ``--clock wall`` for what a user waits on an idle machine.
+CLOCKS: dict[str, Callable[[], float]] = {"cpu": time.process_time, "wall": time.perf_counter}
+_CLOCK = ["cpu"]
+
+
+def clock() -> float:
+    """Now, on the clock ``--clock`` chose."""
+    return CLOCKS[_CLOCK[0]]()
 
 
 # -- ours ---------------------------------------------------------------------------
@@ -102,7 +116,7 @@ def ours(algo: str, steps: int, seed: int, strategy: str = "random",
     first: list[int] = []  # the episode whose end opens the window
 
     def on_episode(episode: int, row: dict[str, float]) -> None:
-        now = time.perf_counter()
+        now = clock()
         total[0] += int(row["length"])
         marks[episode] = (now, total[0])
         opens = not first and total[0] >= WARM_STEPS and episode < last
@@ -153,7 +167,7 @@ def sb3(algo: str, steps: int, seed: int) -> tuple[float, int]:
     class Window(BaseCallback):
         def _on_step(self) -> bool:
             if self.num_timesteps in (start, end):
-                marks[self.num_timesteps] = time.perf_counter()
+                marks[self.num_timesteps] = clock()
             return True
 
     config, _ = _config(algo, steps, seed, "random")
@@ -184,11 +198,11 @@ def env_steps_per_s(steps: int, seed: int) -> float:
     actions = rng.uniform(-1.0, 1.0, (steps + 1, ACT)).astype(np.float32)
     try:
         env.reset(seed=seed)
-        t0 = time.perf_counter()
+        t0 = clock()
         for a in actions[:steps]:
             if any(env.step(a)[2:4]):
                 env.reset()
-        return steps / (time.perf_counter() - t0)
+        return steps / (clock() - t0)
     finally:
         env.close()
 
@@ -276,10 +290,10 @@ def plain_updates_per_s(updates: int, seed: int) -> float:
 
     for _ in range(20):
         update()
-    t0 = time.perf_counter()
+    t0 = clock()
     for _ in range(updates):
         update()
-    return updates / (time.perf_counter() - t0)
+    return updates / (clock() - t0)
 
 
 # -- the benchmark -------------------------------------------------------------------------
@@ -290,11 +304,11 @@ def profile(algo: str, steps: int, strategy: str) -> None:
 
     def window(opening: bool) -> None:
         if opening:
-            span["t0"] = time.perf_counter()
+            span["t0"] = clock()
             prof.enable()
         else:
             prof.disable()
-            span["t1"] = time.perf_counter()
+            span["t1"] = clock()
 
     rate, n, share = ours(algo, steps, seed=0, strategy=strategy, window=window)
     wall = span["t1"] - span["t0"]
@@ -359,11 +373,15 @@ def main() -> None:
                         help="only ours under cProfile: top 15 functions by tottime")
     parser.add_argument("--algo", choices=("sac", "td3"), default="sac",
                         help="the algorithm --profile runs")
+    parser.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
+                        help="what times each window: the process's CPU time (default; "
+                        "robust to a loaded machine) or wall time (idle machines only)")
     parser.add_argument("--shared-sample", action="store_true",
                         help="the floor shares one policy sample between the V-target and "
                         "the actor loss (leaner than ours' math)")
     args = parser.parse_args()
     SHARED_SAMPLE[0] = args.shared_sample
+    _CLOCK[0] = args.clock
     torch.set_num_threads(1)
     if args.profile:
         profile(args.algo, args.steps, args.strategy)
@@ -396,7 +414,8 @@ def main() -> None:
         print(f"repeat {i}: " + " | ".join(measure(name, seed=i) for name in order), flush=True)
     med = {k: statistics.median(v) for k, v in rates.items()}
     print(f"median over {args.repeats} repeats, {args.steps} timed steps each, one thread, "
-          f"width {WIDTH}, batch {BATCH}, ours' strategy {args.strategy}:")
+          f"width {WIDTH}, batch {BATCH}, ours' strategy {args.strategy}, "
+          f"{args.clock} time:")
     print(f"  ours SAC (env + rollout + update + MLflow):   {med['ours_sac']:6.1f} env steps/s")
     print(f"  SB3 SAC (same env and hyper-parameters):     {med['sb3_sac']:6.1f} env steps/s")
     print(f"  plain-torch SAC-v1 update floor (no env):    {med['plain']:6.1f} updates/s")

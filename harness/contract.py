@@ -2,7 +2,10 @@
 leaves there, and how runs are listed (``docs/mlflow_schema.md``).
 
 ``harness.store.tracking`` (the one writer) and ``reports.fetch`` (the one reader) both take
-their names from here, so the two cannot drift apart.
+their names from here, so the two cannot drift apart: no tag, metric or artifact name is
+spelled anywhere else (``tests/test_contract.py`` scans the code for one). The names
+follow a convention that test reads: ``TAG_*`` a tag, ``*_PREFIX`` a family of metrics
+or tags, ``*_FILE``/``*_TABLE``/``*_CSV``/``*_GIF``/``*_REPORT`` an artifact.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import reprlib
 import signal
 import tempfile
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -50,8 +53,18 @@ EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return", "rest_retur
                 "guide_return", "guide_reached_rate", "guide_success_rate")
 #: metrics logged once when a run ends (``onset/<name>``; harness/training/onsets.py)
 ONSET_PREFIX = "onset/"
+# Artifacts of a grid run (the parent of a `harness grid` invocation): the grid file as
+# given, the plan its driver followed, its command (COMMAND_FILE), the end-of-grid table,
+# and the folder of the report `harness report` attaches (``report/report.pdf``).
+GRID_FILE, PLAN_FILE, SUMMARY_FILE = "grid.yaml", "plan.txt", "summary.txt"
+REPORT_DIR = "report"
 
-# Tags (beyond ``mlflow.runName``): identity, provenance, liveness, outcome.
+# Tags: identity, provenance, liveness, outcome.
+TAG_RUN_NAME = "mlflow.runName"
+# The configuration's own fields, each as a tag of the same name (what the UI groups by).
+TAG_ALGO, TAG_STRATEGY, TAG_REWARD = "algo", "strategy", "reward"
+TAG_SEED, TAG_PROFILE = "seed", "profile"
+CONFIG_TAGS = (TAG_ALGO, TAG_STRATEGY, TAG_REWARD, TAG_SEED, TAG_PROFILE)
 TAG_CONFIG_HASH = "config_hash"
 TAG_GIT_COMMIT = "git_commit"
 TAG_CODE_HASH = "code_hash"  # the training code's syntax trees (harness/store/fingerprint.py)
@@ -66,18 +79,47 @@ TAG_RESUMED = "resumed"
 TAG_KILLED_REASON = "killed_reason"
 TAG_FAILURE_REASON = "failure_reason"
 TAG_HEALTH, TAG_HEALTH_RULES = "health", "health_rules"
+HEALTHY, UNHEALTHY = "healthy", "unhealthy"  # the values of TAG_HEALTH
 TAG_POPULATION, TAG_POPULATION_SIZE = "population", "population_size"
 AXIS_TAG_PREFIX = "axis."  # one tag per extra grid axis: axis.<name>
 TAG_PARENT_RUN = "mlflow.parentRunId"  # a member run: the grid run that created it
+TAG_ROOT_RUN = "mlflow.rootRunId"  # MLflow's: the top of a run's nesting
 TAG_GRID_RUN = "grid_run"  # a member run: the grid run that last trained it
-TAG_RUN_KIND = "harness.kind"  # "grid" on the parent run of a `harness grid` invocation
+TAG_RUN_KIND = "harness.kind"  # GRID_KIND on the parent run of a `harness grid` invocation
+GRID_KIND = "grid"
+# A run created by `harness import` (harness/store/archive.py): the export's source line
+# and when it was imported, and the run's id in the store it was exported from.
+TAG_IMPORTED_FROM, TAG_IMPORTED_RUN_ID = "imported_from", "imported_run_id"
+# On a run while an import writes it (its config hash); removed once the run is whole.
+# A run that has it and no config_hash tag is what a killed import left.
+TAG_IMPORTING = "harness.importing"
 
 # Experiment tag: MLflow 3's UI opens a model-training experiment on its runs table.
 TAG_EXPERIMENT_KIND, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
+# Experiment tags ``<prefix><key>``: MLflow UI's shared views (harness/store/ui_summary.py).
+SHARED_VIEW_PREFIX = "mlflow.sharedViewState."
 
 # Metric keys: ``<prefix><name>``, step = episode (1-based); summaries at step 0.
 EPISODE_PREFIX, LOSS_PREFIX, LEARNER_PREFIX = "episode/", "loss/", "learner/"
 EVAL_PREFIX, SUMMARY_PREFIX = "eval/", "summary/"
+#: the per-episode outcomes, each a column of EPISODES_TABLE and a metric ``episode/<name>``
+EPISODE_OUTCOMES = ("return", "success", "reached", "collided", "d_target", "length", "rate",
+                    "explore")
+LOSS_GROUPS = ("actor", "critic")  # the optimisers whose mean losses are logged: loss/<group>
+#: the learner's diagnostics (means over its updates in the episode) and the replay
+#: buffer's fill: columns of EPISODES_TABLE and metrics ``learner/<name>``
+LEARNER_DIAGNOSTICS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic",
+                       "saturation", "entropy")
+LEARNER_COLUMNS = (*LEARNER_DIAGNOSTICS, "buffer_fill")
+#: column of EPISODES_TABLE → its per-episode metric (``loss_actor`` → ``loss/actor``)
+EPISODE_METRIC_NAMES = {**{c: EPISODE_PREFIX + c for c in EPISODE_OUTCOMES},
+                        **{f"loss_{g}": LOSS_PREFIX + g for g in LOSS_GROUPS},
+                        **{c: LEARNER_PREFIX + c for c in LEARNER_COLUMNS}}
+RETURN_KEY = EPISODE_METRIC_NAMES["return"]  # its steps are the episodes a run has logged
+EVAL_RETURN_KEY = EVAL_PREFIX + "return"  # the greedy return (an EVAL_COLUMNS metric)
+# Two of the summary metrics a member logs when it ends (``summary/<name>``, step 0;
+# harness/training/runner.py): the ones the grid run's summary averages.
+SUMMARY_SUCCESS, SUMMARY_RETURN = "success_rate", "mean_return"
 #: a run's key numbers for the MLflow UI, named to sort first (harness/store/ui_summary.py)
 KEY_PREFIX = "a_summary/"
 TAG_NOTE = "mlflow.note.content"  # a run's description in the MLflow UI (Markdown)
@@ -141,6 +183,11 @@ def resolve_tracking_uri() -> str:
     return uri if uri else f"sqlite:///{harness_home() / 'mlflow.db'}"
 
 
+def is_grid_run(tags: Mapping[str, str]) -> bool:
+    """Whether a run's tags mark the parent run of a ``harness grid`` invocation."""
+    return tags.get(TAG_RUN_KIND) == GRID_KIND
+
+
 def iter_runs(client: MlflowClient, experiment_id: str, page: int = 1000,
               grid_runs: bool = False) -> Iterator[Run]:
     """Every training run of an experiment (any status), page by page; the parent runs
@@ -148,7 +195,7 @@ def iter_runs(client: MlflowClient, experiment_id: str, page: int = 1000,
     token = None
     while True:
         batch = client.search_runs([experiment_id], max_results=page, page_token=token)
-        yield from (r for r in batch if grid_runs or r.data.tags.get(TAG_RUN_KIND) != "grid")
+        yield from (r for r in batch if grid_runs or not is_grid_run(r.data.tags))
         token = batch.token
         if not token:
             return
@@ -183,6 +230,15 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], object]) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def recorded_episodes(tags: Mapping[str, str]) -> int:
+    """The episodes a run has sent to the store (its ``progress`` tag, set at each
+    flush); 0 without one, or with a hand-edited one (no progress to show, not a crash)."""
+    try:
+        return int(tags.get(TAG_PROGRESS, "0") or 0)
+    except ValueError:
+        return 0
 
 
 def code_label(tags: dict[str, str]) -> str:

@@ -20,7 +20,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         grid = load_grid(args.file)
     except GridError as exc:
         return fail(str(exc))
-    from harness.contract import resolve_tracking_uri
+    from harness.contract import REPORT_DIR, resolve_tracking_uri
     from harness.store.client import store_exists
     from harness.store.commit import git_commit
     from harness.store.grid_run import attach_report
@@ -47,7 +47,7 @@ def cmd_report(args: argparse.Namespace) -> int:
               f"{exc}".splitlines()[0][:300], file=sys.stderr)
     else:
         if parent:
-            print(f"report attached to grid run {parent} (report/report.pdf)")
+            print(f"report attached to grid run {parent} ({REPORT_DIR}/{report.pdf.name})")
     return report.exit_code  # 3: written but incomplete (docs/report.md)
 
 

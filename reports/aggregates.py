@@ -25,8 +25,9 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
+from harness.contract import AXIS_TAG_PREFIX
 from reports import metrics
-from reports.fetch import AXIS_PREFIX, GridData
+from reports.fetch import GridData
 from reports.tables import ALGOS, LABELS, REWARDS, STRATEGIES, Table, fmt_ci
 
 #: (per-run metric, label, digits) of the IQM table; the first three also get P(dyn > rnd)
@@ -177,7 +178,7 @@ def improvement_table(per_run: pd.DataFrame, pooled: Sequence[str] = ()) -> Tabl
 
 def axis_columns(frame: pd.DataFrame) -> list[str]:
     """The frame's ``axis.<name>`` columns, sorted."""
-    return sorted(c for c in frame.columns if str(c).startswith(AXIS_PREFIX))
+    return sorted(c for c in frame.columns if str(c).startswith(AXIS_TAG_PREFIX))
 
 
 def with_tags(per_run: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
@@ -237,7 +238,7 @@ def axis_table(tagged: pd.DataFrame, study: str, axis: str) -> Table:
     keys = ["algo", *other, axis]
     groups = sorted(runs.groupby(keys, sort=False), key=lambda kv: [
         _rank(c, v) for c, v in zip(keys, kv[0], strict=True)])
-    name = {c: c.removeprefix(AXIS_PREFIX) for c in keys}
+    name = {c: c.removeprefix(AXIS_TAG_PREFIX) for c in keys}
     heads = {"algo": "Algorithm", "strategy": "Strategy", "reward": "Reward"}
     data_rows, disp_rows = [], []
     for values, grp in groups:
@@ -265,6 +266,6 @@ def report_tables(data: GridData, paper: pd.DataFrame, per_run: pd.DataFrame
     of Tables 4-5 (``paper``, :func:`reports.readings.paper_runs`), and the axis tables
     of all the runs (``per_run``)."""
     tagged = with_tags(paper, data.runs)
-    pooled = [a.removeprefix(AXIS_PREFIX) for a in axis_columns(tagged) if _varies(tagged, a)]
+    pooled = [a.removeprefix(AXIS_TAG_PREFIX) for a in axis_columns(tagged) if _varies(tagged, a)]
     return [few_seeds_table(paper, pooled), improvement_table(paper, pooled),
             *axis_tables(data, per_run)]

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import sys
 from collections.abc import Sequence
@@ -15,6 +14,7 @@ from pathlib import Path
 import matplotlib
 import pandas as pd
 
+from harness.contract import resolve_tracking_uri
 from reports import (
     EXIT_CODES,
     aggregates,
@@ -67,16 +67,6 @@ FIG9_TITLE = "Figure 9: random vs dynamic action selection (reward all)"
 FIG10_TITLE = "Figure 10: reward subsets (strategy dynamic)"
 HEALTH_TITLE = ("Learner health per configuration (every run judged; dashed: unhealthy, "
                 "dotted line: first broken rule)")
-
-
-def default_tracking_uri() -> str:
-    """``MLFLOW_TRACKING_URI``, else ``sqlite:///$HARNESS_HOME/mlflow.db`` (HARNESS_HOME
-    defaults to ``./runs``), as in ``docs/mlflow_schema.md``."""
-    uri = os.environ.get("MLFLOW_TRACKING_URI")
-    if uri:
-        return uri
-    home = Path(os.environ.get("HARNESS_HOME", "runs")).resolve()
-    return f"sqlite:///{home / 'mlflow.db'}"
 
 
 def _curve(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame, key: tuple[str, ...],
@@ -335,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         expected = completeness.expected_runs(args.grid) if args.grid else None
         name = args.experiment or _grid_name(args.grid)
-        report = make_report(name, args.tracking_uri or default_tracking_uri(),
+        report = make_report(name, args.tracking_uri or resolve_tracking_uri(),
                              args.out or Path("reports") / name, cache_dir=args.cache_dir,
                              commit=args.commit, profile=args.profile, window=args.window,
                              exclude_unhealthy=args.exclude_unhealthy, expected=expected,

@@ -25,16 +25,31 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from harness.contract import (  # the names the writer uses
-    EPISODE_PREFIX,
+    AXIS_TAG_PREFIX,
+    EPISODE_METRIC_NAMES,
     EPISODES_TABLE,
     EVAL_COLUMNS,
     EVAL_PREFIX,
     EVAL_TABLE,
-    LEARNER_PREFIX,
-    LOSS_PREFIX,
+    LEARNER_COLUMNS,
+    TAG_ALGO,
     TAG_CONFIG_HASH,
+    TAG_FAILURE_REASON,
+    TAG_GIT_COMMIT,
+    TAG_GRID,
+    TAG_HEALTH,
+    TAG_HEALTH_RULES,
+    TAG_HEARTBEAT,
     TAG_HOST,
+    TAG_POPULATION_SIZE,
+    TAG_PROFILE,
     TAG_RESUME_MISMATCH,
+    TAG_RESUMED,
+    TAG_REWARD,
+    TAG_RUN_NAME,
+    TAG_SEED,
+    TAG_STRATEGY,
+    TAG_STUDIES,
     code_label,
     iter_runs,
 )
@@ -44,15 +59,11 @@ if TYPE_CHECKING:
     from reports.completeness import Expected
 
 CONFIG_KEYS = ("algo", "strategy", "reward")
-#: the learner's per-episode columns the health page reads (docs/mlflow_schema.md)
-LEARNER_COLUMNS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic",
-                   "saturation", "entropy", "buffer_fill")
+#: the per-episode columns a report reads (the learner's: the health page's)
 EPISODE_COLUMNS = ("episode", "return", "success", "reached", "collided", "d_target",
                    "rate", "explore", "loss_actor", "loss_critic", *LEARNER_COLUMNS)
 #: metric key → column, for the fallback when an artifact is missing
-EPISODE_METRICS = {**{f"{EPISODE_PREFIX}{c}": c for c in EPISODE_COLUMNS[1:8]},
-                   f"{LOSS_PREFIX}actor": "loss_actor", f"{LOSS_PREFIX}critic": "loss_critic",
-                   **{f"{LEARNER_PREFIX}{c}": c for c in LEARNER_COLUMNS}}
+EPISODE_METRICS = {name: c for c, name in EPISODE_METRIC_NAMES.items() if c in EPISODE_COLUMNS}
 EVAL_METRICS = {f"{EVAL_PREFIX}{c}": c for c in EVAL_COLUMNS[1:]}
 RUN_COLUMNS = ("run_id", "run_name", "algo", "strategy", "reward", "seed", "status",
                "failure_reason", "profile", "git_commit", "code_hash", "grid", "start_time",
@@ -96,15 +107,12 @@ def _utc(unix: str) -> str:
     return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M:%S UTC") if t else ""
 
 
-AXIS_PREFIX = "axis."
-
-
 def tag_columns(tags: dict[str, str]) -> dict[str, str]:
     """The run's ``studies`` tag and its ``axis.<name>`` tags (``docs/grids.md``): the
     columns a run table has beside :data:`RUN_COLUMNS` (an axis absent from a run, e.g.
     one that does not apply to its algorithm, is ``""`` there)."""
-    return {"studies": tags.get("studies", ""),
-            **{k: v for k, v in sorted(tags.items()) if k.startswith(AXIS_PREFIX)}}
+    return {"studies": tags.get(TAG_STUDIES, ""),
+            **{k: v for k, v in sorted(tags.items()) if k.startswith(AXIS_TAG_PREFIX)}}
 
 
 def _count(text: str) -> int:
@@ -115,30 +123,30 @@ def _count(text: str) -> int:
 def _run_row(run) -> dict:
     tags = run.data.tags
     info = run.info
-    seed = tags.get("seed", "")
+    seed = tags.get(TAG_SEED, "")
     return {
         "run_id": info.run_id,
-        "run_name": tags.get("mlflow.runName", info.run_name or ""),
-        "algo": tags.get("algo", ""),
-        "strategy": tags.get("strategy", ""),
-        "reward": tags.get("reward", ""),
+        "run_name": tags.get(TAG_RUN_NAME, info.run_name or ""),
+        "algo": tags.get(TAG_ALGO, ""),
+        "strategy": tags.get(TAG_STRATEGY, ""),
+        "reward": tags.get(TAG_REWARD, ""),
         "seed": int(seed) if seed.lstrip("-").isdigit() else -1,
         "status": info.status,
-        "failure_reason": tags.get("failure_reason", ""),
-        "profile": tags.get("profile", ""),
-        "git_commit": tags.get("git_commit", ""),
+        "failure_reason": tags.get(TAG_FAILURE_REASON, ""),
+        "profile": tags.get(TAG_PROFILE, ""),
+        "git_commit": tags.get(TAG_GIT_COMMIT, ""),
         "code_hash": code_label(tags),
-        "grid": tags.get("grid", ""),
+        "grid": tags.get(TAG_GRID, ""),
         "start_time": int(info.start_time or 0),
         "end_time": int(info.end_time or 0),
-        "heartbeat": _utc(tags.get("heartbeat", "")),
+        "heartbeat": _utc(tags.get(TAG_HEARTBEAT, "")),
         "artifact_uri": info.artifact_uri or "",
-        "health": tags.get("health", ""),
-        "health_rules": tags.get("health_rules", ""),
+        "health": tags.get(TAG_HEALTH, ""),
+        "health_rules": tags.get(TAG_HEALTH_RULES, ""),
         "config_hash": tags.get(TAG_CONFIG_HASH, ""),
         "host": tags.get(TAG_HOST, ""),
-        "population_size": _count(tags.get("population_size", "")),
-        "resumed": tags.get("resumed", "") == "true",
+        "population_size": _count(tags.get(TAG_POPULATION_SIZE, "")),
+        "resumed": tags.get(TAG_RESUMED, "") == "true",
         "resume_mismatch": tags.get(TAG_RESUME_MISMATCH, ""),
         "source": "",
         "note": "",
@@ -171,7 +179,7 @@ def list_runs(client: MlflowClient, experiment: str,
             params[run.info.run_id] = dict(run.data.params)
     if expected is not None:
         _label_from_grid(rows, expected)
-    tagged = ["studies", *sorted({k for r in rows for k in r if k.startswith(AXIS_PREFIX)})]
+    tagged = ["studies", *sorted({k for r in rows for k in r if k.startswith(AXIS_TAG_PREFIX)})]
     runs = pd.DataFrame(rows, columns=[*RUN_COLUMNS, *tagged]).fillna(dict.fromkeys(tagged, ""))
     if runs.empty:
         return runs
@@ -194,16 +202,16 @@ def list_runs(client: MlflowClient, experiment: str,
 def _label_from_grid(rows: list[dict], expected: Sequence[Expected]) -> None:
     """Set each row's ``studies`` and ``axis.<name>`` from the grid (by config hash)."""
     by_hash = {e.config_hash: e for e in expected}
-    axes = {AXIS_PREFIX + name for e in expected for name, _ in e.axis_values}
+    axes = {AXIS_TAG_PREFIX + name for e in expected for name, _ in e.axis_values}
     for row in rows:
         spec = by_hash.get(row["config_hash"])
         if spec is None:
             continue
-        for col in [c for c in row if c.startswith(AXIS_PREFIX)]:
+        for col in [c for c in row if c.startswith(AXIS_TAG_PREFIX)]:
             del row[col]
         row.update(dict.fromkeys(axes, ""))
         row["studies"] = ",".join(spec.studies)
-        row.update({AXIS_PREFIX + name: value for name, value in spec.axis_values})
+        row.update({AXIS_TAG_PREFIX + name: value for name, value in spec.axis_values})
 
 
 def _read_artifact(client: MlflowClient, artifact_uri: str, name: str

@@ -18,13 +18,13 @@ import yaml
 from pydantic import ValidationError
 
 from harness.config import ENV_PREFIX, RunConfig
+from harness.contract import HEALTHY, UNHEALTHY
 from harness.health.monitor import RULES, SHOWN, Violation, scan
 from reports.fetch import CONFIG_KEYS, GridData
 from reports.figures import SeedSeries
 from reports.paper_claims import claim_configs
 from reports.tables import ALGOS, LABELS, REWARDS, STRATEGIES, Table, fmt
 
-HEALTHY, UNHEALTHY = "healthy", "unhealthy"
 ACTIONS = {r.name: r.action for r in RULES}
 
 

@@ -24,11 +24,12 @@ import numpy as np
 import pandas as pd
 
 from harness.config import RunConfig
+from harness.contract import AXIS_TAG_PREFIX
 from harness.health.rules import q_bounds
 from harness.training.onsets import ONSETS, onsets
 from reports import metrics
 from reports.aggregates import _rank, axis_columns, with_tags
-from reports.fetch import AXIS_PREFIX, CONFIG_KEYS, GridData
+from reports.fetch import CONFIG_KEYS, GridData
 from reports.health_page import run_config
 from reports.tables import LABELS, NA, Table, _last, fmt_ci
 
@@ -78,14 +79,14 @@ def run_frame(data: GridData, per_run: pd.DataFrame) -> pd.DataFrame:
 
 def _default(axis: str) -> str | None:
     """The text an axis tag has at the RunConfig field's default (None: not a field)."""
-    field = RunConfig.model_fields.get(axis.removeprefix(AXIS_PREFIX))
+    field = RunConfig.model_fields.get(axis.removeprefix(AXIS_TAG_PREFIX))
     return None if field is None else str(field.default)
 
 
 def variant(values: Iterable[tuple[str, str]]) -> str:
     """``name=value`` for each (axis column, tag value) off the field's default (an env
     option is always named; an axis that does not apply, ``""``, never); ``-`` when none."""
-    named = [f"{a.removeprefix(AXIS_PREFIX)}={v}" for a, v in values
+    named = [f"{a.removeprefix(AXIS_TAG_PREFIX)}={v}" for a, v in values
              if v != "" and v != _default(a)]
     return ", ".join(named) or "-"
 
@@ -101,7 +102,7 @@ def config_keys(frame: pd.DataFrame) -> list[str]:
 def _order(col: str, value: str) -> tuple[bool, tuple[int, float, str]]:
     """Sort key of a value: an extra axis at its field's default first, then the paper's
     order (algorithms, strategies, rewards), numbers numerically, then text."""
-    off = col.startswith(AXIS_PREFIX) and value != _default(col)
+    off = col.startswith(AXIS_TAG_PREFIX) and value != _default(col)
     return off, _rank(col, value)
 
 
@@ -135,8 +136,8 @@ def mean_cell(values: np.ndarray, digits: int, missing: str = NA
 
 
 def _key_cells(keys: Sequence[str], values: tuple) -> tuple[dict, dict]:
-    data = {k.removeprefix(AXIS_PREFIX): v for k, v in zip(keys, values, strict=True)}
-    axes = [(k, v) for k, v in zip(keys, values, strict=True) if k.startswith(AXIS_PREFIX)]
+    data = {k.removeprefix(AXIS_TAG_PREFIX): v for k, v in zip(keys, values, strict=True)}
+    axes = [(k, v) for k, v in zip(keys, values, strict=True) if k.startswith(AXIS_TAG_PREFIX)]
     disp = {"Algorithm": LABELS.get(values[0], values[0]), "Strategy": values[1],
             "Reward": LABELS.get(values[2], values[2])}
     if axes:

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import pandas as pd
 
+from harness.contract import AXIS_TAG_PREFIX
 from reports.aggregates import _studies, in_study, study_axes, with_tags
-from reports.fetch import AXIS_PREFIX, GridData
+from reports.fetch import GridData
 from reports.health_page import RunHealth, add_run_counts
 from reports.paper_claims import claims_table
 from reports.tables import Table
@@ -59,7 +60,7 @@ def claims_by_reading(data: GridData, per_run: pd.DataFrame,
             mine = in_study(every, study)  # every status: the unhealthy left out count
             among = set(mine.loc[mine[axis] == value, "run_id"])
             add_run_counts(table, subset, data, health, excluded, among=among)
-            reading = f"{axis.removeprefix(AXIS_PREFIX)} = {value}"
+            reading = f"{axis.removeprefix(AXIS_TAG_PREFIX)} = {value}"
             data_parts.append(table.data.assign(study=study, reading=reading))
             shown = table.display.copy()
             shown.insert(0, "Reading", reading)

@@ -37,7 +37,19 @@ from typing import Any, Literal
 import yaml
 from mlflow.exceptions import MlflowException
 
-from harness.contract import TAG_GRID_RUN, TAG_PARENT_RUN, harness_home, stop_signals
+from harness.contract import (
+    AXIS_TAG_PREFIX,
+    COMMAND_FILE,
+    GRID_FILE,
+    PLAN_FILE,
+    SUMMARY_FILE,
+    TAG_GRID_RUN,
+    TAG_HEARTBEAT,
+    TAG_PARENT_RUN,
+    harness_home,
+    recorded_episodes,
+    stop_signals,
+)
 from harness.grids.grid import Grid, GridError, RunSpec, load
 from harness.grids.ownership import Claims
 from harness.grids.planning import Planned, Population, pack, plan
@@ -273,13 +285,13 @@ HOURS_WARNING_S = 3600.0  # a dry run warns when the grid's rest takes longer he
 
 def _export_line(grid: Grid, hashes: set[str]) -> str:
     """How many of the grid's runs the committed export ``exports/<name>/`` holds."""
-    from harness.store.archive import ArchiveError, read_manifest
+    from harness.store.manifest import MANIFEST, ArchiveError, read_manifest
 
     folder = EXPORTS_DIR / grid.name
     with suppress(ValueError):  # shown as the command a user types in the checkout
         folder = folder.relative_to(Path.cwd())
-    if not (folder / "manifest.json").is_file():
-        return f"export: none committed ({folder} has no manifest.json)"
+    if not (folder / MANIFEST).is_file():
+        return f"export: none committed ({folder} has no {MANIFEST})"
     try:
         manifest = read_manifest(folder)
     except ArchiveError as exc:
@@ -394,7 +406,8 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                     studies=[list(s.studies) for s in p.specs], experiment=grid.name,
                     grid=grid.name, command=command, tracking_uri=uri, env=env,
                     names=[s.run_name for s in p.specs],
-                    tags=[{**{f"axis.{a}": v for a, v in s.axis_values.items()}, **links}
+                    tags=[{**{AXIS_TAG_PREFIX + a: v for a, v in s.axis_values.items()},
+                           **links}
                           for s in p.specs],
                     reopen=[reopen.get(s.config_hash) for s in p.specs])
                 for p in populations]
@@ -421,9 +434,9 @@ def _open_grid_run(grid: Grid, uri: str, command: str, source: Any, plan_text: s
         name = f"grid-{grid.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         run_id = tracking.start_grid_run(grid.name, name, command, uri)
         mlflow_client = tracking.client(uri)
-        mlflow_client.log_text(run_id, _grid_text(source, grid), "grid.yaml")
-        mlflow_client.log_text(run_id, plan_text + "\n", "plan.txt")
-        mlflow_client.log_text(run_id, command + "\n", "command.txt")
+        mlflow_client.log_text(run_id, _grid_text(source, grid), GRID_FILE)
+        mlflow_client.log_text(run_id, plan_text + "\n", PLAN_FILE)
+        mlflow_client.log_text(run_id, command + "\n", COMMAND_FILE)
         return run_id
     except Exception as exc:  # the grid still runs; only its parent run is missing
         print(f"warning: no grid run in MLflow: {type(exc).__name__}: {exc}".splitlines()[0],
@@ -440,7 +453,7 @@ def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Out
               else "FAILED")
     try:
         mlflow_client = tracking.client(uri)
-        mlflow_client.log_text(run_id, summary_text + "\n", "summary.txt")
+        mlflow_client.log_text(run_id, summary_text + "\n", SUMMARY_FILE)
         ui_summary.log_grid_summary(mlflow_client, run_id, [o.run_id for o in outcomes])
         mlflow_client.set_terminated(run_id, status=status)
     except Exception as exc:
@@ -473,9 +486,7 @@ def _episodes_by_run(experiment: str, hashes: set[str], uri: str) -> dict[str, i
     out = {}
     for key, runs in tracking.existing_runs(experiment, uri).items():
         if key in hashes and runs:
-            newest = max(runs, key=lambda r: r.start_time)
-            with suppress(ValueError):  # a hand-edited tag: no progress, not a crash
-                out[key] = int(newest.tags.get("progress", "0") or 0)
+            out[key] = recorded_episodes(max(runs, key=lambda r: r.start_time).tags)
     return out
 
 
@@ -595,7 +606,7 @@ def _run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[J
         if parent and time.time() - last_beat[0] > 30:  # the grid run is alive (other hosts)
             last_beat[0] = time.time()
             with suppress(MlflowException):
-                tracking.client(uri).set_tag(parent, "heartbeat", f"{time.time():.1f}")
+                tracking.client(uri).set_tag(parent, TAG_HEARTBEAT, f"{time.time():.1f}")
         if not progress or (not force and time.time() - last_poll[0] < 5.0):
             return
         last_poll[0] = time.time()

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from harness.config import PEER_ALGOS, RunConfig
+from harness.contract import recorded_episodes
 from harness.grids.grid import Grid, RunSpec, expand
 from harness.grids.ownership import Claims, holder
 from harness.grids.selection import Selection
@@ -107,21 +108,13 @@ def _classify(grid: Grid, tracking_uri: str, orphans: list[str],
             planned.append(Planned(spec, "done", finished[0].run_id))
         elif live:
             planned.append(Planned(spec, "busy", live[0].run_id,
-                                   episodes_done=_progress(live[0])))
+                                   episodes_done=recorded_episodes(live[0].tags)))
         elif dead:
             planned.append(Planned(spec, "resume", dead[0].run_id,
-                                   episodes_done=_progress(dead[0])))
+                                   episodes_done=recorded_episodes(dead[0].tags)))
         else:
             planned.append(Planned(spec, "start"))
     return planned
-
-
-def _progress(run: tracking.RunInfoLite) -> int:
-    """The episodes a run has recorded (its ``progress`` tag, set at each flush)."""
-    try:
-        return int(run.tags.get("progress", "0") or 0)
-    except ValueError:  # a hand-edited tag: no progress to show, not a crash
-        return 0
 
 
 def _claim(experiment: str, planned: list[Planned], claims: Claims) -> None:

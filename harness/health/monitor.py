@@ -15,6 +15,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from harness.config import DEFAULT_ENV, RunConfig
+from harness.contract import HEALTHY, TAG_HEALTH, TAG_HEALTH_RULES, UNHEALTHY
 from harness.health.rules import (
     DIAGNOSTICS,
     EXPECTED_WITH,
@@ -218,14 +219,15 @@ class HealthMonitor:
         """MLflow tags: ``health`` (healthy | unhealthy) and ``health_rules`` (broken
         rules in the order they broke, comma-separated; only when unhealthy)."""
         if not self._broken:
-            return {"health": "healthy"}
-        return {"health": "unhealthy", "health_rules": ",".join(v.rule for v in self._broken)}
+            return {TAG_HEALTH: HEALTHY}
+        return {TAG_HEALTH: UNHEALTHY,
+                TAG_HEALTH_RULES: ",".join(v.rule for v in self._broken)}
 
     def report_md(self) -> str:
         """Markdown for ``health.md``: the verdict, each broken rule (first episode, value,
         threshold, the diagnostics at that episode, what it means), the rules checked."""
         c = self._config
-        verdict = "unhealthy" if self._broken else "healthy"
+        verdict = UNHEALTHY if self._broken else HEALTHY
         lines = [f"# Health of {c.run_name}: {verdict}", "",
                  f"{self._episodes} episodes checked against {len(self._rules)} rules "
                  "(docs/health.md).", ""]

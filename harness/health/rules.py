@@ -19,6 +19,7 @@ from typing import Literal
 
 from envs import rewards
 from harness.config import DEFAULT_ENV, RunConfig
+from harness.contract import LEARNER_COLUMNS
 
 Check = Literal["above", "at_least", "below", "non_finite"]
 Bound = Literal["const", "alpha_init", "first", "return_cap", "q_floor", "rest_return"]
@@ -34,8 +35,7 @@ ALL_ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac")
 #: The episode return cap (``envs.env.UR5ReachEnv(max_return=200.0)``; ``env.max_return``).
 RETURN_CAP = 200.0
 #: The learner diagnostics of an ``episodes.parquet`` row (docs/mlflow_schema.md).
-DIAGNOSTICS: tuple[str, ...] = ("q_batch", "q_policy", "td_error", "grad_actor",
-                                "grad_critic", "saturation", "entropy", "buffer_fill")
+DIAGNOSTICS: tuple[str, ...] = LEARNER_COLUMNS
 #: Column → the loss column that is finite whenever the column must be: a diagnostic of
 #: an optimiser group exists in every episode in which that group stepped. Columns mapped
 #: to None must be finite in every row that has them. ``entropy`` only for SAC.

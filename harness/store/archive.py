@@ -43,7 +43,12 @@ from harness.contract import (
     CSV_COPIES,
     TAG_CONFIG_HASH,
     TAG_GRID_RUN,
+    TAG_IMPORTED_FROM,
+    TAG_IMPORTED_RUN_ID,
+    TAG_IMPORTING,
     TAG_PARENT_RUN,
+    TAG_ROOT_RUN,
+    TAG_RUN_NAME,
     short,
 )
 from harness.store.manifest import (
@@ -63,15 +68,10 @@ from harness.store.manifest import (
 )
 
 METRIC_COLUMNS = ("key", "step", "value", "timestamp")
-TAG_IMPORTED_FROM = "imported_from"  # the export's source line and when it was imported
-TAG_IMPORTED_RUN_ID = "imported_run_id"  # the run's id in the store it was exported from
-# On a run while an import writes it (its config hash); removed once the run is whole.
-# A run that has it and no config_hash tag is what a killed import left.
-TAG_IMPORTING = "harness.importing"
 # Tags naming runs of the source store (the grid run that created or trained a run).
 _SOURCE_ONLY_TAGS = (TAG_PARENT_RUN, TAG_GRID_RUN, TAG_IMPORTING)
 # Tags whose value is a run id: an imported run keeps one only if it names a run there.
-_RUN_TAGS = (TAG_PARENT_RUN, TAG_GRID_RUN, "mlflow.rootRunId")
+_RUN_TAGS = (TAG_PARENT_RUN, TAG_GRID_RUN, TAG_ROOT_RUN)
 
 
 class RunRecord(BaseModel):
@@ -247,8 +247,6 @@ def _check_metrics(path: Path) -> pd.DataFrame:
 
 def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, pd.DataFrame]]:
     """Every run of the export, read and verified: files, checksums, schema, hash."""
-    from mlflow.utils.mlflow_tags import MLFLOW_RUN_NAME
-
     runs = []
     for entry in manifest.runs:
         base = folder / entry.config_hash
@@ -266,9 +264,9 @@ def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, 
         except (yaml.YAMLError, TypeError, UnicodeDecodeError) as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ArchiveError(f"{config_path}: {first}") from None
-        if record.tags.get(MLFLOW_RUN_NAME, record.run_name) != record.run_name:
+        if record.tags.get(TAG_RUN_NAME, record.run_name) != record.run_name:
             raise ArchiveError(f"{base / RUN_FILE}: run_name {short(record.run_name)} is "
-                               "not its mlflow.runName tag")
+                               f"not its {TAG_RUN_NAME} tag")
         recomputed = config.config_hash()
         if {recomputed, record.tags.get(TAG_CONFIG_HASH)} != {entry.config_hash}:
             raise ArchiveError(

@@ -7,21 +7,19 @@ import socket
 import time
 from pathlib import Path
 
-from mlflow.utils.mlflow_tags import MLFLOW_RUN_NAME
-
 from harness.contract import (
+    GRID_KIND,
+    REPORT_DIR,
     TAG_GRID,
     TAG_HEARTBEAT,
     TAG_HOST,
     TAG_PID,
     TAG_RUN_KIND,
+    TAG_RUN_NAME,
     resolve_tracking_uri,
 )
 from harness.store.client import client, ensure_experiment
 from harness.store.commit import source_tags
-
-GRID_KIND = "grid"  # the value of TAG_RUN_KIND on a grid run
-REPORT_DIR = "report"  # the artifact folder of the attached report.pdf
 
 
 def start_grid_run(experiment: str, run_name: str, command: str,
@@ -34,7 +32,7 @@ def start_grid_run(experiment: str, run_name: str, command: str,
     """
     mlflow_client = client(tracking_uri or resolve_tracking_uri())
     exp_id = ensure_experiment(experiment, mlflow_client.tracking_uri)
-    tags = {TAG_RUN_KIND: GRID_KIND, TAG_GRID: experiment, MLFLOW_RUN_NAME: run_name,
+    tags = {TAG_RUN_KIND: GRID_KIND, TAG_GRID: experiment, TAG_RUN_NAME: run_name,
             TAG_HOST: socket.gethostname(), TAG_PID: str(os.getpid()),
             TAG_HEARTBEAT: f"{time.time():.1f}", **source_tags(command)}
     return mlflow_client.create_run(exp_id, run_name=run_name, tags=tags).info.run_id

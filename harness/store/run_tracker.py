@@ -16,13 +16,13 @@ import pandas as pd
 import yaml
 from mlflow.entities import Metric, RunTag
 from mlflow.tracking import MlflowClient
-from mlflow.utils.mlflow_tags import MLFLOW_RUN_NAME
 
 from harness.config import RunConfig
 from harness.contract import (
     COMMAND_FILE,
     CONFIG_FILE,
-    EPISODE_PREFIX,
+    CONFIG_TAGS,
+    RETURN_KEY,
     SUMMARY_PREFIX,
     TAG_CODE_HASH,
     TAG_CONFIG_HASH,
@@ -38,6 +38,7 @@ from harness.contract import (
     TAG_RESUME_MISMATCH,
     TAG_RESUMED,
     TAG_RESUMED_CODE_HASH,
+    TAG_RUN_NAME,
     TAG_STUDIES,
     resolve_tracking_uri,
 )
@@ -50,8 +51,6 @@ from harness.store.client import (
 )
 from harness.store.commit import git_commit, source_tags
 from harness.store.fingerprint import code_hash
-
-RETURN_KEY = f"{EPISODE_PREFIX}return"  # its steps are the episodes a run has logged
 
 
 class RunTracker:
@@ -113,11 +112,10 @@ class RunTracker:
         else:
             exp_id = ensure_experiment(experiment, mlflow_client.tracking_uri)
             tags = {
-                "algo": config.algo, "strategy": config.strategy, "reward": config.reward,
-                "seed": str(config.seed), "profile": config.profile,
+                **{t: str(getattr(config, t)) for t in CONFIG_TAGS},
                 TAG_CONFIG_HASH: config.config_hash(), TAG_GIT_COMMIT: git_commit(),
                 TAG_CODE_HASH: code_hash(),
-                MLFLOW_RUN_NAME: run_name or config.run_name,
+                TAG_RUN_NAME: run_name or config.run_name,
                 **source_tags(command),
             }
             if parent:

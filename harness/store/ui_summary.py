@@ -24,7 +24,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from harness.contract import KEY_PREFIX, TAG_NOTE
+from harness.contract import (
+    EVAL_RETURN_KEY,
+    KEY_PREFIX,
+    SHARED_VIEW_PREFIX,
+    SUMMARY_PREFIX,
+    SUMMARY_RETURN,
+    SUMMARY_SUCCESS,
+    TAG_ALGO,
+    TAG_HEALTH,
+    TAG_NOTE,
+    TAG_REWARD,
+    TAG_SEED,
+    TAG_STRATEGY,
+    UNHEALTHY,
+)
 
 if TYPE_CHECKING:
     from mlflow.entities import Experiment
@@ -50,7 +64,7 @@ def member_summary(rows: Sequence[dict[str, float]], evals: Sequence[dict[str, f
                                      if math.isfinite(e["return"])), default=math.nan),
             "train_success_rate": _mean([r["success"] for r in rows]),
             "train_return": _mean([r["return"] for r in rows]),
-            "unhealthy": float(health == "unhealthy")}
+            "unhealthy": float(health == UNHEALTHY)}
 
 
 def _num(value: float, digits: int = 2) -> str:
@@ -91,7 +105,8 @@ def grid_summary(client: MlflowClient, run_ids: Sequence[str]
     groups: dict[str, list] = {}
     for run in runs:
         tags = run.data.tags
-        groups.setdefault(f"{tags.get('algo', '?')} {tags.get('strategy', '?')}", []).append(run)
+        name = f"{tags.get(TAG_ALGO, '?')} {tags.get(TAG_STRATEGY, '?')}"
+        groups.setdefault(name, []).append(run)
 
     def numbers(members: list) -> dict[str, float]:
         done = [r for r in members if r.info.status == "FINISHED"]
@@ -99,12 +114,13 @@ def grid_summary(client: MlflowClient, run_ids: Sequence[str]
         # Named as the members' key numbers where the meaning is theirs (their mean).
         return {"runs": float(len(members)), "finished": float(len(done)),
                 "failed": float(sum(r.info.status == "FAILED" for r in members)),
-                "unhealthy": float(sum(r.data.tags.get("health") == "unhealthy"
+                "unhealthy": float(sum(r.data.tags.get(TAG_HEALTH) == UNHEALTHY
                                        for r in members)),
-                "train_success_rate": _mean([metric(r, "summary/success_rate")
+                "train_success_rate": _mean([metric(r, SUMMARY_PREFIX + SUMMARY_SUCCESS)
                                              for r in done]),
-                "train_return": _mean([metric(r, "summary/mean_return") for r in done]),
-                "eval_return": _mean([metric(r, "eval/return") for r in done])}
+                "train_return": _mean([metric(r, SUMMARY_PREFIX + SUMMARY_RETURN)
+                                       for r in done]),
+                "eval_return": _mean([metric(r, EVAL_RETURN_KEY) for r in done])}
 
     total = numbers(runs)
     lines = [f"**{int(total['runs'])} runs**: {int(total['finished'])} finished, "
@@ -138,11 +154,10 @@ def log_grid_summary(client: MlflowClient, parent_run_id: str, run_ids: Sequence
 
 # -- the runs table's columns ------------------------------------------------------------
 SHARED_VIEW_KEY = "harness"
-_VIEW_TAG = "mlflow.sharedViewState."  # MLflow UI's experiment tag of a shared view
 #: the columns of the shared view: the configuration's tags, then the key numbers of
 #: members and grid runs alike
 VIEW_COLUMNS = (
-    *(f"tags.`{t}`" for t in ("algo", "strategy", "reward", "seed", "health")),
+    *(f"tags.`{t}`" for t in (TAG_ALGO, TAG_STRATEGY, TAG_REWARD, TAG_SEED, TAG_HEALTH)),
     *(f"metrics.`{KEY_PREFIX}{m}`" for m in (
         "eval_return", "best_eval_return", "eval_success_rate", "train_success_rate",
         "train_return", "unhealthy", "runs", "finished", "failed")))
@@ -153,7 +168,7 @@ def shared_view(client: MlflowClient, experiment: Experiment) -> str:
     (``&viewStateShareKey=harness``), its shared-view tag written first when missing or
     stale (checked in headless Chromium against MLflow 3.18, docs/mlflow_schema.md)."""
     state = json.dumps({"selectedColumns": list(VIEW_COLUMNS)}, separators=(",", ":"))
-    tag = _VIEW_TAG + SHARED_VIEW_KEY
+    tag = SHARED_VIEW_PREFIX + SHARED_VIEW_KEY
     if experiment.tags.get(tag) != state:
         client.set_experiment_tag(experiment.experiment_id, tag, state)
     return f"&viewStateShareKey={SHARED_VIEW_KEY}"

@@ -25,7 +25,14 @@ import yaml
 from pydantic import ValidationError
 
 from harness.config import PEER_PREFIX, RunConfig, error_line
-from harness.contract import CONFIG_FILE, POLICY_FILES, TAG_CONFIG_HASH, TAG_RUN_KIND, short
+from harness.contract import (
+    CONFIG_FILE,
+    POLICY_FILES,
+    TAG_CONFIG_HASH,
+    TAG_RUN_NAME,
+    is_grid_run,
+    short,
+)
 from harness.training.evaluation import Evaluator, Policy
 from harness.training.policy_io import PEER_KEY, PolicyError, decode
 
@@ -113,13 +120,13 @@ def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> R
             run = None
         if run is not None and run.info.experiment_id in ids:
             return run
-    queries = [f"tags.`mlflow.runName` = '{ref}'"]
+    queries = [f"tags.`{TAG_RUN_NAME}` = '{ref}'"]
     if _HASH_PREFIX.fullmatch(ref):
         queries.append(f"tags.`{TAG_CONFIG_HASH}` LIKE '{ref}%'")
     found: dict[str, Run] = {}
     for query in queries:
         for run in client.search_runs(ids, filter_string=query, max_results=50):
-            if run.data.tags.get(TAG_RUN_KIND) != "grid":
+            if not is_grid_run(run.data.tags):
                 found[run.info.run_id] = run
     if not found:
         raise PolicyError(f"run {short(ref)}: no training run has this id, name or "

@@ -20,17 +20,24 @@ import pandas as pd
 
 from harness.config import RunConfig
 from harness.contract import (
+    EPISODE_METRIC_NAMES,
     EPISODES_CSV,
     EPISODES_TABLE,
     EVAL_COLUMNS,
     EVAL_CSV,
+    EVAL_PREFIX,
     EVAL_TABLE,
     GREEDY_GIF,
     HEALTH_REPORT,
     KEY_PREFIX,
+    LEARNER_DIAGNOSTICS,
+    LOSS_GROUPS,
     ONSET_PREFIX,
     POLICY_FILES,
+    TAG_HEALTH,
+    TAG_HEALTH_RULES,
     TAG_NOTE,
+    UNHEALTHY,
 )
 from harness.health.monitor import HealthMonitor
 from harness.health.rules import q_bounds
@@ -40,15 +47,11 @@ from harness.training.onsets import from_rows
 from harness.training.policy_io import Snapshotter, describe, encode, is_new_best
 from harness.training.population_env import OUTCOMES, TERMS
 
-# Learner diagnostics logged per episode (means over the member's updates in it); see
-# docs/mlflow_schema.md. ``grad_*`` are computed by the trainer, the rest by the learners;
-# a peer (SB3) has none of them (NaN, never stored).
-DIAGNOSTICS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic", "saturation",
-               "entropy")
-LOSS_GROUPS = ("actor", "critic")  # the optimiser groups whose losses are logged
-LOSSES = tuple(f"loss_{g}" for g in LOSS_GROUPS)
-_EPISODE_KEYS = ("return", "success", "reached", "collided", "d_target", "length", "rate",
-                 "explore")
+# The learner diagnostics of an episode row (means over the member's updates in it;
+# docs/mlflow_schema.md). ``grad_*`` are computed by the trainer, the rest by the
+# learners; a peer (SB3) has none of them (NaN, never stored).
+DIAGNOSTICS = LEARNER_DIAGNOSTICS
+LOSSES = tuple(f"loss_{g}" for g in LOSS_GROUPS)  # the loss columns of an episode row
 
 
 class MemberSink(Protocol):
@@ -76,10 +79,7 @@ class Member:
 
 def episode_metrics(row: dict[str, float]) -> dict[str, float]:
     """The per-episode MLflow metrics of an episode row (docs/mlflow_schema.md)."""
-    out = {f"episode/{k}": row[k] for k in _EPISODE_KEYS}
-    out["loss/actor"], out["loss/critic"] = row["loss_actor"], row["loss_critic"]
-    out.update({f"learner/{k}": row[k] for k in (*DIAGNOSTICS, "buffer_fill")})
-    return out
+    return {name: row[column] for column, name in EPISODE_METRIC_NAMES.items()}
 
 
 class EpisodeSums:
@@ -168,7 +168,7 @@ class Recorder:
         if m.episode % cfg.eval_every == 0 or m.episode == cfg.episodes:
             result = self.evaluator.evaluate(self.greedy, [k])[k]
             m.evals.append({"episode": m.episode, **result})
-            sink.log_metrics({f"eval/{n}": v for n, v in result.items()}, step=m.episode)
+            sink.log_metrics({EVAL_PREFIX + n: v for n, v in result.items()}, step=m.episode)
             if monitor.observe_eval(m.evals[-1]):
                 sink.set_tags(monitor.tags())
             if is_new_best(m.evals):
@@ -214,15 +214,15 @@ class Recorder:
         monitor, sink, m = self.health[k], self._sink(k), self.members[k]
         found = from_rows(m.rows, m.evals, q_bounds(self.configs[k])[1])
         tags = monitor.tags()
-        key = member_summary(m.rows, m.evals, tags.get("health", ""))
+        key = member_summary(m.rows, m.evals, tags.get(TAG_HEALTH, ""))
         metrics = {**{f"{ONSET_PREFIX}{n}": v for n, v in found.items()},
                    **{f"{KEY_PREFIX}{n}": v for n, v in key.items()}}
         sink.log_metrics({n: v for n, v in metrics.items() if math.isfinite(v)},
                          step=m.episode)
         sink.set_tags({**tags, TAG_NOTE: member_note(
             self.configs[k], m.status.upper(), m.reason, m.episode, key,
-            tags.get("health_rules", ""))})
-        if tags.get("health") == "unhealthy":
+            tags.get(TAG_HEALTH_RULES, ""))})
+        if tags.get(TAG_HEALTH) == UNHEALTHY:
             sink.log_text(monitor.report_md(), HEALTH_REPORT)
         if self.on_member_end is not None:
             self.on_member_end(k, self.members[k])

@@ -21,7 +21,15 @@ from typing import Any
 import numpy as np
 
 from harness.config import RunConfig
-from harness.contract import TRACEBACK_FILE, check_experiment_name, stop_signals
+from harness.contract import (
+    SUMMARY_RETURN,
+    SUMMARY_SUCCESS,
+    TAG_POPULATION,
+    TAG_POPULATION_SIZE,
+    TRACEBACK_FILE,
+    check_experiment_name,
+    stop_signals,
+)
 from harness.grids.ownership import Claims, holder
 from harness.interrupts import Interrupted
 from harness.store.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
@@ -75,9 +83,9 @@ def check_population(configs: Sequence[RunConfig]) -> None:
 def summary(rows: list[dict[str, float]]) -> dict[str, float]:
     """The per-run summary metrics of a finished member."""
     returns = np.array([r["return"] for r in rows])
-    out = {"success_rate": float(np.mean([r["success"] for r in rows])),
+    out = {SUMMARY_SUCCESS: float(np.mean([r["success"] for r in rows])),
            "reached_rate": float(np.mean([r["reached"] for r in rows])),
-           "mean_return": float(returns.mean()), "std_return": float(returns.std()),
+           SUMMARY_RETURN: float(returns.mean()), "std_return": float(returns.std()),
            "episodes": float(len(rows))}
     return {k: v for k, v in out.items() if v == v}  # NaN: the env has no such outcome
 
@@ -182,8 +190,8 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
             command=command, resume_run_id=run_ids[i],
             run_name=run_names[k] if run_names else None,
             extra_tags={**(tags[k] if tags else {}),
-                        "population": checkpoint.population_key(members),
-                        "population_size": str(len(members))})
+                        TAG_POPULATION: checkpoint.population_key(members),
+                        TAG_POPULATION_SIZE: str(len(members))})
     sinks = [trackers.get(i) for i in range(len(members))]
     try:
         with _signals_interrupt():

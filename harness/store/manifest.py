@@ -23,6 +23,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
+from harness.config import error_line
 from harness.contract import CONFIG_FILE, atomic_write, check_experiment_name, short
 
 FORMAT = "harness-export/1"
@@ -84,14 +85,6 @@ def manifest_digest(data: dict[str, Any]) -> str:
     return hashlib.sha256(blob.encode("utf-8")).hexdigest()
 
 
-def first_error(exc: ValidationError, where: Path) -> ArchiveError:
-    """The first of a validation's errors as one line naming ``where`` and the field."""
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"]) or "value"
-    message = str(err["ctx"]["error"]) if err["type"] == "value_error" else err["msg"]
-    return ArchiveError(f"{where}: {loc}: {message}")
-
-
 def read_manifest(folder: Path, warn: Callable[[str], object] | None = None) -> Manifest:
     """The manifest of the export in ``folder``: its format, its checksum, its schema.
 
@@ -118,7 +111,7 @@ def read_manifest(folder: Path, warn: Callable[[str], object] | None = None) -> 
     try:
         return Manifest.model_validate(data)
     except ValidationError as exc:
-        raise first_error(exc, path) from None
+        raise ArchiveError(f"{path}: {error_line(exc)}") from None
 
 
 def write_manifest(path: Path, manifest: Manifest) -> None:

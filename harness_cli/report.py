@@ -25,7 +25,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     from harness.store.commit import git_commit
     from harness.store.grid_run import attach_report
     from reports.build import make_report
-    from reports.completeness import expected_runs, stderr_lines
+    from reports.completeness import stderr_lines
+    from reports.expected import expected_runs
 
     out = Path(args.out) if args.out else Path("reports") / grid.name
     uri = resolve_tracking_uri()

@@ -26,7 +26,8 @@ from reports import (
     remedies,
     validation,
 )
-from reports.completeness import Completeness, Expected
+from reports.completeness import Completeness
+from reports.expected import Expected
 from reports.fetch import GridData, fetch_grid
 from reports.figures import (
     PDF_METADATA,
@@ -243,7 +244,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     ``window`` overrides the smoothing window. The health page (table and
     ``health.{png,pdf}``) judges every FINISHED run; ``exclude_unhealthy`` leaves
     the unhealthy ones out of the tables, claims and Figures 9-10. ``expected`` (the
-    grid's configurations, :func:`reports.completeness.expected_runs`) is checked
+    grid's configurations, :func:`reports.expected.expected_runs`) is checked
     against the store: the report then names what is missing. ``command`` is shown on
     the title page. Raises ``ValueError`` when the experiment is missing or has no
     FINISHED run with episodes (with ``exclude_unhealthy``: no healthy one)."""

@@ -12,27 +12,20 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import pandas as pd
 
 from reports import EXIT_INCOMPLETE
+from reports.expected import Expected, expected_runs
 from reports.tables import Table
+
+# Expected and expected_runs live below the reader (reports.expected) and are named here
+# too, beside what is counted against them.
+__all__ = ["Completeness", "Expected", "Missing", "check", "expected_runs", "stderr_lines",
+           "summary", "table"]
 
 #: missing run names printed on stderr before "... and N more"
 STDERR_NAMES = 20
-
-
-@dataclass(frozen=True)
-class Expected:
-    """One configuration the grid expects: its run name and config hash."""
-
-    run_name: str
-    config_hash: str
-    studies: tuple[str, ...] = ()
-    #: (axis name, value) for each extra axis of the grid that applies to the run
-    axis_values: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -64,16 +57,6 @@ class Completeness:
     def exit_code(self) -> int:
         """0 when complete, :data:`EXIT_INCOMPLETE` otherwise."""
         return 0 if self.complete else EXIT_INCOMPLETE
-
-
-def expected_runs(grid: str | Path | Any) -> list[Expected]:
-    """The configurations of a grid (a path, a mapping or a ``harness.grids.grid.Grid``), in
-    :func:`harness.grids.grid.expand` order. Raises ``harness.grids.grid.GridError`` (a
-    ``ValueError``) on an invalid grid."""
-    from harness.grids.grid import expand, load  # the grid's own expansion: one copy of it
-
-    return [Expected(s.run_name, s.config_hash, tuple(s.studies),
-                     tuple(s.axis_values.items())) for s in expand(load(grid)[0])]
 
 
 def _state(runs: pd.DataFrame) -> str:

@@ -56,7 +56,7 @@ from harness.contract import (  # the names the writer uses
 from harness.store.patient import patient
 
 if TYPE_CHECKING:
-    from reports.completeness import Expected
+    from reports.expected import Expected
 
 CONFIG_KEYS = ("algo", "strategy", "reward")
 #: the per-episode columns a report reads (the learner's: the health page's)
@@ -161,7 +161,7 @@ def list_runs(client: MlflowClient, experiment: str,
     seed and start time, with ``note`` set for those that will not be aggregated.
     ``params``, when given, receives each run's MLflow params by run id.
 
-    ``expected`` (a grid's configurations, :func:`reports.completeness.expected_runs`)
+    ``expected`` (a grid's configurations, :func:`reports.expected.expected_runs`)
     makes the grid the authority on what a run is: a run whose config hash the grid
     expands to takes its ``studies`` and ``axis.<name>`` columns from the grid, not from
     the tags written when it ran (so a run that an earlier grid made and this one reuses

@@ -1,5 +1,6 @@
-"""The layout of ``harness/`` and ``harness_cli/``: no import circle, no arrow from
-``harness`` back up to ``reports``, short modules (or a reason), light package files."""
+"""The layout of ``harness/`` and ``harness_cli/``: no import circle (there, in
+``reports/`` and across them), no arrow from ``harness`` back up to ``reports``, short
+modules (or a reason), light package files."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("harness", "harness_cli")
+CIRCLE_FREE = (*PACKAGES, "reports")  # no import circle within or across these
 LONG = 300
 REASON = "Longer than 300 lines because"
 # Subpackages whose __init__ must import nothing (a refusal stays fast).
@@ -106,8 +108,8 @@ def test_the_cycle_finder_finds_a_circle_through_a_lazy_import(tmp_path: Path) -
     assert cycles(graph) == [["pkg.a", "pkg.b"]]
 
 
-def test_no_import_circle_in_harness_or_its_cli() -> None:
-    assert cycles(import_graph(_modules())) == []
+def test_no_import_circle_in_harness_its_cli_or_reports() -> None:
+    assert cycles(import_graph(_modules(packages=CIRCLE_FREE))) == []
 
 
 def test_no_harness_module_imports_reports() -> None:

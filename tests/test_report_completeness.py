@@ -5,7 +5,8 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from reports.completeness import Expected, check, expected_runs, stderr_lines, table
+from reports.completeness import check, stderr_lines, table
+from reports.expected import Expected, expected_runs
 
 
 def runs(*rows: tuple[str, str, str, str, str]) -> pd.DataFrame:

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.contract import GREEDY_GIF
-from harness_cli.common import RunBar, add_command, epilog, fail
+from harness_cli.common import RunBar, add_command, epilog, existing_store, fail
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -20,13 +20,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         grid = load_grid(args.file)
     except GridError as exc:
         return fail(str(exc))
-    from harness.contract import resolve_tracking_uri
     from harness.store.archive import ArchiveError, export_runs, source_line
-    from harness.store.client import store_exists
 
-    uri = resolve_tracking_uri()
-    if not store_exists(uri):
-        return fail(f"no MLflow store at {uri}: nothing to export")
+    uri = existing_store("nothing to export")
     specs = expand(grid)
     bar = RunBar(f"export {grid.name}", args.no_progress)
     try:

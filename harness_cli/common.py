@@ -1,5 +1,6 @@
-"""What every command shares: the one-line error, the help formatter and parser, the
-epilogs (exit statuses, environment variables) and a progress bar of runs."""
+"""What every command shares: the one-line error, the store a reading command needs, the
+help formatter and parser, the epilogs (exit statuses, environment variables) and a
+progress bar of runs."""
 
 from __future__ import annotations
 
@@ -26,6 +27,23 @@ def fail(message: str) -> int:
         line = line[:_MESSAGE_MAX - 1] + "…"
     print(f"error: {line}", file=sys.stderr)
     return 2
+
+
+class Refused(Exception):
+    """A command refused before it did anything: ``harness`` prints the message with
+    :func:`fail` (exit status 2)."""
+
+
+def existing_store(then: str) -> str:
+    """The tracking URI when its store exists, else :class:`Refused` with ``no MLflow
+    store at <uri>: <then>``: a command that only reads must not create an empty store."""
+    from harness.contract import resolve_tracking_uri
+    from harness.store.client import store_exists
+
+    uri = resolve_tracking_uri()
+    if not store_exists(uri):
+        raise Refused(f"no MLflow store at {uri}: {then}")
+    return uri
 
 
 def epilog(*statuses: str) -> str:

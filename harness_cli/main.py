@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from harness_cli import archive, fields, grid, plot, replay, report, run, ui
-from harness_cli.common import ENVIRONMENT, Help, Parser
+from harness_cli.common import ENVIRONMENT, Help, Parser, Refused, fail
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -33,7 +33,10 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
     except SystemExit as exc:  # argparse printed its one-line error (or the help)
         return int(exc.code or 0)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except Refused as exc:
+        return fail(str(exc))
 
 
 if __name__ == "__main__":

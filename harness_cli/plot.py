@@ -9,7 +9,7 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from harness_cli.common import Help, epilog, fail
+from harness_cli.common import Help, epilog, existing_store, fail
 
 DESCRIPTION = ("Draw a logged per-episode or evaluation metric (episode/return, "
                "eval/return, episode/success, ...) of a grid's FINISHED runs from the "
@@ -42,11 +42,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         check_args(grid, args.metric, args.by, args.where, args.smooth, out)
     except PlotError as exc:
         return fail(str(exc))
-    from harness.store.tracking import resolve_tracking_uri, store_exists
-
-    uri = resolve_tracking_uri()
-    if not store_exists(uri):  # reading must not create an empty store
-        return fail(f"no MLflow store at {uri}: run the grid first (harness grid {args.file})")
+    uri = existing_store(f"run the grid first (harness grid {args.file})")
     try:
         data = plot(grid, args.metric, args.by, uri, out, args.where, args.smooth)
     except PlotError as exc:

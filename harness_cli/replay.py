@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from harness_cli.common import add_command, epilog, fail
+from harness_cli.common import add_command, epilog, existing_store, fail
 
 _COLUMNS = ("return", "reached", "collided", "steps", "success")
 _MEANS = ("return", "reached_rate", "collided_rate", "steps", "success_rate")  # of replay()
@@ -73,15 +73,13 @@ def _seed(text: str) -> int:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from harness.config import check_device
-    from harness.store.tracking import client, resolve_tracking_uri, store_exists
+    from harness.store.tracking import client
 
     try:
         device = check_device(args.device)
     except ValueError as exc:
         return fail(str(exc))
-    uri = resolve_tracking_uri()
-    if not store_exists(uri):  # reading must not create an empty store
-        return fail(f"no MLflow store at {uri}: nothing to replay")
+    uri = existing_store("nothing to replay")
     from harness.training.evaluation import greedy_gif
     from harness.training.policy_io import PolicyError
     from harness.training.policy_replay import find_run, load_policy, replay

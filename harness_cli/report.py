@@ -9,7 +9,7 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from harness_cli.common import ENVIRONMENT, add_command, fail
+from harness_cli.common import ENVIRONMENT, add_command, existing_store, fail
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -20,8 +20,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         grid = load_grid(args.file)
     except GridError as exc:
         return fail(str(exc))
-    from harness.contract import REPORT_DIR, resolve_tracking_uri
-    from harness.store.client import store_exists
+    from harness.contract import REPORT_DIR
     from harness.store.commit import git_commit
     from harness.store.grid_run import attach_report
     from reports.build import make_report
@@ -29,9 +28,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from reports.expected import expected_runs
 
     out = Path(args.out) if args.out else Path("reports") / grid.name
-    uri = resolve_tracking_uri()
-    if not store_exists(uri):  # reading must not create an empty store
-        return fail(f"no MLflow store at {uri}: run the grid first (harness grid {args.file})")
+    uri = existing_store(f"run the grid first (harness grid {args.file})")
     try:
         report = make_report(grid.name, uri, out, commit=git_commit(), profile=grid.profile,
                              exclude_unhealthy=args.exclude_unhealthy,

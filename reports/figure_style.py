@@ -10,6 +10,7 @@ RC = {"svg.hashsalt": "ur5-drl-report", "pdf.fonttype": 3, "font.size": 8,
 PDF_METADATA = {"CreationDate": None, "ModDate": None}
 PNG_METADATA = {"Software": None}
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+MORE_COLORS = ("tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 #: a curve is thinned to at most this many points
 MAX_POINTS = 500
 #: a figure's area on its figure: (left, bottom, right, top) in figure fractions
@@ -23,5 +24,7 @@ def padded(lo: float, hi: float, frac: float = 0.05) -> tuple[float, float]:
 
 
 def cycle(n: int) -> tuple[str, ...]:
-    """At least ``n`` colours: :data:`COLORS` repeated."""
-    return COLORS * (1 + n // len(COLORS))
+    """At least ``n`` colours: :data:`COLORS`, then (more than five lines: a remedies
+    grid's arms) tab10's other five, so that up to ten lines differ; then repeated."""
+    base = COLORS if n <= len(COLORS) else COLORS + MORE_COLORS
+    return base * (1 + n // len(base))

@@ -6,15 +6,13 @@ configuration's full name, its runs and the rules they broke."""
 from __future__ import annotations
 
 import math
-import re
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.figure import Figure, FigureBase
-from matplotlib.patches import Patch
 
-from reports import metrics
+from reports import health_legend, metrics
 from reports.figure_style import MAX_POINTS, Rect, cycle, padded
 
 #: the health figure's panels: column → y label (``q_abs`` is |q_policy|)
@@ -28,6 +26,7 @@ SHARED = ("return", "saturation", "q_abs")
 KEY = ("line: median of the smoothed curves over a reading's seeds; band: their min-max; "
        "dashed: every seed unhealthy; dotted line: the reading's earliest first broken "
        "rule, \u25b2: each seed's")
+ROW_IN = 2.1  # a row's height when alone, inches (a crowded legend's row: more)
 #: a column's y-range (None: the panel's own), log or linear
 Limits = dict[str, tuple[float, float, bool]]
 
@@ -146,58 +145,31 @@ def _health_panel(ax: object, col: str, groups: dict[str, list[SeedSeries]],
         ax.set_ylim(lim[0], lim[1])
 
 
-def _wrap(text: str, width: int = 44) -> str:
-    """``text`` wrapped at spaces to lines of about ``width`` characters (the column's)."""
-    lines, line = [], ""
-    for word in text.split(" "):
-        if len(line) + len(word) > width:
-            lines.append(line)
-            line = ""
-        line += ("" if not line else " ") + word
-    return "\n".join([*lines, line])
+def _row_text(groups: dict[str, list[SeedSeries]]) -> tuple[list[str], str]:
+    """A row's legend entries and the text under them (:func:`health_legend.legend_text`:
+    per group its name, runs and unhealthy runs; the rules broken, with how many runs
+    broke each)."""
+    counts: dict[str, int] = {}
+    for s in (s for seeds in groups.values() for s in seeds):
+        for r in group_and_rules(s)[1]:
+            counts[r] = counts.get(r, 0) + 1
+    return health_legend.legend_text(list(groups), [len(v) for v in groups.values()],
+                                     [sum(s.unhealthy for s in v) for v in groups.values()],
+                                     counts)
 
 
-def _names(groups: dict[str, list[SeedSeries]]) -> tuple[list[str], list[str]]:
-    """Each group's legend name and the axis values every group of the row shares: with
-    several groups (e.g. a remedies grid's arms), a name keeps only the values that tell
-    it from the others (a name cut at the column's edge could hide them), the shared
-    ones are said once; names wrapped between values to the column."""
-    parts = [re.split(r"-(?=[A-Za-z_][\w.]*=)", g) if g else [] for g in groups]
-    shared = ([x for x in parts[0] if all(x in p for p in parts[1:])]
-              if len(parts) > 1 else [])
-    names = [_wrap(", ".join(x for x in p if x not in shared), 40)
-             or ("the shared values" if shared else "all runs") for p in parts]
-    return names, shared
-
-
-def _row_legend(ax: object, label: str, groups: dict[str, list[SeedSeries]]) -> None:
-    """The row's legend, titled with the configuration's full name: per group its
-    name (:func:`_names`), runs and unhealthy runs; then the axis values the groups
-    share and the rules broken, with how many runs broke each."""
-    ax.axis("off")
-    handles, counts = [], {}
-    names, shared = _names(groups)
-    for color, name, seeds in zip(cycle(len(groups)), names, groups.values(),
-                                  strict=False):
-        bad = sum(s.unhealthy for s in seeds)
-        handles.append(Patch(color=color, alpha=0.6, label=f"{name}\n{len(seeds)} runs, "
-                             f"{bad} unhealthy"))
-        for s in seeds:
-            for r in group_and_rules(s)[1]:
-                counts[r] = counts.get(r, 0) + 1
-    leg = ax.legend(handles=handles, loc="upper left", fontsize=6.5, frameon=False,
-                    title=label, title_fontsize=7.5, alignment="left")
-    text = _wrap("rules broken (runs): " + (", ".join(f"{r} {n}" for r, n in counts.items())
-                                            if counts else "none"))
-    if shared:
-        text = _wrap("all lines: " + ", ".join(shared)) + "\n" + text
-    ax.text(0.0, 0.0, text, transform=ax.transAxes, va="bottom", fontsize=6.2)
-    ax.add_artist(leg)
+def row_heights(configs: list[tuple[str, list[SeedSeries]]], row_in: float = ROW_IN
+                ) -> list[float]:
+    """Each row's height in inches: ``row_in``, or more where its legend needs it (a
+    row's axes take about 1/1.3 of its height: :func:`reports.health_legend.need_inches`)."""
+    return [max(row_in, 1.3 * health_legend.need_inches(*_row_text(_groups(seeds))))
+            for _, seeds in configs]
 
 
 def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
                   window: int | None = None, fig: FigureBase | None = None,
-                  rect: Rect | None = None, limits: Limits | None = None) -> FigureBase:
+                  rect: Rect | None = None, limits: Limits | None = None,
+                  row_in: float = ROW_IN) -> FigureBase:
     """One row per configuration, one panel per :data:`HEALTH_PANELS` column and a legend
     column: per group of seeds (a reading) the median of the smoothed curves (``window``,
     default :func:`reports.metrics.default_window`) with a min-max band, a triangle at
@@ -205,10 +177,18 @@ def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
     column has one y-range (``limits``, default :func:`health_limits` of ``configs``:
     pass the whole grid's when drawing it in parts).
 
-    Alone (``fig`` None): a figure 12.5 in wide, 2.1 in per row, titled ``title``;
-    drawn into ``rect`` of ``fig`` (a page of the PDF): untitled."""
+    Alone (``fig`` None): a figure 12.5 in wide, ``row_in`` (2.1) in per row, more for a
+    row whose legend needs it (:func:`row_heights`), titled ``title``; drawn into
+    ``rect`` of ``fig`` (a page of the PDF): untitled, the rows in those shares."""
     rows = max(1, len(configs))
-    height = 0.9 + 2.1 * rows  # inches, when alone
+    grouped = [(label, _groups(seeds)) for label, seeds in configs]
+    texts = [_row_text(groups) for _, groups in grouped]
+    slots = row_heights(configs, row_in) or [row_in]
+    ratios = None if all(h == row_in for h in slots) else slots
+    height = 0.9 + row_in * rows  # inches, when alone
+    if ratios is not None:  # the axes 1/1.3 of each row's height, spaced by hspace 0.3
+        cells = [h / 1.3 for h in slots]
+        height = 1.45 + sum(cells) + 0.3 * sum(cells) / rows * (rows - 1)
     alone = fig is None
     if fig is None:
         fig = Figure(figsize=(12.5, height))
@@ -216,18 +196,19 @@ def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
     left, bottom, right, top = rect or (0.05, 0.75 / height, 0.99, 1 - 0.7 / height)
     gs = fig.add_gridspec(rows, len(HEALTH_PANELS) + 1, left=left, bottom=bottom,
                           right=right, top=top, wspace=0.28, hspace=0.3,
-                          width_ratios=(1,) * len(HEALTH_PANELS) + (1.3,))
+                          width_ratios=(1,) * len(HEALTH_PANELS) + (1.3,),
+                          height_ratios=ratios)
     fig.text((left + right) / 2, bottom - 0.4 / fig.get_figheight(), KEY, ha="center",
              va="top", fontsize=6.5)  # under the x labels
-    axes = gs[:, :-1].subgridspec(rows, len(HEALTH_PANELS), wspace=0.28,
-                                  hspace=0.3).subplots(sharex=True, squeeze=False)
+    axes = gs[:, :-1].subgridspec(rows, len(HEALTH_PANELS), wspace=0.28, hspace=0.3,
+                                  height_ratios=ratios
+                                  ).subplots(sharex=True, squeeze=False)
     for ax, ylabel in zip(axes[0], HEALTH_PANELS.values(), strict=True):
         ax.set_title(ylabel)
-    for r, (label, seeds) in enumerate(configs):
-        groups = _groups(seeds)
+    for r, ((label, groups), text) in enumerate(zip(grouped, texts, strict=True)):
         for ax, col in zip(axes[r], HEALTH_PANELS, strict=True):
             _health_panel(ax, col, groups, window, limits.get(col))
-        _row_legend(fig.add_subplot(gs[r, -1]), label, groups)
+        health_legend.draw_legend(fig.add_subplot(gs[r, -1]), label, *text)
     if not configs:
         axes[0][0].text(0.5, 0.5, "n/a (no finished runs)", ha="center", va="center",
                         transform=axes[0][0].transAxes)

@@ -21,6 +21,7 @@ from reports.figures import (
     health_figure,
     health_limits,
 )
+from reports.health_figure import row_heights
 from reports.pdf import Document
 from reports.readings import TABLE_NAME as BY_READING
 from reports.tables import Table, split_groups
@@ -83,6 +84,19 @@ def appendices(runs: Table, left_out: Table, health: Table) -> list[tuple[str, T
             if len(t.display)]
 
 
+def health_pages(heights: list[float]) -> list[tuple[int, list[float]]]:
+    """The health figure's rows in pages: (first row, the rows' heights), at most
+    :data:`HEALTH_ROWS` rows and their height a page (a row whose legend needs more than
+    :data:`HEALTH_ROW_HEIGHT`, :func:`reports.health_figure.row_heights`, takes more)."""
+    pages: list[tuple[int, list[float]]] = []
+    for i, h in enumerate(heights):
+        if (not pages or len(pages[-1][1]) == HEALTH_ROWS
+                or sum(pages[-1][1]) + h > HEALTH_ROWS * HEALTH_ROW_HEIGHT + 1e-9):
+            pages.append((i, []))
+        pages[-1][1].append(h)
+    return pages
+
+
 def _title_page(doc: Document, c: Contents) -> None:
     doc.title_block("UR5 DRL ablation report", f"grid {c.grid_name}")
     doc.heading("Provenance and definitions", 12)
@@ -134,14 +148,16 @@ def write(path: Path, c: Contents) -> None:
         if panels:
             doc.figure(lambda fig, rect: curves_figure("", panels, c.window, fig, rect),
                        CURVES_HEIGHT, VALIDATION_CAPTION, pad=CURVES_PAD)
-    chunks = [c.health[i:i + HEALTH_ROWS] for i in range(0, len(c.health), HEALTH_ROWS)]
+    chunks = health_pages(row_heights(c.health, HEALTH_ROW_HEIGHT))
     limits = health_limits(c.health, c.window)  # one y-range per column on every page
     doc.heading("Learner health")
-    for k, chunk in enumerate(chunks or [[]], 1):
+    for k, (start, hs) in enumerate(chunks or [(0, [])], 1):
         part = f" ({k}/{len(chunks)})" if len(chunks) > 1 else ""
+        chunk = c.health[start:start + len(hs)]
         doc.figure(lambda fig, rect, ch=chunk: health_figure("", ch, c.window, fig, rect,
-                                                             limits),
-                   0.85 + HEALTH_ROW_HEIGHT * max(1, len(chunk)),
+                                                             limits, HEALTH_ROW_HEIGHT),
+                   0.85 + (sum(hs) if any(h != HEALTH_ROW_HEIGHT for h in hs) else
+                           HEALTH_ROW_HEIGHT * max(1, len(chunk))),
                    f"Figure H{part}: {c.health_title}", pad=(0.45, 0.7, 0.1, 0.3))
     for letter, (title, t) in zip("ABC", appendices(runs, left_out, health), strict=False):
         doc.heading(f"Appendix {letter}: {title}")

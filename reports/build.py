@@ -1,11 +1,8 @@
-"""Entry point: MLflow experiment → tables, figures, claims, ``report.md`` and
-``report.pdf`` (``python -m reports.build --experiment NAME``; ``harness report``)."""
+"""MLflow experiment → tables, figures, claims, ``report.md`` and ``report.pdf``: what
+``harness report FILE`` (or ``--experiment NAME``) builds, the one entry point."""
 
 from __future__ import annotations
 
-import argparse
-import shlex
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -14,9 +11,7 @@ from pathlib import Path
 import matplotlib
 import pandas as pd
 
-from harness.contract import resolve_tracking_uri
 from reports import (
-    EXIT_CODES,
     aggregates,
     completeness,
     mechanism,
@@ -302,50 +297,3 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
             grid_name, summary, tables, complete, extra, panels, series, HEALTH_TITLE,
             window, val_section, mech, cures))
     return Report(pdf_path, done)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """CLI: ``python -m reports.build --experiment NAME [--tracking-uri URI] [--out DIR]
-    [--exclude-unhealthy]`` (or ``--grid FILE``: the name from a grid YAML, and its
-    configurations checked against the store). Exit 2 on a missing experiment or one
-    with no finished run (or an invalid grid), 3 when the grid's report is incomplete."""
-    ap = argparse.ArgumentParser(prog="python -m reports.build", description=__doc__,
-                                 epilog=EXIT_CODES)
-    src = ap.add_mutually_exclusive_group(required=True)
-    src.add_argument("--experiment", help="MLflow experiment (the grid's name)")
-    src.add_argument("--grid", type=Path, help="grid YAML whose `name:` is the experiment")
-    ap.add_argument("--tracking-uri", default=None, help="default: as in mlflow_schema.md")
-    ap.add_argument("--out", type=Path, default=None, help="default: reports/<name>")
-    ap.add_argument("--cache-dir", type=Path, default=None, help="default: OUT/.cache")
-    ap.add_argument("--commit", default=None, help="commit shown on the title page")
-    ap.add_argument("--profile", default=None, help="profile shown on the title page")
-    ap.add_argument("--window", type=int, default=None, help="moving-average window")
-    ap.add_argument("--exclude-unhealthy", action="store_true",
-                    help="leave unhealthy runs out of tables and claims (docs/health.md)")
-    args = ap.parse_args(argv)
-    try:
-        expected = completeness.expected_runs(args.grid) if args.grid else None
-        name = args.experiment or _grid_name(args.grid)
-        report = make_report(name, args.tracking_uri or resolve_tracking_uri(),
-                             args.out or Path("reports") / name, cache_dir=args.cache_dir,
-                             commit=args.commit, profile=args.profile, window=args.window,
-                             exclude_unhealthy=args.exclude_unhealthy, expected=expected,
-                             command=shlex.join(["python", "-m", "reports.build",
-                                                 *(sys.argv[1:] if argv is None else argv)]))
-    except ValueError as exc:
-        print(f"report: {exc}", file=sys.stderr)
-        return 2
-    if report.completeness is not None:
-        print("\n".join(completeness.stderr_lines(report.completeness)), file=sys.stderr)
-    print(report.pdf)
-    return report.exit_code
-
-
-def _grid_name(path: Path) -> str:
-    from harness.grids.grid import load_grid
-
-    return load_grid(path).name
-
-
-if __name__ == "__main__":
-    sys.exit(main())

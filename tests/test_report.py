@@ -15,7 +15,8 @@ import pytest
 from mlflow.tracking import MlflowClient
 from pypdf import PdfReader
 
-from reports.build import build_report, main
+from harness_cli.main import main as harness
+from reports.build import build_report
 from reports.fetch import fetch_grid
 
 _spec = importlib.util.spec_from_file_location(
@@ -216,21 +217,31 @@ def test_history_fallback_and_cache(store, tmp_path):
     assert len(list((tmp_path / "cache").glob("*.episodes.parquet"))) == 2
 
 
-def test_no_finished_run_is_an_error(store, tmp_path, capsys):
+def test_no_finished_run_is_an_error(store, tmp_path, capsys, monkeypatch):
     uri, client, exp, _ = new_experiment(store, "empty")
     write_run(client, exp, tmp_path / "w", algo="sac", strategy="dynamic", reward="all",
               seed=0, status="RUNNING")
     with pytest.raises(ValueError, match="no FINISHED run"):
         build_report("empty", uri, tmp_path / "out")
-    assert main(["--experiment", "empty", "--tracking-uri", uri,
-                 "--out", str(tmp_path / "out")]) == 2
-    assert main(["--experiment", "nope", "--tracking-uri", uri]) == 2
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    out = ["--out", str(tmp_path / "out")]
+    assert harness(["report", "--experiment", "empty", *out]) == 2
+    assert "'empty' has no FINISHED run" in capsys.readouterr().err
+    assert harness(["report", "--experiment", "nope", *out]) == 2
     assert "no MLflow experiment" in capsys.readouterr().err
     grid_yaml = tmp_path / "g.yaml"
-    grid_yaml.write_text("name: empty\nprofile: smoke\n")  # --grid: validated in full
-    assert main(["--grid", str(grid_yaml), "--tracking-uri", uri]) == 2
+    grid_yaml.write_text("name: empty\nprofile: smoke\n")  # a grid: validated in full
+    assert harness(["report", str(grid_yaml), *out]) == 2
     assert "axes: required key is missing" in capsys.readouterr().err
     grid_yaml.write_text("name: empty\nprofile: smoke\naxes: {algo: [sac], strategy: "
                          "[dynamic], reward: [all], seed: [0]}\n")
-    assert main(["--grid", str(grid_yaml), "--tracking-uri", uri]) == 2
+    assert harness(["report", str(grid_yaml), *out]) == 2
     assert "'empty' has no FINISHED run" in capsys.readouterr().err
+    # one source, not two and not none; a window of at least one episode
+    assert harness(["report", str(grid_yaml), "--experiment", "empty", *out]) == 2
+    assert "give a grid FILE or --experiment NAME" in capsys.readouterr().err
+    assert harness(["report", *out]) == 2
+    assert "give a grid FILE or --experiment NAME" in capsys.readouterr().err
+    assert harness(["report", "--experiment", "empty", "--window", "0", *out]) == 2
+    assert "--window: must be at least 1 (got 0)" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -219,6 +219,21 @@ class Report:
         return self.completeness.exit_code if self.completeness else 0
 
 
+def _paper_ids(data: GridData) -> set[str] | None:
+    """The runs the paper's tables, claims and Figures 9-10 aggregate: those of the
+    studies ``table4``/``table5`` (:func:`reports.readings.paper_ids`); in a grid without
+    them, the runs of the paper's method, every remedy off, when some run has one on (a
+    remedies grid: its arms are compared on the remedies page, not pooled into Table 4's
+    dynamic row); else ``None``, every run."""
+    ids = readings.paper_ids(data.runs)
+    if ids is not None:
+        return ids
+    labels = remedies.remedy_labels(data, data.runs)
+    if not remedies.has_remedies(labels):
+        return None
+    return set(data.runs.loc[labels == "none", "run_id"])
+
+
 def build_report(grid_name: str, tracking_uri: str, out_dir: Path, **kw) -> Path:
     """:func:`make_report`, returning the path of ``report.pdf`` only."""
     return make_report(grid_name, tracking_uri, out_dir, **kw).pdf
@@ -260,11 +275,11 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                          "aggregate with --exclude-unhealthy")
     out_dir.mkdir(parents=True, exist_ok=True)
     per_run = run_metrics(data, window)
-    paper = readings.paper_runs(per_run, data.runs)  # the runs of studies table4/table5
+    among = _paper_ids(data)
+    paper = per_run if among is None else per_run[per_run["run_id"].isin(among)]
     agg = aggregate(paper)
     claims = claims_table(paper)
-    add_run_counts(claims, paper, data, health, exclude_unhealthy,
-                   among=readings.paper_ids(data.runs))
+    add_run_counts(claims, paper, data, health, exclude_unhealthy, among=among)
     tables = [table4(agg), table5(agg), claims, eval_table(agg),
               runs_table(data, per_run), excluded_table(data), htable]
     complete = completeness.table(done)

@@ -241,3 +241,20 @@ def test_verdict_rule_and_variant_text() -> None:
     assert variant([("axis.r_time_far", "prose"), ("axis.bc_alpha", "None")]) == (
         "r_time_far=prose")
     assert variant([("axis.env.max_return", "150")]) == "env.max_return=150"
+
+
+def test_a_remedies_grid_tables_the_paper_method_only(built) -> None:
+    """Without studies table4/table5, a grid with remedy arms aggregates only its no-remedy
+    runs into Tables 4-5 (the paper's method); the arms are the remedies page's. A grid
+    with no remedy anywhere aggregates every run."""
+    t4 = _csv(built["remedies"], "table4").set_index(["algo", "strategy"])
+    # DDPG dynamic: none (2 seeds) — not layernorm's 2 nor handover's 2 more
+    assert t4.loc[("ddpg", "dynamic"), "n_seeds"] == 2
+    assert t4.loc[("td3", "dynamic"), "n_seeds"] == 2
+    assert t4.loc[("ddpg", "random"), "n_seeds"] == 1
+    # the none arm's successes: 4 and 6 of 20 episodes (layernorm's are the same counts,
+    # so the reached % of the last evaluation tells the arms apart: none 1.0 and 0.0)
+    assert t4.loc[("ddpg", "dynamic"), "eval_success_last_pct"] == pytest.approx(50.0)
+    plain = _csv(built["plain"], "table4").set_index(["algo", "strategy"])
+    assert plain.loc[("ddpg", "dynamic"), "n_seeds"] == 2
+    assert plain.loc[("sac", "dynamic"), "n_seeds"] == 2

@@ -1,8 +1,11 @@
 # Remedies for learning from the guide (issue 22; docs/remedies.md says what each does and
 # where it comes from): Table 4's dynamic configurations (reward all), with no remedy
 # (the paper's method) and with each remedy alone, 3 seeds. The studies pin every other
-# remedy at its default. 9 arms x 3 algorithms x 3 seeds: 81 runs.
-# The standard profile (500 episodes x 300 steps, width 64): ~12 M member-steps, hours on
+# remedy at its default. 9 arms x 3 algorithms x 3 seeds: 81 runs; then the best two
+# combined (issue 22: no remedy alone made SAC's greedy policy reach the target):
+# layernorm + bc, the two that kept every SAC run healthy, bc being the one that reached
+# at all (bc_fade ends the anchor with the guide): 10 arms, 90 runs.
+# The standard profile (500 episodes x 300 steps, width 64): ~13 M member-steps, hours on
 # 2 cores (remedies_early.yaml is its first 60 episodes). The warm-up is 10,000 steps
 # (TD3's reference practice: 10^4 to 2.5 x 10^4).
 name: remedies
@@ -101,4 +104,13 @@ studies:
     warmup_steps: [0]
     noise_after_blend: [false]
     strategy: [handover]
+  layernorm_bc:
+    critic_norm: [layernorm]
+    bc_alpha: [2.5]
+    bc_fade: [false]
+    target_clip: [false]
+    bootstrap_guide: [false]
+    warmup_steps: [0]
+    noise_after_blend: [false]
+    strategy: [dynamic]
 overrides: {}

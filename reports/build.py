@@ -61,8 +61,7 @@ from reports.tables import (
 
 FIG9_TITLE = "Figure 9: random vs dynamic action selection (reward all)"
 FIG10_TITLE = "Figure 10: reward subsets (strategy dynamic)"
-HEALTH_TITLE = ("Learner health per configuration (every run judged; dashed: unhealthy, "
-                "dotted line: first broken rule)")
+HEALTH_TITLE = "Learner health per configuration (every run judged; the key is below)"
 
 
 def _curve(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame, key: tuple[str, ...],

@@ -32,12 +32,6 @@ def paper_ids(runs: pd.DataFrame) -> set[str] | None:
     return set(runs.loc[member, "run_id"]) if member.any() else None
 
 
-def paper_runs(per_run: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
-    """The rows of ``per_run`` that the paper's tables aggregate (:func:`paper_ids`)."""
-    ids = paper_ids(runs)
-    return per_run if ids is None else per_run[per_run["run_id"].isin(ids)]
-
-
 def claims_by_reading(data: GridData, per_run: pd.DataFrame,
                       health: dict[str, RunHealth], excluded: bool) -> Table | None:
     """The claims re-checked on the runs of each study outside :data:`PAPER_STUDIES`, once

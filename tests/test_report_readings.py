@@ -38,13 +38,11 @@ def frames() -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def test_the_paper_tables_read_only_the_runs_of_studies_table4_and_table5() -> None:
-    per_run, runs = frames()
+    _, runs = frames()
     assert readings.paper_ids(runs) == {"e-dyn", "e-rnd"}
-    assert list(readings.paper_runs(per_run, runs)["run_id"]) == ["e-dyn", "e-rnd"]
     # a grid without those studies: every run is the paper's
     untagged = runs.assign(studies="full")
     assert readings.paper_ids(untagged) is None
-    assert readings.paper_runs(per_run, untagged) is per_run
 
 
 def test_the_claims_are_rechecked_under_each_reading_of_a_study() -> None:

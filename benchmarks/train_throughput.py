@@ -299,7 +299,7 @@ def plain_updates_per_s(updates: int, seed: int) -> float:
 # -- the benchmark -------------------------------------------------------------------------
 def profile(algo: str, steps: int, strategy: str) -> None:
     """Ours ``algo`` under cProfile over the timed window: top 15 by tottime, and a breakdown."""
-    prof = cProfile.Profile()
+    prof = cProfile.Profile(clock)  # the window's clock: CPU time unless --clock wall
     span: dict[str, float] = {}
 
     def window(opening: bool) -> None:

@@ -72,7 +72,8 @@ def remedy_verdicts(table: Table) -> list[tuple[str, str]]:
     """Each remedy and its verdict line (the ``remedies_verdicts`` table's rows)."""
     d = table.display
     return [(row["Remedy"], "the policy learns to reach the target alone: "
-             + row["The policy learns to reach the target alone"])
+             + row["The policy learns to reach the target alone"]
+             + "; it succeeds alone: " + row["The policy succeeds alone"])
             for _, row in d.iterrows()]
 
 

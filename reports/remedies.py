@@ -12,7 +12,8 @@ Shown when some run of the grid has a remedy on (``docs/remedies.md``): a field 
   :func:`reports.metrics.success_split`); health; and the verdict;
 - ``remedies_onsets``: the onsets of :mod:`reports.mechanism`;
 - ``remedies_verdicts``: one line per remedy, *the policy learns to reach the target
-  alone: yes / no* (:data:`RULE`).
+  alone: yes / no* (:data:`RULE`), and whether it *succeeds alone*, the return at the
+  cap (:data:`SUCCESS_RULE`): a policy can reach the target and still end below rest.
 """
 
 from __future__ import annotations
@@ -34,8 +35,17 @@ ORDER = ("none", "layernorm", "bc", "bc_fade", "target_clip", "bootstrap_guide",
 REACH = 50.0
 RULE = ("yes when the greedy policy reaches the target in at least half of the "
         "evaluation episodes at the last evaluation (mean over seeds >= 50 %)")
+#: reaching is not succeeding: an arm can pass through the target and still end below the
+#: arm at rest; the second verdict reads the paper's success (the return cap reached)
+SUCCESS_RULE = ("yes when the greedy policy succeeds (its return reaches the cap) in at "
+                "least half of the evaluation episodes at the last evaluation (mean over "
+                "seeds >= 50 %)")
 YES, NO, NOT_MEASURED = "yes", "no", "n/a (no evaluation)"
+#: the verdicts table's two verdict columns, by verb
+VERDICT_COLUMNS = {"learns": "The policy learns to reach the target alone",
+                   "succeeds": "The policy succeeds alone"}
 OUTCOME = (("eval_reached_last_pct", "Greedy reached %", 1),
+           ("eval_success_last_pct", "Greedy success %", 1),
            ("eval_return_last", "Greedy return", 1),
            ("guide_reached_pct", "Guide alone reached %", 1),
            ("guide_return", "Guide alone return", 1),
@@ -79,11 +89,12 @@ def has_remedies(labels: pd.Series) -> bool:
     return bool((labels != "none").any())
 
 
-def verdict(mean_reached_pct: float) -> str:
-    """:data:`RULE` on the mean over seeds of the last evaluation's reached %."""
-    if math.isnan(mean_reached_pct):
+def verdict(mean_pct: float) -> str:
+    """:data:`RULE` (or :data:`SUCCESS_RULE`) on the mean over seeds of the last
+    evaluation's reached (succeeded) %."""
+    if math.isnan(mean_pct):
         return NOT_MEASURED
-    return YES if mean_reached_pct >= REACH else NO
+    return YES if mean_pct >= REACH else NO
 
 
 def _health_cell(grp: pd.DataFrame, health: dict[str, RunHealth]) -> tuple[int, str]:
@@ -135,13 +146,16 @@ def remedies_table(frame: pd.DataFrame, health: dict[str, RunHealth]) -> Table:
         train_d, train_s = side_by_side_stats(grp, TRAINING)
         n_bad, hcell = _health_cell(grp, health)
         says = verdict(out_d["eval_reached_last_pct"])
+        succeeds = verdict(out_d["eval_success_last_pct"])
         data_rows.append({**data, "n_runs": len(grp), **out_d, **train_d,
-                          "n_unhealthy": n_bad, "learns": says})
+                          "n_unhealthy": n_bad, "learns": says, "succeeds": succeeds})
         disp_rows.append({**disp, "Runs": str(len(grp)), **out_s, **train_s,
-                          "Health": hcell, "Learns to reach alone": says})
+                          "Health": hcell, "Learns to reach alone": says,
+                          "Succeeds alone": succeeds})
     return Table("remedies", "Remedies: the greedy policy at the last evaluation against "
                  "the IK guide alone and the arm at rest, training success, health; mean "
-                 f"[95 % CI] over seeds. Learns to reach alone: {RULE}",
+                 f"[95 % CI] over seeds. Learns to reach alone: {RULE}. Succeeds alone: "
+                 f"{SUCCESS_RULE}",
                  pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
@@ -170,28 +184,29 @@ def verdicts_table(frame: pd.DataFrame) -> Table:
         mine = frame[frame["remedy"] == remedy]
         data: dict = {"remedy": remedy}
         disp: dict = {"Remedy": remedy}
-        yes = []
-        for algo in algos:
-            runs = mine[mine["algo"] == algo]
-            (est, lo, hi), _ = mean_cell(runs["eval_reached_last_pct"].to_numpy(float), 1)
-            says = verdict(est) if len(runs) else NA
-            yes += [LABELS.get(algo, algo)] if says == YES else []
-            data |= {f"{algo}_reached_pct": est, f"{algo}_reached_pct_lo": lo,
-                     f"{algo}_reached_pct_hi": hi, f"{algo}_learns": says,
-                     f"{algo}_n_runs": len(runs)}
-            sure = " (whole interval >= 50 %)" if says == YES and lo >= REACH else ""
-            data[f"{algo}_interval_clears"] = bool(sure)
-            disp[f"{LABELS.get(algo, algo)}: greedy reached % (runs)"] = (
-                f"{fmt_ci(est, lo, hi)} ({len(runs)}): {says}{sure}" if len(runs) else NA)
-        measured = [data[f"{a}_learns"] for a in algos if data[f"{a}_learns"] in (YES, NO)]
-        data["learns"] = YES if yes else NO if measured else NOT_MEASURED
-        disp["The policy learns to reach the target alone"] = (
-            f"yes ({', '.join(yes)})" if yes else data["learns"])
+        for column, name, verb in (("eval_reached_last_pct", "reached", "learns"),
+                                   ("eval_success_last_pct", "success", "succeeds")):
+            yes = []
+            for algo in algos:
+                runs = mine[mine["algo"] == algo]
+                (est, lo, hi), _ = mean_cell(runs[column].to_numpy(float), 1)
+                says = verdict(est) if len(runs) else NA
+                yes += [LABELS.get(algo, algo)] if says == YES else []
+                data |= {f"{algo}_{name}_pct": est, f"{algo}_{name}_pct_lo": lo,
+                         f"{algo}_{name}_pct_hi": hi, f"{algo}_{verb}": says}
+                sure = " (whole interval >= 50 %)" if says == YES and lo >= REACH else ""
+                data[f"{algo}_{name}_interval_clears"] = bool(sure)
+                data[f"{algo}_n_runs"] = len(runs)
+                disp[f"{LABELS.get(algo, algo)}: greedy {name} % (runs)"] = (
+                    f"{fmt_ci(est, lo, hi)} ({len(runs)}): {says}{sure}" if len(runs) else NA)
+            measured = [data[f"{a}_{verb}"] for a in algos if data[f"{a}_{verb}"] in (YES, NO)]
+            data[verb] = YES if yes else NO if measured else NOT_MEASURED
+            disp[VERDICT_COLUMNS[verb]] = f"yes ({', '.join(yes)})" if yes else data[verb]
         data_rows.append(data)
         disp_rows.append(disp)
-    return Table("remedies_verdicts", f"Remedies: the verdicts ({RULE}; the interval is "
-                 "the 95 % bootstrap CI over seeds)", pd.DataFrame(data_rows),
-                 pd.DataFrame(disp_rows))
+    return Table("remedies_verdicts", f"Remedies: the verdicts (learns to reach: {RULE}; "
+                 f"succeeds: {SUCCESS_RULE}; the interval is the 95 % bootstrap CI over "
+                 "seeds)", pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
 def report_tables(data: GridData, frame: pd.DataFrame, health: dict[str, RunHealth]

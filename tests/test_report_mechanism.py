@@ -28,13 +28,15 @@ def write_run(client: MlflowClient, exp: str, work: Path, *, algo: str, seed: in
               axes: dict | None = None, sat_from: float = math.inf,
               q_from: float = math.inf, q_low: float = 0.0, successes: int = 0,
               reached: list[float] | None = None, guide: tuple[float, float] | None = None,
-              rest: float = -5.0, health: str = "healthy", rules: str = "") -> str:
+              rest: float = -5.0, health: str = "healthy", rules: str = "",
+              succeeded: list[float] | None = None) -> str:
     """One FINISHED run as the recorder leaves it: tags, params (the run's config),
     ``episodes.parquet`` and ``eval.parquet``; no ``onset/*`` metric, so the report has
     to compute the onsets from the tables. Saturation 1 from ``sat_from`` (else 0), Q on
     the batch ``1e6`` from ``q_from`` (else ``q_low``; Q at π(s) stays at ``q_low``),
     episodes 1..``successes`` succeed (return +10, else −10), evaluation reached rates
-    ``reached`` at :data:`EVAL_AT`, the guide alone (reached rate, return) or NaN."""
+    ``reached`` at :data:`EVAL_AT` (success rates ``succeeded``, else the same), the guide
+    alone (reached rate, return) or NaN."""
     cfg = RunConfig(algo=algo, strategy=strategy, reward="all", seed=seed, episodes=N,
                     **(config or {}))
     axes = axes or {}
@@ -55,7 +57,8 @@ def write_run(client: MlflowClient, exp: str, work: Path, *, algo: str, seed: in
         "saturation": np.where(e >= sat_from, 1.0, 0.0)})
     reach = np.asarray(reached or [0.0] * 4, dtype=float)
     g_reach, g_ret = guide if guide else (math.nan, math.nan)
-    ev = pd.DataFrame({"episode": EVAL_AT, "reached_rate": reach, "success_rate": reach,
+    won = reach if succeeded is None else np.asarray(succeeded, dtype=float)
+    ev = pd.DataFrame({"episode": EVAL_AT, "reached_rate": reach, "success_rate": won,
                        "return": 10 * reach - 20, "rest_return": rest,
                        "guide_return": g_ret, "guide_reached_rate": g_reach,
                        "guide_success_rate": g_reach})
@@ -79,7 +82,8 @@ def built(tmp_path_factory) -> dict[str, Path]:
       cap 200, below SAC's cap with its entropy bonus, ≈ 574), in seed 1 the batch Q at
       1e6 from episode 12.
     - ``g1``: remedies none / layernorm / handover × DDPG, TD3 × seeds 0/1, plus a DDPG
-      random run (not a guided run: not on the remedies page)."""
+      random run (not a guided run: not on the remedies page). DDPG layernorm reaches
+      (0.6, 0.8 at the last evaluation) but succeeds less (0.0, 0.2)."""
     root = tmp_path_factory.mktemp("mech")
     uri = f"sqlite:///{root}/mlflow.db"
     client = MlflowClient(tracking_uri=uri)
@@ -103,6 +107,8 @@ def built(tmp_path_factory) -> dict[str, Path]:
             write_run(client, exp, work, algo=algo, seed=seed, strategy=strategy,
                       config=config, axes={"critic_norm": config.get("critic_norm", "none")},
                       successes=4 + 2 * seed, reached=[0, 0, 0, final],
+                      succeeded=([0, 0, 0, 0.2 * seed] if (arm, algo) == ("layernorm", "ddpg")
+                                 else None),
                       guide=None if (arm, algo) == ("layernorm", "td3")
                       else (1.0, 14.0 + 2 * seed), rest=-4.0 - 2 * seed,
                       health="unhealthy" if unhealthy else "healthy",
@@ -183,6 +189,10 @@ def test_the_remedies_page_per_remedy_and_algorithm(built) -> None:
     assert t.loc[("none", "td3"), "learns"] == "no"
     assert t.loc[("layernorm", "ddpg"), "learns"] == "yes"
     assert t.loc[("layernorm", "td3"), "learns"] == "no"
+    # reaching is not succeeding: the second verdict reads the greedy success
+    assert t.loc[("layernorm", "ddpg"), "eval_success_last_pct"] == pytest.approx(10)
+    assert t.loc[("layernorm", "ddpg"), "succeeds"] == "no"
+    assert none["succeeds"] == "yes"
     # training success: 4/20 and 6/20 of all episodes; 4/10 and 6/10 of the guide-led
     # ones (episodes 1-10, 1 - rate >= 0.5), none of the policy-led
     assert (none["success_pct"], none["success_pct_lo"], none["success_pct_hi"]) == (
@@ -202,9 +212,11 @@ def test_one_verdict_per_remedy(built) -> None:
     v = _csv(built["remedies"], "remedies_verdicts").set_index("remedy")
     assert list(v.index) == ["none", "layernorm", "handover"]
     assert list(v["learns"]) == ["yes", "yes", "no"]
+    assert list(v["succeeds"]) == ["yes", "no", "no"]
+    assert v.loc["layernorm", "ddpg_success_pct"] == pytest.approx(10)
     assert v.loc["handover", "td3_reached_pct"] == pytest.approx(45)
-    assert not v.loc["none", "ddpg_interval_clears"]  # [0, 100]
-    assert v.loc["layernorm", "ddpg_interval_clears"]  # 70 [60, 80]
+    assert not v.loc["none", "ddpg_reached_interval_clears"]  # [0, 100]
+    assert v.loc["layernorm", "ddpg_reached_interval_clears"]  # 70 [60, 80]
     shown = (built["remedies"] / "remedies_verdicts.md").read_text()
     assert "| none |" in shown and "yes (DDPG)" in shown
     assert "70.0 [60.0, 80.0] (2): yes (whole interval >= 50 %)" in shown
@@ -213,6 +225,7 @@ def test_one_verdict_per_remedy(built) -> None:
     text = "".join(p.extract_text() for p in PdfReader(built["remedies_pdf"]).pages)
     assert "Remedies: does the policy learn to reach the target alone?" in text
     assert "learns to reach the target alone: yes (DDPG)" in text
+    assert "layernorm" in text and "it succeeds alone: no" in text
     mech = _csv(built["remedies"], "mechanism")
     assert set(mech["critic_norm"]) == {"none", "layernorm"}
 

@@ -18,6 +18,8 @@ from harness_cli.common import add_command, epilog, existing_store, fail
 
 _COLUMNS = ("return", "reached", "collided", "steps", "success")
 _MEANS = ("return", "reached_rate", "collided_rate", "steps", "success_rate")  # of replay()
+#: where each episode's return came from (the UR5 env's rows only): the terms' sums, cm
+_TERMS = ("r_target", "r_obstacle", "r_energy", "r_time", "closest_cm")
 
 
 def register(sub: Any) -> None:
@@ -28,7 +30,10 @@ def register(sub: Any) -> None:
         "evaluation with the highest eval/return) from the store, rebuild the run's env "
         "from its config.yaml and play greedy episodes on its evaluation scenarios: each "
         "episode's return, reached, collided, steps and success, then the means, which "
-        "equal the run's eval/* at that evaluation for its own seed and eval_episodes.",
+        "equal the run's eval/* at that evaluation for its own seed and eval_episodes; "
+        "on the UR5 env then where each return came from: each reward term's sum over "
+        "the episode (before the subset and the cap) and the closest the end effector "
+        "came to the target, in cm.",
         epilog("  0  played"))
     cmd.add_argument("run", metavar="RUN",
                      help="an MLflow run id, a run name or a config-hash prefix (unique "
@@ -100,6 +105,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     for e, row in enumerate(rows, 1):
         print(f"{e:7} " + " ".join(f"{_fmt(row[c], c == 'return'):>10}" for c in _COLUMNS))
     print("mean    " + " ".join(f"{_fmt(means[k], True):>10}" for k in _MEANS))
+    if rows and all(c in rows[0] for c in _TERMS):
+        print("episode " + " ".join(f"{c:>10}" for c in _TERMS))
+        for e, row in enumerate(rows, 1):
+            print(f"{e:7} " + " ".join(f"{_fmt(row[c], True):>10}" for c in _TERMS))
     if args.gif:
         cfg = config if args.seed is None else config.model_copy(update={"seed": args.seed})
         data = greedy_gif(saved.policy, cfg, 0)

@@ -22,6 +22,7 @@ from harness.config import make_config
 from harness.contract import POLICY_FILES
 from harness.store.tracking import RunTracker
 from harness.training.env_adapter import EVAL_SEED_OFFSET, make_gym_env, reset_episode
+from harness.training.evaluation import TERM_KEYS
 from harness.training.policy_io import (
     PolicyError,
     decode,
@@ -84,6 +85,13 @@ def test_replayed_policies_give_the_logged_evaluations(store: str, algo: str) ->
     rows, _ = replay(saved, episodes=3)
     assert [r["return"] for r in rows[:2]] == [r["return"] for r in replay(saved)[0]]
     assert all(r["steps"] <= saved.config.max_steps for r in rows)
+    # Where each return came from: under reward "all", below the cap, the terms' sums
+    # add up to the return (the return is their sum, step by step)
+    assert saved.config.reward == "all"
+    for r in rows:
+        assert r["closest_cm"] >= 0 and r["r_obstacle"] < 0 and r["r_energy"] <= 0
+        if r["return"] < 199.0:
+            assert sum(r[k] for k in TERM_KEYS) == pytest.approx(r["return"], abs=1e-6)
 
 
 class _Sink:
@@ -185,7 +193,14 @@ def test_the_cli_replays_a_run_in_a_fresh_process(store: str, tmp_path: Path) ->
     lines = proc.stdout.splitlines()
     best = max(logged.values())
     assert lines[0].startswith(f"run {result.run_id} (td3-dynamic-all-s0), best policy")
-    assert lines[-2].split()[:2] == ["mean", f"{best:.4f}"]
+    mean = next(i for i, line in enumerate(lines) if line.startswith("mean "))
+    assert lines[mean].split()[:2] == ["mean", f"{best:.4f}"]
+    # then where each return came from: the four terms' sums and the closest approach
+    assert lines[mean + 1].split() == ["episode", "r_target", "r_obstacle", "r_energy",
+                                       "r_time", "closest_cm"]
+    first = [float(v) for v in lines[mean + 2].split()[1:]]
+    assert first[1] < 0 and first[2] <= 0 and first[4] >= 0  # repulsion, energy: ≤ 0
+    assert lines[-1] == f"GIF written: {gif}"
     assert gif.read_bytes()[:4] == b"GIF8"
     # By name and by config-hash prefix too (unique in this store).
     for ref in ("td3-dynamic-all-s0", _config("td3").config_hash()[:6]):

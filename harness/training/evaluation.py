@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from envs.rewards import succeeded
+from envs.rewards import TERMS, succeeded
 from harness.config import RunConfig
 from harness.training.env_adapter import (
     EVAL_SEED_OFFSET,
@@ -30,11 +30,16 @@ from harness.training.env_adapter import (
     reset_episode,
 )
 
+#: the UR5 env's per-step reward terms in ``info`` (``r_target``, …), summed per episode
+TERM_KEYS = tuple(f"r_{t}" for t in TERMS)
+
 
 @dataclass(frozen=True)
 class Played:
     """Greedy episodes of one member: one row per episode (``return``, ``reached``,
-    ``collided``, ``steps``, ``success``) and the means an evaluation logs
+    ``collided``, ``steps``, ``success``; on the UR5 env also each reward term's sum over
+    the episode, :data:`TERM_KEYS`, before the subset and the cap, and ``closest_cm``, the
+    closest the end effector came to the target) and the means an evaluation logs
     (``reached_rate``, ``success_rate``, ``return``)."""
 
     rows: list[dict[str, float]]
@@ -122,6 +127,9 @@ class Evaluator:
         reached = np.zeros((len(members), episodes))
         collided = np.zeros((len(members), episodes))
         steps = np.zeros((len(members), episodes), dtype=np.int64)
+        # Where the return came from (UR5 env): each term's sum and the closest approach
+        terms = np.zeros((len(members), episodes, len(TERM_KEYS)))
+        closest = np.full((len(members), episodes), math.inf)
         for e in range(episodes):
             envs = [by_member[m] for m in members]
             starts = [reset_episode(env, self.configs[m], self.configs[m].seed + EVAL_SEED_OFFSET,
@@ -145,6 +153,9 @@ class Evaluator:
                     infos[i] = info
                     returns[i, e] += r
                     steps[i, e] += 1
+                    if "d_target" in info:
+                        terms[i, e] += [info[key] for key in TERM_KEYS]
+                        closest[i, e] = min(closest[i, e], info["d_target"])
                     if term or trunc:
                         live[i] = False
                         cfg = self.configs[members[i]]
@@ -156,7 +167,11 @@ class Evaluator:
             success = [success_of(cfg, r, d) for r, d in zip(returns[i], reached[i], strict=True)]
             rows = [{"return": float(returns[i, e]), "reached": float(reached[i, e]),
                      "collided": float(collided[i, e]), "steps": int(steps[i, e]),
-                     "success": success[e]} for e in range(episodes)]
+                     "success": success[e],
+                     **({} if math.isinf(closest[i, e]) else {
+                         **dict(zip(TERM_KEYS, terms[i, e].tolist(), strict=True)),
+                         "closest_cm": 100.0 * float(closest[i, e])})}
+                    for e in range(episodes)]
             means = {"reached_rate": float(reached[i].mean()),
                      "success_rate": float(np.mean(success)), "return": float(returns[i].mean())}
             out[m] = Played(rows, means)

@@ -97,11 +97,19 @@ def verdict(mean_pct: float) -> str:
     return YES if mean_pct >= REACH else NO
 
 
-def _health_cell(grp: pd.DataFrame, health: dict[str, RunHealth]) -> tuple[int, str]:
-    bad = [health[r] for r in grp["run_id"] if r in health and health[r].verdict == UNHEALTHY]
+def _health_cell(grp: pd.DataFrame, health: dict[str, RunHealth]) -> tuple[int, int, str]:
+    """``(unhealthy runs, those of them that end above rest, the cell)``: a run is tagged
+    unhealthy once a rule fires, so a run that later recovers (its last greedy return
+    above the arm at rest's) is named as such."""
+    is_bad = grp["run_id"].map(lambda r: r in health and health[r].verdict == UNHEALTHY)
+    bad = [health[r] for r in grp.loc[is_bad, "run_id"]]
     rules = sorted({rule for h in bad for rule in h.rules})
+    mine = grp[is_bad]
+    recovered = int((mine["eval_return_last"] > mine["rest_return"]).sum())
     cell = f"{len(bad)}/{len(grp)} unhealthy" + (f" ({', '.join(rules)})" if rules else "")
-    return len(bad), cell
+    if recovered:
+        cell += f"; {recovered} of them end above rest"
+    return len(bad), recovered, cell
 
 
 def _remedy_rank(label: str) -> tuple[int, str]:
@@ -144,11 +152,12 @@ def remedies_table(frame: pd.DataFrame, health: dict[str, RunHealth]) -> Table:
         data, disp = _key_cells(keys, remedy, values)
         out_d, out_s = side_by_side_stats(grp, OUTCOME)
         train_d, train_s = side_by_side_stats(grp, TRAINING)
-        n_bad, hcell = _health_cell(grp, health)
+        n_bad, n_recovered, hcell = _health_cell(grp, health)
         says = verdict(out_d["eval_reached_last_pct"])
         succeeds = verdict(out_d["eval_success_last_pct"])
         data_rows.append({**data, "n_runs": len(grp), **out_d, **train_d,
-                          "n_unhealthy": n_bad, "learns": says, "succeeds": succeeds})
+                          "n_unhealthy": n_bad, "n_unhealthy_above_rest": n_recovered,
+                          "learns": says, "succeeds": succeeds})
         disp_rows.append({**disp, "Runs": str(len(grp)), **out_s, **train_s,
                           "Health": hcell, "Learns to reach alone": says,
                           "Succeeds alone": succeeds})

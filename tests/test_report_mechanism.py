@@ -29,14 +29,16 @@ def write_run(client: MlflowClient, exp: str, work: Path, *, algo: str, seed: in
               q_from: float = math.inf, q_low: float = 0.0, successes: int = 0,
               reached: list[float] | None = None, guide: tuple[float, float] | None = None,
               rest: float = -5.0, health: str = "healthy", rules: str = "",
-              succeeded: list[float] | None = None) -> str:
+              succeeded: list[float] | None = None, last_return: float | None = None
+              ) -> str:
     """One FINISHED run as the recorder leaves it: tags, params (the run's config),
     ``episodes.parquet`` and ``eval.parquet``; no ``onset/*`` metric, so the report has
     to compute the onsets from the tables. Saturation 1 from ``sat_from`` (else 0), Q on
     the batch ``1e6`` from ``q_from`` (else ``q_low``; Q at π(s) stays at ``q_low``),
     episodes 1..``successes`` succeed (return +10, else −10), evaluation reached rates
-    ``reached`` at :data:`EVAL_AT` (success rates ``succeeded``, else the same), the guide
-    alone (reached rate, return) or NaN."""
+    ``reached`` at :data:`EVAL_AT` (success rates ``succeeded``, else the same; greedy
+    return 10 × reached − 20, or ``last_return`` at the last), the guide alone (reached
+    rate, return) or NaN."""
     cfg = RunConfig(algo=algo, strategy=strategy, reward="all", seed=seed, episodes=N,
                     **(config or {}))
     axes = axes or {}
@@ -59,7 +61,10 @@ def write_run(client: MlflowClient, exp: str, work: Path, *, algo: str, seed: in
     g_reach, g_ret = guide if guide else (math.nan, math.nan)
     won = reach if succeeded is None else np.asarray(succeeded, dtype=float)
     ev = pd.DataFrame({"episode": EVAL_AT, "reached_rate": reach, "success_rate": won,
-                       "return": 10 * reach - 20, "rest_return": rest,
+                       "return": np.r_[10 * reach[:-1] - 20,
+                                       10 * reach[-1] - 20 if last_return is None
+                                       else last_return],
+                       "rest_return": rest,
                        "guide_return": g_ret, "guide_reached_rate": g_reach,
                        "guide_success_rate": g_reach})
     d = work / run_id
@@ -83,7 +88,8 @@ def built(tmp_path_factory) -> dict[str, Path]:
       1e6 from episode 12.
     - ``g1``: remedies none / layernorm / handover × DDPG, TD3 × seeds 0/1, plus a DDPG
       random run (not a guided run: not on the remedies page). DDPG layernorm reaches
-      (0.6, 0.8 at the last evaluation) but succeeds less (0.0, 0.2)."""
+      (0.6, 0.8 at the last evaluation) but succeeds less (0.0, 0.2); DDPG handover
+      seed 1 is tagged unhealthy and ends above rest (greedy return 0 against −6)."""
     root = tmp_path_factory.mktemp("mech")
     uri = f"sqlite:///{root}/mlflow.db"
     client = MlflowClient(tracking_uri=uri)
@@ -112,7 +118,8 @@ def built(tmp_path_factory) -> dict[str, Path]:
                       guide=None if (arm, algo) == ("layernorm", "td3")
                       else (1.0, 14.0 + 2 * seed), rest=-4.0 - 2 * seed,
                       health="unhealthy" if unhealthy else "healthy",
-                      rules="q_out_of_bounds" if unhealthy else "")
+                      rules="q_out_of_bounds" if unhealthy else "",
+                      last_return=0.0 if unhealthy else None)  # recovers: above rest −6
     write_run(client, exp, work, algo="ddpg", seed=0, strategy="random",
               axes={"critic_norm": "none"}, reached=[1, 1, 1, 1], guide=(1.0, 14.0))
     out = {"plain": root / "plain", "remedies": root / "rem"}
@@ -202,10 +209,14 @@ def test_the_remedies_page_per_remedy_and_algorithm(built) -> None:
         100, 15, -5)
     assert math.isnan(t.loc[("layernorm", "td3"), "guide_return"])
     assert t.loc[("handover", "ddpg"), "n_unhealthy"] == 1
+    # tagged once a rule fired, it ends above rest (0 > −6): the cell says it recovered
+    assert t.loc[("handover", "ddpg"), "n_unhealthy_above_rest"] == 1
+    assert t.loc[("none", "ddpg"), "n_unhealthy_above_rest"] == 0
     shown = pd.read_csv(built["remedies"] / "remedies.csv")
     assert len(shown) == 6
     md = (built["remedies"] / "remedies.md").read_text()
-    assert "1/2 unhealthy (q_out_of_bounds)" in md and NO_GUIDE in md
+    assert "1/2 unhealthy (q_out_of_bounds); 1 of them end above rest" in md
+    assert NO_GUIDE in md
 
 
 def test_one_verdict_per_remedy(built) -> None:

@@ -12,8 +12,8 @@ Shown when some run of the grid has a remedy on (``docs/remedies.md``): a field 
   :func:`reports.metrics.success_split`); health; and the verdict;
 - ``remedies_onsets``: the onsets of :mod:`reports.mechanism`;
 - ``remedies_verdicts``: one line per remedy, *the policy learns to reach the target
-  alone: yes / no* (:data:`RULE`), and whether it *succeeds alone*, the return at the
-  cap (:data:`SUCCESS_RULE`): a policy can reach the target and still end below rest.
+  alone: yes / no* (:data:`RULE`), and whether it *succeeds alone*, the paper's success
+  (:data:`SUCCESS_RULE`): a policy can reach the target and still end below rest.
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ REACH = 50.0
 RULE = ("yes when the greedy policy reaches the target in at least half of the "
         "evaluation episodes at the last evaluation (mean over seeds >= 50 %)")
 #: reaching is not succeeding: an arm can pass through the target and still end below the
-#: arm at rest; the second verdict reads the paper's success (the return cap reached)
-SUCCESS_RULE = ("yes when the greedy policy succeeds (its return reaches the cap) in at "
-                "least half of the evaluation episodes at the last evaluation (mean over "
-                "seeds >= 50 %)")
+#: arm at rest; the second verdict reads the paper's success (``envs.rewards.succeeded``)
+SUCCESS_RULE = ("yes when the greedy policy succeeds (the paper's success: a positive "
+                "return) in at least half of the evaluation episodes at the last evaluation "
+                "(mean over seeds >= 50 %)")
 YES, NO, NOT_MEASURED = "yes", "no", "n/a (no evaluation)"
 #: the verdicts table's two verdict columns, by verb
 VERDICT_COLUMNS = {"learns": "The policy learns to reach the target alone",

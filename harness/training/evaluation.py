@@ -39,7 +39,8 @@ class Played:
     """Greedy episodes of one member: one row per episode (``return``, ``reached``,
     ``collided``, ``steps``, ``success``; on the UR5 env also each reward term's sum over
     the episode, :data:`TERM_KEYS`, before the subset and the cap, and ``closest_cm``, the
-    closest the end effector came to the target) and the means an evaluation logs
+    closest the end effector came to the target, from :meth:`Evaluator.play`) and the
+    means an evaluation logs
     (``reached_rate``, ``success_rate``, ``return``)."""
 
     rows: list[dict[str, float]]
@@ -110,7 +111,8 @@ class Evaluator:
         """Greedy episodes for ``members`` in lock-step (the first ``episodes`` evaluation
         scenarios; default the config's ``eval_episodes``): each episode's outcomes and
         their means, the numbers :meth:`evaluate` reports (``harness replay``)."""
-        return self._episodes(policy, members, {m: self._env(m) for m in members}, episodes)
+        return self._episodes(policy, members, {m: self._env(m) for m in members}, episodes,
+                              breakdown=True)
 
     def _play(self, policy: Policy | None, members: Sequence[int], by_member: dict[int, gym.Env]
               ) -> dict[int, dict[str, float]]:
@@ -118,8 +120,11 @@ class Evaluator:
                 self._episodes(policy, members, by_member).items()}
 
     def _episodes(self, policy: Policy | None, members: Sequence[int],
-                  by_member: dict[int, gym.Env], episodes: int | None = None
-                  ) -> dict[int, Played]:
+                  by_member: dict[int, gym.Env], episodes: int | None = None,
+                  breakdown: bool = False) -> dict[int, Played]:
+        """The episodes' rows and means; ``breakdown`` adds each UR5 row's term sums and
+        closest approach (:class:`Played`; only :meth:`play` reads them, so training's
+        evaluations skip the work)."""
         members = list(members)
         if episodes is None:
             episodes = self.configs[members[0]].eval_episodes
@@ -153,7 +158,7 @@ class Evaluator:
                     infos[i] = info
                     returns[i, e] += r
                     steps[i, e] += 1
-                    if "d_target" in info:
+                    if breakdown and "d_target" in info:
                         terms[i, e] += [info[key] for key in TERM_KEYS]
                         closest[i, e] = min(closest[i, e], info["d_target"])
                     if term or trunc:

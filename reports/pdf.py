@@ -77,6 +77,23 @@ def wrap(text: str, width: float, size: float, bold: bool = False) -> list[str]:
     return lines or [""]
 
 
+def caption_lines(caption: str, width: float, size: float = TEXT) -> tuple[str, list[str]]:
+    """A caption set in ``width`` points: its bold label (up to the first ``": "``) and
+    the lines of the rest, the first of them beside the label."""
+    label, sep, rest = caption.partition(": ")
+    if not sep:
+        return caption, []
+    lines = wrap(_safe(rest), width - text_width(label + sep, size, True), size)
+    if len(lines) > 1:  # the lines after the first take the whole width
+        lines = [lines[0], *wrap(" ".join(lines[1:]), width, size)]
+    return label + sep.rstrip(), lines
+
+
+def caption_height(caption: str, width: float, size: float = TEXT) -> float:
+    """Points a caption takes (:func:`caption_lines`), with its gap below."""
+    return max(len(caption_lines(caption, width, size)[1]), 1) * line_height(size) + 0.3 * size
+
+
 def _fill(natural: list[float], least: list[float], avail: float) -> list[float]:
     """Column widths: each its natural width capped at a common c, never below its
     least width; c is the largest that fits ``avail``."""
@@ -226,13 +243,15 @@ class Document:
         self.y += size
 
     def _caption(self, caption: str, size: float = TEXT) -> None:
-        label, sep, rest = caption.partition(": ")
-        if not sep:
-            label, rest = caption, ""
-        self._text(0, label + sep.rstrip(), size, weight="bold")
-        if rest:
-            lead = text_width(label + sep, size, True)
-            self._text(lead, _safe(rest), size)
+        """The caption, wrapped to the text width (:func:`caption_lines`)."""
+        width = self._size[0] - 2 * MARGIN
+        label, lines = caption_lines(caption, width, size)
+        self._text(0, label, size, weight="bold")
+        if lines:
+            self._text(text_width(label + " ", size, True), lines[0], size)
+        for line in lines[1:]:
+            self.y += line_height(size)
+            self._text(0, line, size)
         self.y += line_height(size) + 0.3 * size
 
     def table(self, table: Table, caption: str | None = None) -> None:
@@ -243,7 +262,9 @@ class Document:
         nh = max(len(h) for h in head)
         heights = [max(len(c) for c in r) for r in body] or [1]
         body = body or [[["(none)"]] + [[""] for _ in ws[1:]]]
-        fixed = line_height(TEXT) + 0.3 * TEXT + nh * lh + 3 + 2 * size
+        text_w = (LANDSCAPE if land else PORTRAIT)[0] * 72 - 2 * MARGIN
+        cap_h = caption_height((caption or table.caption) + " (continued)", text_w)
+        fixed = cap_h + nh * lh + 3 + 2 * size
         start, part = 0, 0
         while start < len(body):
             first = min(3, len(body) - start)
@@ -283,7 +304,8 @@ class Document:
         into its area less ``pad`` (left, bottom, right, top inches: room for labels);
         caption below."""
         h = height_in * 72
-        self._room_for(h + line_height(TEXT) + TEXT, landscape)
+        text_w = (LANDSCAPE if landscape else PORTRAIT)[0] * 72 - 2 * MARGIN
+        self._room_for(h + caption_height(caption, text_w) + TEXT, landscape)
         w_pt, h_pt = self._size
         x0, y1 = self._at(pad[0] * 72, self.y + pad[3] * 72)
         x1, y0 = self._at(w_pt - 2 * MARGIN - pad[2] * 72, self.y + h - pad[1] * 72)

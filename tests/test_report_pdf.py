@@ -10,7 +10,16 @@ import pandas as pd
 from pypdf import PdfReader
 
 from reports.figures import PDF_METADATA, RC
-from reports.pdf import MARGIN, PORTRAIT, Document, layout, text_width
+from reports.pdf import (
+    MARGIN,
+    PORTRAIT,
+    TEXT,
+    Document,
+    caption_lines,
+    layout,
+    line_height,
+    text_width,
+)
 from reports.pdf_report import verdicts
 from reports.tables import Table, write_table
 
@@ -103,3 +112,30 @@ def test_an_empty_table_reads_none_in_markdown_and_latex_and_stays_empty_in_csv(
                 pd.DataFrame([["a", "1", "failed"]], columns=cols))
     md = write_table(one, tmp_path)[0].read_text()
     assert "(none)" not in md and md.splitlines()[-1] == "| a | 1 | failed |"
+
+
+def test_a_long_caption_wraps_inside_the_text_width(tmp_path: Path) -> None:
+    """A caption longer than the page (the remedies page's two rules) wraps: every line
+    fits the text width, the first beside the bold label, and no word is lost."""
+    rule = "yes when the greedy policy reaches the target in at least half of the episodes"
+    caption = f"Remedies: the verdicts ({rule}; {rule}; {rule})"
+    width = PORTRAIT[0] * 72 - 2 * MARGIN
+    label, lines = caption_lines(caption, width)
+    assert label == "Remedies:" and len(lines) >= 2
+    assert text_width(f"{label} {lines[0]}", TEXT) <= width + text_width(" ", TEXT, True)
+    assert all(text_width(line, TEXT) <= width for line in lines[1:])
+    assert " ".join(lines) == caption.partition(": ")[2]
+    assert caption_lines("Short", width) == ("Short", [])
+    # drawn: the table's rows start below the caption's last line
+    with matplotlib.rc_context(RC):
+        doc = Document("t")
+        doc.new_page(False)
+        before = doc.y
+        doc.table(table("t", caption, [{"a": "1"}]))
+        one_line = Document("t")
+        one_line.new_page(False)
+        one_line.table(table("t", "Table: short", [{"a": "1"}]))
+    assert doc.y - before == one_line.y - before + (len(lines) - 1) * line_height(TEXT)
+    doc.save(tmp_path / "c.pdf", PDF_METADATA)
+    text = PdfReader(tmp_path / "c.pdf").pages[0].extract_text()
+    assert rule.split()[-1] in text and "Remedies:" in text

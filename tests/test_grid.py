@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import collections
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -310,15 +309,24 @@ def test_bad_arguments(argv: list[str], fresh_home: Path, capsys: pytest.Capture
 
 @pytest.mark.parametrize("kind", ["50MB-comment", "50MB-list-under-unknown-key"])
 def test_a_file_over_the_size_limit_is_refused_before_it_is_read(
-        kind: str, tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
+        kind: str, tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFixture,
+        monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "big.yaml"
     with path.open("w") as fh:
         fh.write((GRIDS / "smoke.yaml").read_text())
         fh.write("# " + "x" * 50_000_000 if kind == "50MB-comment"
                  else "junk: [" + "1, " * 16_700_000 + "1]")
-    t0 = time.perf_counter()
+    opened: list[str] = []
+    real_open = Path.open
+
+    def spy_open(self: Path, *args: object, **kwargs: object) -> object:
+        if self == path:
+            opened.append(str(self))
+        return real_open(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "open", spy_open)
     assert main_grid([str(path)]) == 2
-    assert time.perf_counter() - t0 < 1.0
+    assert opened == []  # refused from its size: the file was never opened
     assert capsys.readouterr().err == (f"error: {path}: file of {path.stat().st_size:,} bytes; "
                                        "a grid file may hold at most 1,000,000\n")
     assert not fresh_home.exists()
@@ -330,15 +338,15 @@ def test_a_stream_is_read_no_further_than_the_limit() -> None:
         load_grid("/dev/zero")
 
 
-def test_the_alias_bomb_is_refused_at_its_first_anchor_in_well_under_a_second() -> None:
+def test_the_alias_bomb_is_refused_at_its_first_anchor() -> None:
+    # The position in the message is the first anchor's: nothing past it was expanded
+    # (benchmarks/refusal_speed.py times refusals; no test times the machine).
     for text in (BOMB, _bomb() + "profile: smoke\n"):
         path = Path(tempfile.mkdtemp()) / "bomb.yaml"
         path.write_text(text)
-        t0 = time.perf_counter()
         with pytest.raises(GridError, match=r"line 1, column 4: invalid YAML: anchors and "
                            r"aliases|line 2, column 4: invalid YAML: anchors and aliases"):
             load_grid(path)
-        assert time.perf_counter() - t0 < 1.0
 
 
 @pytest.mark.skipif(torch_cuda_available(), reason="this machine has CUDA")

@@ -1,8 +1,9 @@
-"""The dry run's estimate against a short measured grid (slow: it trains a small grid)."""
+"""The dry run's estimate: the cost model's arithmetic on given costs, and the member-step
+count of a short grid exactly. No wall time is compared with the model here (that
+depends on the machine): ``benchmarks/estimate_accuracy.py`` measures a short grid
+against its estimate."""
 
 from __future__ import annotations
-
-import time
 
 import pytest
 from mlflow.tracking import MlflowClient
@@ -11,14 +12,21 @@ from harness.grids.expansion import expand
 from harness.grids.grid import parse_grid
 from harness.grids.launch import run_grid
 from harness.grids.planning import (
+    ENV_STEP_S,
+    FRAME_S,
+    GRID_START_S,
     MACHINE_FACTOR,
+    MEMBER_FRAME_S,
+    START_MEMBER_S,
+    START_S,
+    UPDATE_MEMBER_S,
+    UPDATE_OVERHEAD_S,
     estimate_s,
+    makespan,
     member_steps,
     pack,
     population_cost,
 )
-
-FACTOR = 4.0  # how far the estimate may be from the measured wall time, either way
 
 GRID = {
     "name": "estimate", "profile": "quick",
@@ -28,28 +36,47 @@ GRID = {
 }
 
 
-@pytest.mark.slow
-def test_the_dry_run_estimate_of_a_short_grid_is_within_a_factor_4_of_its_run(
-        store: str) -> None:
-    """The member-steps exactly, the wall time loosely.
+def test_the_population_cost_is_the_models_sum_of_frames_evaluations_and_start_up() -> None:
+    """Recomputed by hand from the model's constants for a population of 4 DDPG runs of
+    12 episodes × 30 steps at width 64 / batch 64 (work factor 1)."""
+    configs = [s.config for s in expand(parse_grid(GRID))]
+    k = len(configs)
+    assert k == 4
+    frame = (FRAME_S + (ENV_STEP_S + MEMBER_FRAME_S) * k
+             + UPDATE_OVERHEAD_S["ddpg"] + UPDATE_MEMBER_S["ddpg"] * k)
+    evals = (12 // 6 + 2) * 3 * 30 * k  # two evaluations, the two baselines; 3 episodes each
+    expected = 12 * 30 * frame + evals * (ENV_STEP_S + FRAME_S) + START_S + START_MEMBER_S * k
+    assert population_cost(configs) == pytest.approx(expected, rel=1e-12)
 
-    The model's member-step count is the grid's episodes × max_steps over its runs, and
-    no run takes more (an episode may end early). The wall time is a loose check: the
-    estimate (cost model × MACHINE_FACTOR, what ``--dry-run`` prints) must be within ×4
-    of the measured run either way, generous enough for a machine shared with a study
-    (and marked slow, so the fast tier never times anything).
-    """
+
+def test_the_estimate_is_the_longest_first_makespan_plus_start_up_times_the_factor() -> None:
+    costs = [5.0, 4.0, 3.0, 3.0, 1.0]
+    # longest first, each to the least loaded of 2 workers: [5, 3] and [4, 3, 1] -> 8
+    assert makespan(costs, 2) == 8.0
+    assert makespan(costs, 1) == sum(costs)
+    assert makespan(costs, 10) == 5.0
+    assert estimate_s(costs, 2) == pytest.approx((8.0 + GRID_START_S) * MACHINE_FACTOR)
+    assert estimate_s(costs, 2, factor=1.0) == pytest.approx(8.0 + GRID_START_S)
+    assert estimate_s([], 2) == 0.0  # nothing to do: no start-up either
+
+
+def test_a_short_grid_packs_into_one_population_whose_cost_is_the_models() -> None:
     grid = parse_grid(GRID)
     specs = expand(grid)
     populations = pack(grid.name, specs, None, workers=1)
     assert len(populations) == 1 and len(populations[0].specs) == 4  # one population of 4
     assert [p.cost for p in populations] == [population_cost([s.config for s in specs])]
-    estimate = estimate_s([p.cost for p in populations], workers=1)
-    steps = member_steps([s.config for s in specs])
-    assert steps == 4 * 12 * 30
-    t0 = time.perf_counter()
+    assert member_steps([s.config for s in specs]) == 4 * 12 * 30
+
+
+@pytest.mark.slow
+def test_no_run_of_a_short_grid_takes_more_member_steps_than_the_model_counts(
+        store: str) -> None:
+    """The model's member-step count is the grid's episodes × max_steps over its runs,
+    and no run takes more (an episode may end early)."""
+    grid = parse_grid(GRID)
+    steps = member_steps([s.config for s in expand(grid)])
     assert run_grid(GRID, workers=1, progress=False) == 0
-    wall = time.perf_counter() - t0
     client = MlflowClient(store)
     runs = [r for r in client.search_runs([client.get_experiment_by_name(grid.name)
                                            .experiment_id])
@@ -58,6 +85,3 @@ def test_the_dry_run_estimate_of_a_short_grid_is_within_a_factor_4_of_its_run(
                                                                "episode/length"))
                 for r in runs)
     assert len(runs) == 4 and 0 < taken <= steps
-    print(f"estimate {estimate:.1f} s (model × {MACHINE_FACTOR:g}), measured {wall:.1f} s")
-    assert estimate / FACTOR <= wall <= estimate * FACTOR, (
-        f"measured {wall:.1f} s, estimate {estimate:.1f} s: outside ×{FACTOR:g}")

@@ -88,7 +88,7 @@ FIELD_GROUPS: dict[str, tuple[str, ...]] = {
                   "tau", "gamma", "policy_delay", "sac_target_q", "sac_alpha",
                   "update_order"),
     "schedule": ("episodes", "max_steps", "eval_every", "eval_episodes"),
-    "execution": ("checkpoint_every", "gif", "device", "threads"),
+    "execution": ("checkpoint_every", "final_eval_episodes", "gif", "device", "threads"),
     "remedies": tuple(REMEDY_DEFAULTS),
 }
 MEMBER_SHARED: tuple[str, ...] = tuple(f for group in ("algorithm", "schedule", "execution",
@@ -268,6 +268,11 @@ class RunConfig(BaseModel):
                                  "to 1000")
     checkpoint_every: Count = Field(50, le=1_000_000, description="checkpoint every N "
                                     "episodes; 1 to 1,000,000")
+    final_eval_episodes: int = Field(
+        50, strict=True, ge=0, le=1000, description="the final evaluation at a run's end: "
+        "its final and best actors played greedily on N fixed scenarios of their own, with "
+        "the guide alone and the arm at rest on the same ones (harness/training/"
+        "final_eval.py); 0 (none) to 1000. Changes no training: not in the config hash")
     gif: StrictBool = Field(True, description="render one greedy episode to a GIF at the end")
     device: str = Field("cpu", pattern=r"^(cpu|auto|cuda(:[0-9]{1,3})?)$",
                         description="torch device: cpu, cuda, cuda:N or auto")
@@ -529,11 +534,12 @@ PROFILES: dict[str, dict[str, Any]] = {
     "smoke": dict(
         episodes=3, max_steps=12, batch_size=8, buffer_size=2_000, hidden=16,
         eval_every=2, eval_episodes=1, checkpoint_every=1, gif=False,
+        final_eval_episodes=1,
     ),
     # The default study on a 2-core machine (see docs/profiles.md for the arithmetic).
     "quick": dict(
         episodes=200, max_steps=30, batch_size=64, buffer_size=100_000, hidden=64,
-        eval_every=20, eval_episodes=3, checkpoint_every=20,
+        eval_every=20, eval_episodes=3, checkpoint_every=20, final_eval_episodes=20,
     ),
     # The paper's episode length and a blend schedule long enough to train the policy
     # before the guide fades, sized so that 12 configurations x 5 seeds fit 150 minutes on

@@ -33,8 +33,10 @@ os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 EPISODES_TABLE = "episodes.parquet"
 EVAL_TABLE = "eval.parquet"
 EPISODES_CSV, EVAL_CSV = "episodes.csv", "eval.csv"  # the same tables, for the UI's preview
+FINAL_EVAL_TABLE, FINAL_EVAL_CSV = "final_eval.parquet", "final_eval.csv"  # see FINAL_EVAL_*
 #: each table's CSV copy: derived, so an export leaves it out and an import rewrites it
-CSV_COPIES = {EPISODES_TABLE: EPISODES_CSV, EVAL_TABLE: EVAL_CSV}
+CSV_COPIES = {EPISODES_TABLE: EPISODES_CSV, EVAL_TABLE: EVAL_CSV,
+              FINAL_EVAL_TABLE: FINAL_EVAL_CSV}
 CONFIG_FILE = "config.yaml"
 COMMAND_FILE = "command.txt"
 GREEDY_GIF = "greedy_episode.gif"
@@ -51,6 +53,17 @@ POLICY_FORMAT = 1  # the ``format`` of the JSON
 #: env's guide acting alone (``guide_*``; NaN where the env has no guide)
 EVAL_COLUMNS = ("episode", "reached_rate", "success_rate", "return", "rest_return",
                 "guide_return", "guide_reached_rate", "guide_success_rate")
+#: the final evaluation (harness/training/final_eval.py): one row per policy and scenario
+#: (``policy`` in FINAL_EVAL_POLICIES, ``scenario``, the episode's outcomes), and its
+#: means as metrics ``final_eval/<policy>_<stat>`` (FINAL_EVAL_STATS) and
+#: ``final_eval/episodes``, logged once at the run's last episode
+FINAL_EVAL_PREFIX = "final_eval/"
+FINAL_EVAL_POLICIES = ("final", "best", "guide", "rest")
+FINAL_EVAL_STATS = ("reached_rate", "success_rate", "return", "closest_cm")
+#: what ``harness evaluate`` records on a run: the same table and means, named by what was
+#: played (``evaluate/<policy>-s<scenarios>-n<episodes>.parquet``, metrics
+#: ``evaluate/<policy>-s<scenarios>-n<episodes>/<stat>``)
+EVALUATE_PREFIX = "evaluate/"
 #: metrics logged once when a run ends (``onset/<name>``; harness/training/onsets.py)
 ONSET_PREFIX = "onset/"
 # Artifacts of a grid run (the parent of a `harness grid` invocation): the grid file as

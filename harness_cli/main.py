@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from harness_cli import archive, fields, grid, plot, replay, report, run, ui
+from harness_cli import archive, evaluate, fields, grid, plot, replay, report, run, ui
 from harness_cli.common import ENVIRONMENT, Help, Parser, Refused, fail
 
 
@@ -22,6 +22,7 @@ def _parser() -> argparse.ArgumentParser:
     archive.register(sub)  # export, import
     ui.register(sub)
     replay.register(sub)
+    evaluate.register(sub)
     fields.register(sub)
     return parser
 

@@ -13,6 +13,7 @@ from harness.grids.grid import parse_grid
 from harness.grids.launch import run_grid
 from harness.grids.planning import (
     ENV_STEP_S,
+    FINAL_STEP_S,
     FRAME_S,
     GRID_START_S,
     MACHINE_FACTOR,
@@ -45,7 +46,9 @@ def test_the_population_cost_is_the_models_sum_of_frames_evaluations_and_start_u
     frame = (FRAME_S + (ENV_STEP_S + MEMBER_FRAME_S) * k
              + UPDATE_OVERHEAD_S["ddpg"] + UPDATE_MEMBER_S["ddpg"] * k)
     evals = (12 // 6 + 2) * 3 * 30 * k  # two evaluations, the two baselines; 3 episodes each
-    expected = 12 * 30 * frame + evals * (ENV_STEP_S + FRAME_S) + START_S + START_MEMBER_S * k
+    final = 4 * 20 * 30 * k  # final and best actors, guide, rest: 20 scenarios (quick)
+    expected = (12 * 30 * frame + evals * (ENV_STEP_S + FRAME_S) + final * FINAL_STEP_S
+                + START_S + START_MEMBER_S * k)
     assert population_cost(configs) == pytest.approx(expected, rel=1e-12)
 
 

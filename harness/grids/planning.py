@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from harness.config import PEER_ALGOS, RunConfig
-from harness.contract import recorded_episodes
+from harness.contract import FINAL_EVAL_POLICIES, recorded_episodes
 from harness.grids.grid import Grid, RunSpec, expand
 from harness.grids.ownership import Claims, holder
 from harness.grids.selection import Selection
@@ -139,6 +139,7 @@ FRAME_S = 0.0025  # a lock-step frame's acting, replay writes and bookkeeping, w
 MEMBER_FRAME_S = 0.00025  # the same, per member (its noise, replay row, episode record)
 UPDATE_OVERHEAD_S = {"ddpg": 0.0025, "td3": 0.0025, "sac": 0.0045}  # per stacked update
 UPDATE_MEMBER_S = {"ddpg": 0.00035, "td3": 0.00035, "sac": 0.00055}  # per member, 64/64
+FINAL_STEP_S = ENV_STEP_S + 0.0001  # a final-evaluation step: the env, one actor row
 START_S = 1.0  # a population's start-up (its process, MLflow runs, PyBullet worlds)
 START_MEMBER_S = 0.3  # the same, per member
 GRID_START_S = 8.0  # once per grid: the MLflow store (created or opened) and the pool
@@ -158,8 +159,10 @@ def population_cost(configs: list[RunConfig]) -> float:
     # with the population's stacked greedy forward, and the two baselines played once.
     evals = math.ceil(cfg.episodes / cfg.eval_every) + 2
     eval_steps = evals * cfg.eval_episodes * cfg.max_steps * k
+    # The final evaluation: final and best actors, guide, rest, each member alone.
+    final_steps = len(FINAL_EVAL_POLICIES) * cfg.final_eval_episodes * cfg.max_steps * k
     return (cfg.episodes * cfg.max_steps * frame + eval_steps * (ENV_STEP_S + FRAME_S)
-            + START_S + START_MEMBER_S * k)
+            + final_steps * FINAL_STEP_S + START_S + START_MEMBER_S * k)
 
 
 #: How much longer than :func:`population_cost` a population takes on this 2-core machine

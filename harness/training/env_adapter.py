@@ -28,8 +28,13 @@ from harness.training.env_registry import GUIDE, adapted
 
 ENV_ID = DEFAULT_ENV
 EVAL_SEED_OFFSET = 1_000_003  # evaluation scenarios never coincide with training ones
+# The final evaluation's scenarios (harness/training/final_eval.py): apart from training's
+# and from the periodic evaluations' (which pick the best actor), so the best actor is not
+# scored on the scenarios it was picked on.
+FINAL_EVAL_SEED_OFFSET = 2_000_029
 SUCCESS = "is_success"  # the goal-conditioned envs' own success flag
-__all__ = ["GUIDE", "EVAL_SEED_OFFSET", "SUCCESS", "is_ur5", "make_gym_env",
+__all__ = ["GUIDE", "EVAL_SEED_OFFSET", "FINAL_EVAL_SEED_OFFSET", "SUCCESS",
+           "is_ur5", "make_gym_env",
            "episode_seed", "reset_episode", "reached_of", "outcome_stats"]
 
 

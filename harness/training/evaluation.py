@@ -106,13 +106,16 @@ class Evaluator:
             result.update(self.baselines(m))
         return out
 
-    def play(self, policy: Policy, members: Sequence[int], episodes: int | None = None
-             ) -> dict[int, Played]:
-        """Greedy episodes for ``members`` in lock-step (the first ``episodes`` evaluation
-        scenarios; default the config's ``eval_episodes``): each episode's outcomes and
-        their means, the numbers :meth:`evaluate` reports (``harness replay``)."""
+    def play(self, policy: Policy | None, members: Sequence[int], episodes: int | None = None,
+             offset: int = EVAL_SEED_OFFSET,
+             on_episode: Callable[[int], None] | None = None) -> dict[int, Played]:
+        """Greedy episodes for ``members`` in lock-step (the first ``episodes`` scenarios of
+        the stream ``seed + offset``; default the config's ``eval_episodes`` of the
+        evaluation scenarios): each episode's outcomes and their means, the numbers
+        :meth:`evaluate` reports (``harness replay``). ``policy`` :data:`GUIDE_ALONE` plays
+        the env's guide; ``on_episode(e)`` is called after each episode."""
         return self._episodes(policy, members, {m: self._env(m) for m in members}, episodes,
-                              breakdown=True)
+                              breakdown=True, offset=offset, on_episode=on_episode)
 
     def _play(self, policy: Policy | None, members: Sequence[int], by_member: dict[int, gym.Env]
               ) -> dict[int, dict[str, float]]:
@@ -121,7 +124,8 @@ class Evaluator:
 
     def _episodes(self, policy: Policy | None, members: Sequence[int],
                   by_member: dict[int, gym.Env], episodes: int | None = None,
-                  breakdown: bool = False) -> dict[int, Played]:
+                  breakdown: bool = False, offset: int = EVAL_SEED_OFFSET,
+                  on_episode: Callable[[int], None] | None = None) -> dict[int, Played]:
         """The episodes' rows and means; ``breakdown`` adds each UR5 row's term sums and
         closest approach (:class:`Played`; only :meth:`play` reads them, so training's
         evaluations skip the work)."""
@@ -137,7 +141,7 @@ class Evaluator:
         closest = np.full((len(members), episodes), math.inf)
         for e in range(episodes):
             envs = [by_member[m] for m in members]
-            starts = [reset_episode(env, self.configs[m], self.configs[m].seed + EVAL_SEED_OFFSET,
+            starts = [reset_episode(env, self.configs[m], self.configs[m].seed + offset,
                                     e, first=True)
                       for env, m in zip(envs, members, strict=True)]
             obs = np.stack([o for o, _ in starts])
@@ -166,6 +170,8 @@ class Evaluator:
                         cfg = self.configs[members[i]]
                         reached[i, e] = reached_of(cfg, info)
                         collided[i, e] = outcome_stats(cfg, info, ("collided",))[0]
+            if on_episode is not None:
+                on_episode(e)
         out = {}
         for i, m in enumerate(members):
             cfg = self.configs[m]

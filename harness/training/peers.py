@@ -29,7 +29,7 @@ from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig
 from harness.training.algos.base import gaussian_noise_schedule
 from harness.training.algos.td3 import NOISE_CLIP, POLICY_NOISE
 from harness.training.env_adapter import make_gym_env, outcome_stats, reset_episode
-from harness.training.policy_io import peer_snapshots
+from harness.training.policy_io import PEER_KEY, PolicyError, peer_snapshots
 from harness.training.population_env import STATS
 from harness.training.recorder import DIAGNOSTICS, EpisodeSums, Member, MemberSink, Recorder
 from harness.training.trainer import resolve_device
@@ -77,6 +77,28 @@ def normal_noise(act_dim: int, sigma: float) -> Any:
     from stable_baselines3.common.noise import NormalActionNoise
 
     return NormalActionNoise(np.zeros(act_dim), np.full(act_dim, sigma))
+
+
+def peer_policy(config: RunConfig, tensors: dict[str, torch.Tensor]) -> Callable[
+        [np.ndarray, Sequence[int]], np.ndarray]:
+    """The greedy policy of a saved peer actor (``policy_io.peer_snapshots``'s tensors):
+    a fresh stable-baselines3 model of ``config`` with that actor loaded, on the CPU."""
+    sb3 = require_sb3()
+    env = make_gym_env(config)
+    try:
+        kwargs = {**sb3_kwargs(config, int(env.action_space.shape[0])), "buffer_size": 1,
+                  "device": "cpu"}
+        cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[config.algo]
+        model = cls("MlpPolicy", env, **kwargs)
+    finally:
+        env.close()
+    state = {n.removeprefix(PEER_KEY): t for n, t in tensors.items()}
+    try:
+        model.actor.load_state_dict(state)
+    except RuntimeError as exc:
+        raise PolicyError(f"the saved actor is not the one its config builds "
+                          f"({str(exc).splitlines()[0][:120]})") from None
+    return lambda obs, _members: greedy_actions(model, obs)
 
 
 def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
@@ -152,7 +174,8 @@ class PeerTrainer:
         self.model = cls("MlpPolicy", env, **sb3_kwargs(cfg, act_dim))
         self.recorder = Recorder([cfg], [self.sink], self.members, self._greedy,
                                  on_episode=self.on_episode, on_member_end=self.on_member_end,
-                                 snapshot=peer_snapshots(self.model))
+                                 snapshot=peer_snapshots(self.model),
+                                 policy_of=lambda _k, snap: peer_policy(cfg, snap.tensors))
         self.sums = EpisodeSums([cfg])
         peer = self
 

@@ -115,3 +115,84 @@ def decode(data: bytes) -> dict[str, torch.Tensor]:
             isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
         raise PolicyError("not a saved policy (expected a mapping of names to tensors)")
     return state
+
+
+class BestActors:
+    """Each member's best actor so far (:func:`is_new_best`), kept by the recorder for the
+    final evaluation; in memory (a stable-baselines3 peer's)."""
+
+    def __init__(self) -> None:
+        self._kept: dict[int, ActorSnapshot] = {}
+
+    def keep(self, k: int, snap: ActorSnapshot) -> None:
+        """Member ``k``'s best actor is now ``snap``."""
+        self._kept[k] = snap
+
+    def get(self, k: int) -> ActorSnapshot | None:
+        """Member ``k``'s best actor, None before its first finite evaluation."""
+        return self._kept.get(k)
+
+
+class StackedBestActors(BestActors):
+    """The best actors of a stacked population as rows of one ``[K, P]`` CPU tensor, so the
+    population's checkpoint carries them (``Trainer.state_dict``'s ``best_actors``) and a
+    resumed run's final evaluation still plays the actor it picked before the stop."""
+
+    def __init__(self, learner: Learner) -> None:
+        super().__init__()
+        flat = learner.actor.flat
+        self.rows = torch.zeros(tuple(flat.shape), dtype=flat.dtype)
+        self.kept = torch.zeros(flat.shape[0], dtype=torch.bool)
+        self.obs_dim, self.act_dim = learner.obs_dim, learner.act_dim
+
+    def keep(self, k: int, snap: ActorSnapshot) -> None:
+        """Member ``k``'s best actor is now ``snap`` (its row, as saved)."""
+        self.rows[k].copy_(snap.tensors["actor"])
+        self.kept[k] = True
+
+    def get(self, k: int) -> ActorSnapshot | None:
+        """Member ``k``'s best actor as a snapshot of its own, None before one was kept."""
+        if not bool(self.kept[k]):
+            return None
+        return ActorSnapshot({"actor": self.rows[k].clone()}, self.obs_dim, self.act_dim)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The rows and which of them hold an actor."""
+        return {"rows": self.rows.clone(), "kept": self.kept.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict` (shapes checked by the checkpoint's structure check)."""
+        self.rows.copy_(state["rows"])
+        self.kept.copy_(state["kept"])
+
+
+def learner_policy(config: RunConfig, tensors: dict[str, torch.Tensor], obs_dim: int,
+                   act_dim: int, device: str = "cpu") -> Callable[[np.ndarray, Sequence[int]],
+                                                                  np.ndarray]:
+    """The greedy policy of one of our saved actors (:func:`learner_snapshots`' row),
+    loaded into a population of one of ``config``'s algorithm (clamped to [-1, 1], as in
+    training); a member acts bit for bit as it did in its population. Its initial weights
+    come from a generator of its own: no training generator is drawn from."""
+    from harness.contract import short
+    from harness.training.algos import LEARNERS
+    from harness.training.ensemble import member_generators
+
+    torch.set_num_threads(config.threads)
+    dev = torch.device(device)
+    learner = LEARNERS[config.algo]([config], obs_dim, act_dim, dev,
+                                    member_generators([config.seed], dev))
+    row = tensors.get("actor")
+    want = learner.actor.flat.shape[1]
+    if set(tensors) != {"actor"} or row is None or tuple(row.shape) != (want,):
+        found = {n: tuple(t.shape) for n, t in tensors.items()}
+        raise PolicyError(f"the saved actor {short(found)} is not the one its config builds "
+                          f"({config.algo}, hidden {config.hidden}: actor ({want},))")
+    with torch.no_grad():
+        learner.actor.flat.copy_(row.to(dev, learner.actor.flat.dtype).view(1, want))
+
+    def greedy(obs: np.ndarray, members: Sequence[int]) -> np.ndarray:
+        # One member, its observations as a batch: [1, n, obs] (n = 1 in evaluations).
+        x = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=dev).unsqueeze(0)
+        with torch.no_grad():
+            return learner.greedy(x)[0].clamp(-1.0, 1.0).cpu().numpy()
+    return greedy

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import re
 import tempfile
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,7 +33,7 @@ from harness.contract import (
     short,
 )
 from harness.training.evaluation import Evaluator, Policy
-from harness.training.policy_io import PEER_KEY, PolicyError, decode
+from harness.training.policy_io import ActorSnapshot, PolicyError, decode, learner_policy
 
 if TYPE_CHECKING:
     from mlflow.entities import Run
@@ -43,53 +42,14 @@ if TYPE_CHECKING:
 
 def build_policy(config: RunConfig, tensors: dict[str, torch.Tensor], obs_dim: int,
                  act_dim: int, device: str = "cpu") -> Policy:
-    """The greedy policy of ``tensors`` for ``config`` (clamped to [-1, 1], as in training)."""
+    """The greedy policy of ``tensors`` for ``config`` (clamped to [-1, 1], as in training):
+    a stable-baselines3 peer's (``peers.peer_policy``) or one of ours
+    (``policy_io.learner_policy``)."""
     if config.algo.startswith(PEER_PREFIX):
-        return _peer_policy(config, tensors)
-    from harness.training.algos import LEARNERS
-    from harness.training.ensemble import member_generators
+        from harness.training.peers import peer_policy
 
-    torch.set_num_threads(config.threads)
-    dev = torch.device(device)
-    learner = LEARNERS[config.algo]([config], obs_dim, act_dim, dev,
-                                    member_generators([config.seed], dev))
-    row = tensors.get("actor")
-    want = learner.actor.flat.shape[1]
-    if set(tensors) != {"actor"} or row is None or tuple(row.shape) != (want,):
-        found = {n: tuple(t.shape) for n, t in tensors.items()}
-        raise PolicyError(f"the saved actor {short(found)} is not the one its config builds "
-                          f"({config.algo}, hidden {config.hidden}: actor ({want},))")
-    with torch.no_grad():
-        learner.actor.flat.copy_(row.to(dev, learner.actor.flat.dtype).view(1, want))
-
-    def greedy(obs: np.ndarray, members: Sequence[int]) -> np.ndarray:
-        # One member, its observations as a batch: [1, n, obs] (n = 1 in evaluations).
-        x = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=dev).unsqueeze(0)
-        with torch.no_grad():
-            return learner.greedy(x)[0].clamp(-1.0, 1.0).cpu().numpy()
-    return greedy
-
-
-def _peer_policy(config: RunConfig, tensors: dict[str, torch.Tensor]) -> Policy:
-    from harness.training.env_adapter import make_gym_env
-    from harness.training.peers import greedy_actions, require_sb3, sb3_kwargs
-
-    sb3 = require_sb3()
-    env = make_gym_env(config)
-    try:
-        kwargs = {**sb3_kwargs(config, int(env.action_space.shape[0])), "buffer_size": 1,
-                  "device": "cpu"}
-        cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[config.algo]
-        model = cls("MlpPolicy", env, **kwargs)
-    finally:
-        env.close()
-    state = {n.removeprefix(PEER_KEY): t for n, t in tensors.items()}
-    try:
-        model.actor.load_state_dict(state)
-    except RuntimeError as exc:
-        raise PolicyError(f"the saved actor is not the one its config builds "
-                          f"({str(exc).splitlines()[0][:120]})") from None
-    return lambda obs, _members: greedy_actions(model, obs)
+        return peer_policy(config, tensors)
+    return learner_policy(config, tensors, obs_dim, act_dim, device)
 
 
 # -- the store side: which run, its config and policy --------------------------------------
@@ -152,6 +112,19 @@ class SavedPolicy:
 def load_policy(client: MlflowClient, run: Run, which: str = "final",
                 device: str = "cpu") -> SavedPolicy:
     """Load ``policy_<which>.pt`` of ``run`` (``which``: ``final`` or ``best``)."""
+    config, meta, snap = load_actor(client, run, which)
+    try:
+        policy = build_policy(config, snap.tensors, snap.obs_dim, snap.act_dim, device=device)
+    except PolicyError as exc:
+        raise PolicyError(f"run {run.info.run_id} ({run.info.run_name}): "
+                          f"{POLICY_FILES[which][0]}: {exc}") from None
+    return SavedPolicy(run, config, meta, policy)
+
+
+def load_actor(client: MlflowClient, run: Run, which: str = "final"
+               ) -> tuple[RunConfig, dict[str, Any], ActorSnapshot]:
+    """The config (from ``config.yaml``), the description and the saved actor of ``run``'s
+    ``policy_<which>.pt``, read without unpickling code; else :class:`PolicyError`."""
     pt, meta_name = POLICY_FILES[which]
     have = {a.path for a in client.list_artifacts(run.info.run_id)}
     label = f"run {run.info.run_id} ({run.info.run_name})"
@@ -174,10 +147,10 @@ def load_policy(client: MlflowClient, run: Run, which: str = "final",
     except (ValueError, KeyError, TypeError):
         raise PolicyError(f"{label}: {meta_name} cannot be read") from None
     try:
-        policy = build_policy(config, decode(data), *dims, device=device)
+        tensors = decode(data)
     except PolicyError as exc:
         raise PolicyError(f"{label}: {pt}: {exc}") from None
-    return SavedPolicy(run, config, meta, policy)
+    return config, meta, ActorSnapshot(tensors, *dims)
 
 
 def replay(saved: SavedPolicy, episodes: int | None = None, seed: int | None = None

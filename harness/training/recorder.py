@@ -11,6 +11,7 @@ its tags, the greedy evaluation when one is due, the tables, the GIF and ``healt
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -27,6 +28,9 @@ from harness.contract import (
     EVAL_CSV,
     EVAL_PREFIX,
     EVAL_TABLE,
+    FINAL_EVAL_CSV,
+    FINAL_EVAL_PREFIX,
+    FINAL_EVAL_TABLE,
     GREEDY_GIF,
     HEALTH_REPORT,
     KEY_PREFIX,
@@ -43,13 +47,22 @@ from harness.health.monitor import HealthMonitor
 from harness.health.rules import q_bounds
 from harness.store.ui_summary import member_note, member_summary
 from harness.training.evaluation import Evaluator, Policy, greedy_gif, success_of
+from harness.training.final_eval import final_evaluation, summarise
 from harness.training.onsets import from_rows
-from harness.training.policy_io import Snapshotter, describe, encode, is_new_best
+from harness.training.policy_io import (
+    ActorSnapshot,
+    BestActors,
+    Snapshotter,
+    describe,
+    encode,
+    is_new_best,
+)
 from harness.training.population_env import OUTCOMES, TERMS
 
 # The learner diagnostics of an episode row (means over the member's updates in it;
 # docs/mlflow_schema.md). ``grad_*`` are computed by the trainer, the rest by the
 # learners; a peer (SB3) has none of them (NaN, never stored).
+BEAT_EVERY_S = 20.0  # heartbeats of a population's runs during a final evaluation
 DIAGNOSTICS = LEARNER_DIAGNOSTICS
 LOSSES = tuple(f"loss_{g}" for g in LOSS_GROUPS)  # the loss columns of an episode row
 
@@ -125,18 +138,24 @@ class Recorder:
 
     ``greedy(obs, members)`` is the learned policy alone, for evaluations and the GIF;
     ``snapshot(k)`` member k's actor as it is now, saved as the member's best policy at
-    each evaluation that beats every earlier one and as its final policy at its end
-    (``harness.training.policy_io``; none saved without it).
+    each evaluation that beats every earlier one (and kept in ``best``) and as its final
+    policy at its end, when both are played in the final evaluation
+    (``harness.training.final_eval``), rebuilt by ``policy_of(k, snapshot)``; none saved
+    without ``snapshot``, none played without ``policy_of``.
     """
 
     def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
                  members: Sequence[Member], greedy: Policy, *,
                  on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
                  on_member_end: Callable[[int, Member], None] | None = None,
-                 snapshot: Snapshotter | None = None) -> None:
+                 snapshot: Snapshotter | None = None, best: BestActors | None = None,
+                 policy_of: Callable[[int, ActorSnapshot], Policy] | None = None) -> None:
         self.configs, self.sinks, self.members = list(configs), list(sinks), list(members)
         self.greedy, self.on_episode, self.on_member_end = greedy, on_episode, on_member_end
         self.snapshot = snapshot
+        self.best = best if best is not None else BestActors()
+        self.policy_of = policy_of
+        self._last_beat = time.monotonic()
         self.health = [HealthMonitor(c) for c in self.configs]
         for monitor, member in zip(self.health, self.members, strict=True):
             for row in member.rows:  # a restored member: its verdict so far
@@ -188,9 +207,34 @@ class Recorder:
         gif = greedy_gif(self.greedy, cfg, k) if cfg.gif else None
         if gif is not None:
             sink.log_bytes(gif, GREEDY_GIF)
-        self._save_policy(k, "final")
+        final = self._save_policy(k, "final")
+        if final is not None and self.policy_of is not None and cfg.final_eval_episodes > 0:
+            self._final_evaluation(k, final)
         m.status = "finished"
         self._end(k)
+
+    def _final_evaluation(self, k: int, final: ActorSnapshot) -> None:
+        """Phase *member end*: the final and best actors on the final-evaluation scenarios,
+        the guide and the arm at rest beside them (``harness.training.final_eval``)."""
+        cfg, sink, rebuild = self.configs[k], self._sink(k), self.policy_of
+        assert rebuild is not None
+        actors = {name: rebuild(k, snap) for name, snap in
+                  (("final", final), ("best", self.best.get(k))) if snap is not None}
+        table = final_evaluation(cfg, actors, cfg.final_eval_episodes, on_episode=self._beat)
+        sink.log_table(table, FINAL_EVAL_TABLE)
+        sink.log_text(table.to_csv(index=False), FINAL_EVAL_CSV)
+        sink.log_metrics({FINAL_EVAL_PREFIX + n: v for n, v in summarise(table).items()},
+                         step=self.members[k].episode)
+
+    def _beat(self) -> None:
+        """Keep the population's unfinished runs alive while one member is evaluated."""
+        now = time.monotonic()
+        if now - self._last_beat < BEAT_EVERY_S:
+            return
+        self._last_beat = now
+        for sink, m in zip(self.sinks, self.members, strict=True):
+            if sink is not None and m.status == "running":
+                sink.heartbeat()
 
     def fail(self, k: int, reason: str) -> None:
         """Phase *member end*, FAILED (a running member only): its health verdict."""
@@ -199,16 +243,20 @@ class Recorder:
             m.status, m.reason = "failed", reason
             self._end(k)
 
-    def _save_policy(self, k: int, which: str) -> None:
+    def _save_policy(self, k: int, which: str) -> ActorSnapshot | None:
         """Member k's actor now as its ``which`` policy (``policy_<which>.pt`` and its
-        JSON), described by its latest evaluation (the one it scored)."""
+        JSON), described by its latest evaluation (the one it scored); the snapshot saved
+        (None without a snapshotter)."""
         if self.snapshot is None:
-            return
+            return None
         snap, sink = self.snapshot(k), self._sink(k)
         evals = self.members[k].evals
         pt, meta = POLICY_FILES[which]
         sink.log_bytes(encode(snap), pt)
         sink.log_text(describe(self.configs[k], which, snap, evals[-1] if evals else None), meta)
+        if which == "best":
+            self.best.keep(k, snap)
+        return snap
 
     def _end(self, k: int) -> None:
         monitor, sink, m = self.health[k], self._sink(k), self.members[k]

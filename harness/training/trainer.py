@@ -36,7 +36,7 @@ from harness.training.algos import LEARNERS, Learner
 from harness.training.barrier import CheckpointBarrier
 from harness.training.checkpoint import CheckpointMismatch
 from harness.training.ensemble import member_generators
-from harness.training.policy_io import learner_snapshots
+from harness.training.policy_io import StackedBestActors, learner_policy, learner_snapshots
 from harness.training.population_env import STATS, MemberEnvs
 from harness.training.recorder import DIAGNOSTICS, LOSSES, EpisodeSums, Member, MemberSink, Recorder
 from harness.training.replay_buffer import MemberReplay
@@ -81,7 +81,9 @@ def make_recorder(trainer: Trainer) -> Recorder:
     rows (its tags were set back then)."""
     return Recorder(trainer.configs, trainer.sinks, trainer.members, trainer._greedy,
                     on_episode=trainer.on_episode, on_member_end=trainer.on_member_end,
-                    snapshot=learner_snapshots(trainer.learner))
+                    snapshot=learner_snapshots(trainer.learner), best=trainer.best,
+                    policy_of=lambda k, snap: learner_policy(trainer.configs[k], snap.tensors,
+                                                             snap.obs_dim, snap.act_dim))
 
 
 class Trainer:
@@ -114,6 +116,7 @@ class Trainer:
         self.update = StackedUpdate(self.cfg, self.learner, self.optimizers, self.replay,
                                     self.gens, lambda k: self.members[k].episode)
         self.barrier = CheckpointBarrier(save)
+        self.best = StackedBestActors(self.learner)  # for the final evaluation
         self.pending_failures: list[tuple[int, str]] = []
         self._refresh()
 
@@ -247,6 +250,7 @@ class Trainer:
             "optimizers": {g: o.state_dict() for g, o in self.optimizers.items()},
             "replay": self.replay.state_dict(), "updates": self.updates.clone(),
             "generators": [g.get_state() for g in self.gens],
+            "best_actors": self.best.state_dict(),
         }
 
     def check_state(self, state: Any) -> None:
@@ -280,6 +284,7 @@ class Trainer:
         self.updates.copy_(state["updates"])
         for g, s in zip(self.gens, state["generators"], strict=True):
             g.set_state(s)
+        self.best.load_state_dict(state["best_actors"])
         self._refresh()
 
     def skip(self, member: int, reason: str) -> None:

@@ -35,7 +35,7 @@ Batch = dict[str, torch.Tensor]
 SHARED_FIELDS = ("algo", "hidden", "batch_size", "buffer_size", "updates_per_step", "lr",
                  "tau", "gamma", "policy_delay", "sac_target_q", "sac_alpha", "update_order",
                  "episodes", "max_steps", "eval_every", "eval_episodes", "checkpoint_every",
-                 "gif", "device", "threads", *REMEDY_DEFAULTS)
+                 "final_eval_episodes", "gif", "device", "threads", *REMEDY_DEFAULTS)
 
 
 def gaussian_noise_schedule(config: RunConfig, episode: int) -> float:

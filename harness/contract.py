@@ -119,10 +119,19 @@ EVAL_PREFIX, SUMMARY_PREFIX = "eval/", "summary/"
 EPISODE_OUTCOMES = ("return", "success", "reached", "collided", "d_target", "length", "rate",
                     "explore")
 LOSS_GROUPS = ("actor", "critic")  # the optimisers whose mean losses are logged: loss/<group>
-#: the learner's diagnostics (means over its updates in the episode) and the replay
-#: buffer's fill: columns of EPISODES_TABLE and metrics ``learner/<name>``
+#: each remedy's engagement, a share in [0, 1] per episode (docs/remedies.md, *When a
+#: remedy acted*; NaN where the remedy is off): critic targets clipped (``target_clip``),
+#: bootstrap targets taken from the guide's action (``bootstrap_guide``), the BC term's
+#: share of the actor loss (``bc_alpha``), steps the guide led (``handover``), uniform
+#: warm-up steps (``warmup_steps``)
+ENGAGE_CLIP, ENGAGE_BOOTSTRAP, ENGAGE_BC = "engage_clip", "engage_bootstrap", "engage_bc"
+ENGAGE_GUIDE, ENGAGE_WARMUP = "engage_guide", "engage_warmup"
+ENGAGEMENT = (ENGAGE_CLIP, ENGAGE_BOOTSTRAP, ENGAGE_BC, ENGAGE_GUIDE, ENGAGE_WARMUP)
+#: the learner's diagnostics (means over its updates in the episode; the engagement of
+#: handover and the warm-up: over its steps) and the replay buffer's fill: columns of
+#: EPISODES_TABLE and metrics ``learner/<name>``
 LEARNER_DIAGNOSTICS = ("q_batch", "q_policy", "td_error", "grad_actor", "grad_critic",
-                       "saturation", "entropy")
+                       "saturation", "entropy", *ENGAGEMENT)
 LEARNER_COLUMNS = (*LEARNER_DIAGNOSTICS, "buffer_fill")
 #: column of EPISODES_TABLE → its per-episode metric (``loss_actor`` → ``loss/actor``)
 EPISODE_METRIC_NAMES = {**{c: EPISODE_PREFIX + c for c in EPISODE_OUTCOMES},

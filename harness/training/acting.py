@@ -4,7 +4,9 @@ Each active member's own exploratory action (the algorithm's, with noise drawn f
 member's generator) is blended with its IK guide at its step's rate; members still in
 their uniform warm-up (``warmup_steps``) act uniformly at random instead; inactive members
 get a zero action and draw nothing. A member whose action is not finite is named in the
-result so the loop can fail it.
+result so the loop can fail it. The step's engagement of handover and the warm-up
+(:func:`~harness.training.exploration.step_engagement`) goes to ``learner.step_stats``,
+which the next update call adds to the episode's means.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import torch
 from harness.config import RunConfig
 from harness.training.algos import Learner
 from harness.training.ensemble import per_member
-from harness.training.exploration import blend
+from harness.training.exploration import blend, step_engagement
 
 
 @torch.no_grad()
@@ -31,7 +33,7 @@ def explore(learner: Learner, cfg: RunConfig, gens: Sequence[torch.Generator],
     device = learner.device
     obs, guide = obs.to(device), guide.to(device)
     noise = per_member(gens, active.tolist(), (learner.explore_noise_dim,), device)
-    rate = rate.to(device).view(-1, 1)
+    step_rate, rate = rate, rate.to(device).view(-1, 1)
     # One row per member: harness.training.ensemble.memberwise keeps a member's
     # element-wise results the same whatever K is.
     action = learner.explore(obs.unsqueeze(1), noise.unsqueeze(1))[:, 0]
@@ -45,6 +47,7 @@ def explore(learner: Learner, cfg: RunConfig, gens: Sequence[torch.Generator],
     if bool(warm.any()):  # uniform-random actions, executed as they are
         uniform = per_member(gens, warm.tolist(), (learner.act_dim,), device, kind="uniform")
         action = torch.where(warm.to(device).view(-1, 1), uniform, action)
+    learner.step_stats = step_engagement(learner.configs, active, warm, step_rate)
     on = active.to(device).view(-1, 1)
     finite = torch.isfinite(action).all(-1, keepdim=True)
     failed: list[int] = []

@@ -6,7 +6,8 @@ its own generator; the learner's losses are ``[K]`` vectors, so a member whose l
 not finite is left out of the step (and reported, to be failed) while the others step;
 each optimiser group steps only the members that are due (TD3's delayed actor). The
 per-episode means of the losses, gradient norms and the learner's diagnostics are kept on
-the device (no sync per update) and read once per episode.
+the device (no sync per update) and read once per episode; so are the acting step's
+(``learner.step_stats``: handover's and the warm-up's engagement), added at each call.
 """
 
 from __future__ import annotations
@@ -110,6 +111,7 @@ class StackedUpdate:
     def __call__(self, can: torch.Tensor) -> list[tuple[int, str]]:
         """Update the members in ``can`` ([K] bool, CPU); return the members whose loss was
         not finite, with the reason (they were left out of the step)."""
+        self._record_steps()
         if not bool(can.any()):
             return []
         cfg, learner = self.cfg, self.learner
@@ -156,6 +158,15 @@ class StackedUpdate:
             self.optimizers[g].step(due[g])
             self.learner.after_step(g, due[g])
         return failures
+
+    @torch.no_grad()
+    def _record_steps(self) -> None:
+        """The last acting step's per-member diagnostics into the means (then cleared)."""
+        stats = self.learner.step_stats
+        if stats:
+            self.means.add_rows(list(stats), [v.to(self.device) for v, _ in stats.values()],
+                                [m.to(self.device) for _, m in stats.values()])
+            self.learner.step_stats = {}
 
     @torch.no_grad()
     def _record(self, losses: dict[str, torch.Tensor], due: dict[str, torch.Tensor]) -> None:

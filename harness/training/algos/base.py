@@ -12,7 +12,10 @@ The remedies (``docs/remedies.md``; off by default, shared by a population's mem
 change these losses in one place each: ``critic_norm`` the critics' bodies (:func:`mlp`),
 ``target_clip`` the critic targets (:meth:`Learner.clip_target`), ``bc_alpha`` /
 ``bc_fade`` the actor loss (:meth:`Learner.actor_objective`) and ``bootstrap_guide`` the
-bootstrap value (each algorithm's, with the guide's action ``batch["next_guide"]``).
+bootstrap value (:meth:`Learner.guide_bootstrap`, with the guide's action
+``batch["next_guide"]``). Each of the last three also records its engagement in
+:attr:`Learner.stats` (``harness.contract.ENGAGEMENT``), computed on detached values
+beside the loss, so no value or draw of the update changes.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import torch
 from torch import nn
 
 from harness.config import REMEDY_DEFAULTS, RunConfig
+from harness.contract import ENGAGE_BC, ENGAGE_BOOTSTRAP, ENGAGE_CLIP
 from harness.health.rules import q_bounds
 from harness.training.ensemble import EnsembleMLP
 
@@ -69,8 +73,12 @@ class Learner(nn.Module):
         # behaviour-cloning term by 1 − rate. Not state: it follows from the episode.
         self.rate = torch.ones(self.k, device=self.device)
         # Diagnostics of the last losses() call: name → (group, [K] values), read and
-        # cleared by the loop (q_batch, q_policy, td_error, saturation, entropy).
+        # cleared by the loop (q_batch, q_policy, td_error, saturation, entropy, and the
+        # remedies' engagement).
         self.stats: dict[str, tuple[str, torch.Tensor]] = {}
+        # Per-step diagnostics of the last acting call (harness.training.acting): name →
+        # ([K] values, [K] bool members), read and cleared by the next update call.
+        self.step_stats: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
         # The remedies (docs/remedies.md), equal across the members (SHARED_FIELDS).
         first = configs[0]
         self.critic_norm = first.critic_norm == "layernorm"
@@ -114,12 +122,31 @@ class Learner(nn.Module):
     def after_step(self, group: str, mask: torch.Tensor) -> None:
         """Called after the optimiser step of ``group`` (SAC keeps α inside its bounds)."""
 
-    def clip_target(self, y: torch.Tensor) -> torch.Tensor:
+    def clip_target(self, y: torch.Tensor, second: bool = False) -> torch.Tensor:
         """``target_clip``: each member's critic target ``y [K, B]`` clipped to its
-        [:attr:`q_lo`, :attr:`q_hi`]; ``y`` itself when the remedy is off."""
+        [:attr:`q_lo`, :attr:`q_hi`]; ``y`` itself when the remedy is off.
+
+        Records ``engage_clip``: the share of the targets outside the range; ``second``:
+        a second target of the same size in the same losses call (SAC's V-target after
+        its Q-target), so the share is over both."""
         if not self.target_clip:
             return y
-        return torch.clamp(y, self.q_lo.view(-1, 1), self.q_hi.view(-1, 1))
+        lo, hi = self.q_lo.view(-1, 1), self.q_hi.view(-1, 1)
+        with torch.no_grad():
+            share = ((y < lo) | (y > hi)).to(torch.float32).flatten(1).mean(-1)
+            if second:
+                share = (self.stats[ENGAGE_CLIP][1] + share) / 2
+            self.stats[ENGAGE_CLIP] = ("critic", share)
+        return torch.clamp(y, lo, hi)
+
+    def guide_bootstrap(self, policy_value: torch.Tensor,
+                        guide_value: torch.Tensor) -> torch.Tensor:
+        """``bootstrap_guide`` (IBRL): the larger of the policy's proposal ``[K, B]`` and
+        the guide's, element by element; records ``engage_bootstrap``, the share of the
+        targets where the guide's is strictly larger (the one taken)."""
+        self.stats[ENGAGE_BOOTSTRAP] = ("critic", (guide_value > policy_value)
+                                        .to(torch.float32).mean(-1))
+        return torch.maximum(policy_value, guide_value)
 
     def actor_objective(self, q_pi: torch.Tensor, action_pi: torch.Tensor,
                         batch: Batch) -> torch.Tensor:
@@ -131,12 +158,19 @@ class Learner(nn.Module):
         squared error averaged over batch and action dims as the reference code's
         ``F.mse_loss``, a the stored (executed) action, w = 1 − rate with ``bc_fade``
         (the member's blend rate this episode), else 1.
+
+        Records ``engage_bc``: |w bc| / (|λ mean Q| + |w bc|), the BC term's share of
+        the two terms (SAC's α log π term left out; 0 when both are 0).
         """
         if self.bc_alpha is None:
             return -q_pi.mean(-1)
         lam = self.bc_alpha / q_pi.detach().abs().mean(-1)
         bc = (action_pi - batch["action"]).pow(2).flatten(1).mean(-1)
         weight = 1.0 - self.rate if self.bc_fade else 1.0
+        with torch.no_grad():
+            q_term, bc_term = (lam * q_pi.mean(-1)).abs(), (weight * bc).abs()
+            total = q_term + bc_term
+            self.stats[ENGAGE_BC] = ("actor", torch.where(total > 0, bc_term / total, 0.0))
         return -lam * q_pi.mean(-1) + weight * bc
 
     def set_episode(self, member: int, episode: int) -> None:

@@ -29,7 +29,7 @@ class DDPG(DeterministicActorCritic):
                 next_action = self.actor.apply_flat(self.actor_target, batch["next_obs"])
                 next_q = self.critic_values(self.critic_target, batch["next_obs"], next_action)
                 if self.bootstrap_guide:
-                    next_q = torch.maximum(next_q, self.critic_values(
+                    next_q = self.guide_bootstrap(next_q, self.critic_values(
                         self.critic_target, batch["next_obs"], batch["next_guide"]))
                 y = self.clip_target(td_target(batch, next_q, self.gamma))
             q = self.critic_values(self.critic.flat, batch["obs"], batch["action"])

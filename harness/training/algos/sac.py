@@ -129,8 +129,8 @@ class SAC(Learner):
             with torch.no_grad():
                 next_v = self.value.apply_flat(self.value_target, batch["next_obs"]).squeeze(-1)
                 if self.bootstrap_guide:
-                    next_v = torch.maximum(next_v, self._min_q(q_flat, batch["next_obs"],
-                                                               batch["next_guide"]))
+                    next_v = self.guide_bootstrap(next_v, self._min_q(q_flat, batch["next_obs"],
+                                                                      batch["next_guide"]))
                 y = self.clip_target(td_target(batch, next_v, self.gamma))
             halves = sa(obs, batch["action"]).view(k, 2, b // 2, -1)
             q = self.critic.apply_flat(self.critic.flat, halves).squeeze(-1)  # [K, 2, B/2]
@@ -140,7 +140,8 @@ class SAC(Learner):
                                       .mean(dim=(1, 2)))
             with torch.no_grad():
                 a_v, logp_v = self.sample(self.actor.flat.detach(), obs, eps_v)
-                v_target = self.clip_target(self._min_q(q_flat, obs, a_v) - alpha * logp_v)
+                v_target = self.clip_target(self._min_q(q_flat, obs, a_v) - alpha * logp_v,
+                                            second=True)
             v = self.value(obs).squeeze(-1)
             out["critic"] = q_loss + (v - v_target).pow(2).mean(-1)
         if "actor" in groups or "alpha" in groups:

@@ -47,7 +47,7 @@ class TD3(DeterministicActorCritic):
                 next_q = self.critic_values(self.critic_target, batch["next_obs"],
                                             next_action).min(dim=1).values
                 if self.bootstrap_guide:
-                    next_q = torch.maximum(next_q, self.critic_values(
+                    next_q = self.guide_bootstrap(next_q, self.critic_values(
                         self.critic_target, batch["next_obs"], batch["next_guide"])
                         .min(dim=1).values)
                 y = self.clip_target(td_target(batch, next_q, self.gamma))

@@ -14,15 +14,22 @@ Shown when some run of the grid has a remedy on (``docs/remedies.md``): a field 
 - ``remedies_verdicts``: one line per remedy, *the policy learns to reach the target
   alone: yes / no* (:data:`RULE`), and whether it *succeeds alone*, the paper's success
   (:data:`SUCCESS_RULE`): a policy can reach the target and still end below rest.
+
+An arm whose runs never acted (:mod:`reports.engagement`: its remedy never engaged, or
+its returns equal the no-remedy run's) says *did not act* in place of a verdict: it is no
+test of its remedy; one that acted in some seeds only says in how many.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pandas as pd
 
 from harness.config import REMEDY_DEFAULTS, RunConfig
+from reports import engagement
+from reports.engagement import DID_NOT_ACT, ArmActed
 from reports.fetch import GridData
 from reports.health_page import UNHEALTHY, RunHealth, run_config
 from reports.mechanism import groups, mean_cell, onset_stats, side_by_side_stats
@@ -53,6 +60,8 @@ OUTCOME = (("eval_reached_last_pct", "Greedy reached %", 1),
 TRAINING = (("success_pct", "Training success %", 1),
             ("success_guide_pct", "Success % guide-led", 1),
             ("success_policy_pct", "Success % policy-led", 1))
+#: an arm's runs (remedy, runs) → whether they acted (:func:`reports.engagement.arm_acted`)
+Judge = Callable[[str, pd.DataFrame], ArmActed | None]
 
 
 def remedy_of(config: RunConfig) -> str:
@@ -142,10 +151,25 @@ def _key_cells(keys: list[str], remedy: str, values: tuple) -> tuple[dict, dict]
     return data, disp
 
 
-def remedies_table(frame: pd.DataFrame, health: dict[str, RunHealth]) -> Table:
+def _acted_cells(acted: ArmActed | None, grp: pd.DataFrame) -> tuple[dict, dict]:
+    """The data and display cells of an arm's *Acted* and *Engagement %* columns."""
+    shares = 100 * grp.get("engagement", pd.Series(math.nan, index=grp.index)).to_numpy(float)
+    (est, lo, hi), cell = mean_cell(shares, 1)  # NA where no run recorded it
+    data = {"n_acted": acted.acted if acted else math.nan,
+            "n_did_not_act": acted.did_not if acted else math.nan,
+            "acted": acted.cell() if acted else NA,
+            "engagement_pct": est, "engagement_pct_lo": lo, "engagement_pct_hi": hi}
+    return data, {"Acted": data["acted"], "Engagement %": cell}
+
+
+def remedies_table(frame: pd.DataFrame, health: dict[str, RunHealth],
+                   acted: Judge | None = None) -> Table:
     """Per remedy × algorithm: the last evaluation's greedy policy vs guide alone vs
-    rest, training success (all, by who acted), health and the verdict (``frame``:
-    :func:`reports.mechanism.run_frame` with a ``remedy`` column, guided runs only)."""
+    rest, training success (all, by who acted), health, whether the remedy acted and
+    its engagement, and the verdict (``frame``: :func:`reports.mechanism.run_frame` with
+    a ``remedy`` column, guided runs only, and ``engagement``, each run's mean
+    engagement, :func:`reports.engagement.mean_engagement`; ``acted``: None marks
+    nothing)."""
     keys = _keys(frame)
     data_rows, disp_rows = [], []
     for remedy, values, grp in _rows(frame):
@@ -153,18 +177,22 @@ def remedies_table(frame: pd.DataFrame, health: dict[str, RunHealth]) -> Table:
         out_d, out_s = side_by_side_stats(grp, OUTCOME)
         train_d, train_s = side_by_side_stats(grp, TRAINING)
         n_bad, n_recovered, hcell = _health_cell(grp, health)
-        says = verdict(out_d["eval_reached_last_pct"])
-        succeeds = verdict(out_d["eval_success_last_pct"])
+        arm = acted(remedy, grp) if acted else None
+        act_d, act_s = _acted_cells(arm, grp)
+        idle = arm is not None and arm.none_acted
+        says = DID_NOT_ACT if idle else verdict(out_d["eval_reached_last_pct"])
+        succeeds = DID_NOT_ACT if idle else verdict(out_d["eval_success_last_pct"])
         data_rows.append({**data, "n_runs": len(grp), **out_d, **train_d,
                           "n_unhealthy": n_bad, "n_unhealthy_above_rest": n_recovered,
-                          "learns": says, "succeeds": succeeds})
+                          **act_d, "learns": says, "succeeds": succeeds})
         disp_rows.append({**disp, "Runs": str(len(grp)), **out_s, **train_s,
-                          "Health": hcell, "Learns to reach alone": says,
+                          "Health": hcell, **act_s, "Learns to reach alone": says,
                           "Succeeds alone": succeeds})
     return Table("remedies", "Remedies: the greedy policy at the last evaluation against "
-                 "the IK guide alone and the arm at rest, training success, health; mean "
+                 "the IK guide alone and the arm at rest, training success, health, "
+                 "whether the remedy acted and its engagement (docs/remedies.md); mean "
                  f"[95 % CI] over seeds. Learns to reach alone: {RULE}. Succeeds alone: "
-                 f"{SUCCESS_RULE}",
+                 f"{SUCCESS_RULE}. Acted: {engagement.RULE}",
                  pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
@@ -182,10 +210,26 @@ def onsets_table(frame: pd.DataFrame) -> Table:
                  pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
-def verdicts_table(frame: pd.DataFrame) -> Table:
+def _algo_verdict(est: float, lo: float, n: int, arm: ArmActed | None) -> tuple[str, str]:
+    """An algorithm's verdict in the verdicts table and its cell's tail: ``did not act``
+    for an arm none of whose runs acted, else :func:`verdict` (and in how many seeds it
+    acted, when not in all)."""
+    if not n:
+        return NA, ""
+    if arm is not None and arm.none_acted:
+        return DID_NOT_ACT, arm.cell().removeprefix(DID_NOT_ACT)
+    says = verdict(est)
+    tail = " (whole interval >= 50 %)" if says == YES and lo >= REACH else ""
+    if arm is not None and arm.acted < arm.n:
+        tail += f"; {arm.cell()}"
+    return says, tail
+
+
+def verdicts_table(frame: pd.DataFrame, acted: Judge | None = None) -> Table:
     """One row per remedy: *learns to reach the target alone* yes (for which
     algorithms) / no, with each algorithm's greedy reached % [95 % CI] and its verdict.
-    A remedy is ``yes`` when it is for at least one algorithm."""
+    A remedy is ``yes`` when it is for at least one algorithm; an algorithm whose arm did
+    not act (``acted``) is no test of it and is named apart."""
     algos = [a for a in ALGOS if a in set(frame["algo"])]
     algos += sorted(set(frame["algo"]) - set(algos))
     data_rows, disp_rows = [], []
@@ -193,37 +237,58 @@ def verdicts_table(frame: pd.DataFrame) -> Table:
         mine = frame[frame["remedy"] == remedy]
         data: dict = {"remedy": remedy}
         disp: dict = {"Remedy": remedy}
+        arms = {a: acted(remedy, mine[mine["algo"] == a]) if acted else None for a in algos}
+        for algo, arm in arms.items():
+            data[f"{algo}_acted"] = arm.cell() if arm and arm.n else NA
         for column, name, verb in (("eval_reached_last_pct", "reached", "learns"),
                                    ("eval_success_last_pct", "success", "succeeds")):
-            yes = []
+            yes, idle = [], []
             for algo in algos:
                 runs = mine[mine["algo"] == algo]
                 (est, lo, hi), _ = mean_cell(runs[column].to_numpy(float), 1)
-                says = verdict(est) if len(runs) else NA
-                yes += [LABELS.get(algo, algo)] if says == YES else []
+                says, tail = _algo_verdict(est, lo, len(runs), arms[algo])
+                label = LABELS.get(algo, algo)
+                yes += [label] if says == YES else []
+                idle += [label] if says == DID_NOT_ACT else []
                 data |= {f"{algo}_{name}_pct": est, f"{algo}_{name}_pct_lo": lo,
                          f"{algo}_{name}_pct_hi": hi, f"{algo}_{verb}": says}
-                sure = " (whole interval >= 50 %)" if says == YES and lo >= REACH else ""
-                data[f"{algo}_{name}_interval_clears"] = bool(sure)
+                data[f"{algo}_{name}_interval_clears"] = "whole interval" in tail
                 data[f"{algo}_n_runs"] = len(runs)
-                disp[f"{LABELS.get(algo, algo)}: greedy {name} % (runs)"] = (
-                    f"{fmt_ci(est, lo, hi)} ({len(runs)}): {says}{sure}" if len(runs) else NA)
+                disp[f"{label}: greedy {name} % (runs)"] = (
+                    f"{fmt_ci(est, lo, hi)} ({len(runs)}): {says}{tail}" if len(runs) else NA)
             measured = [data[f"{a}_{verb}"] for a in algos if data[f"{a}_{verb}"] in (YES, NO)]
-            data[verb] = YES if yes else NO if measured else NOT_MEASURED
-            disp[VERDICT_COLUMNS[verb]] = f"yes ({', '.join(yes)})" if yes else data[verb]
+            data[verb] = (YES if yes else NO if measured else DID_NOT_ACT if idle
+                          else NOT_MEASURED)
+            shown = f"yes ({', '.join(yes)})" if yes else data[verb]
+            if idle:
+                shown += f" ({', '.join(idle)})" if data[verb] == DID_NOT_ACT else (
+                    f"; {DID_NOT_ACT}: {', '.join(idle)}")
+            disp[VERDICT_COLUMNS[verb]] = shown
         data_rows.append(data)
         disp_rows.append(disp)
     return Table("remedies_verdicts", f"Remedies: the verdicts (learns to reach: {RULE}; "
                  f"succeeds: {SUCCESS_RULE}; the interval is the 95 % bootstrap CI over "
-                 "seeds)", pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
+                 f"seeds; did not act: {engagement.RULE})",
+                 pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
 def report_tables(data: GridData, frame: pd.DataFrame, health: dict[str, RunHealth]
                   ) -> list[Table]:
     """The remedies page's tables (verdicts, outcomes, onsets), or none when no run has
-    a remedy on. ``frame``: :func:`reports.mechanism.run_frame`."""
+    a remedy on; each arm judged by whether it acted (:mod:`reports.engagement`).
+    ``frame``: :func:`reports.mechanism.run_frame`."""
     labels = remedy_labels(data, frame)
     if not has_remedies(labels):
         return []
     guided = _guided(frame, labels)
-    return [verdicts_table(guided), remedies_table(guided, health), onsets_table(guided)]
+    guided = guided.assign(engagement=[engagement.mean_engagement(data.episodes[r], m)
+                                       for r, m in zip(guided["run_id"], guided["remedy"],
+                                                       strict=True)])
+    keys = _keys(guided)
+    bases = engagement.baseline_ids(guided, keys)
+
+    def acted(remedy: str, runs: pd.DataFrame) -> ArmActed | None:
+        return engagement.arm_acted(data, runs, remedy, keys, bases)
+
+    return [verdicts_table(guided, acted), remedies_table(guided, health, acted),
+            onsets_table(guided)]

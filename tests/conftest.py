@@ -35,7 +35,7 @@ SLOW_FILES = frozenset({
     "test_guided_loop.py", "test_report.py", "test_store.py", "test_train.py",
     "test_plot.py",
     "test_replay.py", "test_ui_summary.py",
-    "test_cluster.py", "test_final_eval.py",
+    "test_cluster.py", "test_final_eval.py", "test_checkpoint_trust.py",
 })
 # Files whose other tests are pure: only these tests are slow (tests already marked
 # `@pytest.mark.slow` in their file need no entry).

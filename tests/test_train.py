@@ -137,63 +137,8 @@ def test_cli_run_and_bad_override(store: str, capsys: pytest.CaptureFixture) -> 
     assert capsys.readouterr().err.strip() == "error: --set seed: use --seed for this field"
 
 
-def test_checkpoint_of_a_run_no_longer_in_the_store_is_a_clear_error(store: str) -> None:
-    config = make_config("td3", "smoke", episodes=4, checkpoint_every=2)
-    first = train(config, experiment="gone",
-                  on_episode=lambda e, _r: os.kill(os.getpid(), signal.SIGINT) if e == 3 else None)
-    assert first.status == "KILLED"
-    MlflowClient(store).delete_run(first.run_id)
-    with pytest.raises(ValueError, match="move the checkpoint away"):
-        train(config, experiment="gone")
-    assert checkpoint.checkpoint_path("gone", config).exists()  # nothing thrown away
-
-
-def _wrong_structures(state: dict) -> dict[str, dict]:
-    """Well-formed checkpoints (they load with weights_only) of the wrong structure."""
-    learner_key = next(iter(state["learner"]))
-    t = state["learner"][learner_key]
-    out = {
-        # Another population's networks (another hidden width): a shape that differs.
-        "learner tensor of another shape": {**state, "learner": {
-            **state["learner"], learner_key: torch.zeros(t.shape[0], t.shape[1] + 1)}},
-        # A scalar where a [K] tensor belongs: copy_ would broadcast it in silently.
-        "replay size as a scalar": {**state, "replay": {**state["replay"],
-                                                        "size": torch.tensor(3)}},
-        "no optimiser state": {k: v for k, v in state.items() if k != "optimizers"},
-        "a member's episode as text": {**state, "members": [
-            {**state["members"][0], "episode": "three"}]},
-        "two run ids for one member": {**state, "run_ids": state["run_ids"] * 2},
-        # The right structure, contents that cannot be restored ("Invalid mt19937 state").
-        "generator states of random bytes": {**state, "generators": [
-            torch.randint(0, 256, g.shape, dtype=torch.uint8,
-                          generator=torch.Generator().manual_seed(1))
-            for g in state["generators"]]},
-    }
-    return {name: {k: v for k, v in bad.items() if k != "format"} for name, bad in out.items()}
-
-
-def test_a_checkpoint_of_the_wrong_structure_is_refused_and_kept(store: str) -> None:
-    config = make_config("td3", "smoke", episodes=4, checkpoint_every=2)
-    first = train(config, experiment="wrong",
-                  on_episode=lambda e, _r: os.kill(os.getpid(), signal.SIGINT) if e == 3 else None)
-    assert first.status == "KILLED"
-    path = checkpoint.checkpoint_path("wrong", config)
-    good = checkpoint.load(path)
-    client = MlflowClient(store)
-    for name, bad in _wrong_structures(good).items():
-        checkpoint.save(path, bad)
-        written = path.read_bytes()
-        with pytest.raises(ValueError, match=r"^checkpoint .* (does not fit this population "
-                           r"\(.+\)|holds 2 MLflow run ids for 1 members); it is kept: "
-                           r"move it away to start afresh$"):
-            train(config, experiment="wrong")
-        assert path.read_bytes() == written, name  # kept as it was
-        run = client.get_run(first.run_id)
-        assert run.info.status == "KILLED", name  # the run was not touched
-        assert len(existing_runs("wrong", store)[config.config_hash()]) == 1, name
-    checkpoint.save(path, {k: v for k, v in good.items() if k != "format"})
-    resumed = train(config, experiment="wrong")  # nothing was lost: the run goes on
-    assert resumed.status == "FINISHED" and resumed.run_id == first.run_id
+# Checkpoints that fail a check (refused, kept aside, the run trained from episode 0):
+# tests/test_checkpoint_trust.py.
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here")

@@ -77,6 +77,38 @@ def run_status(run_id: str | None, tracking_uri: str | None = None) -> str | Non
 
 
 
+@dataclass(frozen=True)
+class RunIdentity:
+    """Who an active run is: its experiment, its config hash tag and its status."""
+
+    experiment_id: str
+    config_hash: str
+    status: str
+
+
+def run_info(run_id: str | None, tracking_uri: str | None = None) -> RunIdentity | None:
+    """The identity of active run ``run_id``, None when there is none."""
+    if not run_id:
+        return None
+    try:
+        run = client(tracking_uri or resolve_tracking_uri()).get_run(run_id)
+    except MlflowException:
+        return None
+    if run.info.lifecycle_stage != "active":
+        return None
+    return RunIdentity(run.info.experiment_id, run.data.tags.get(TAG_CONFIG_HASH, ""),
+                       run.info.status)
+
+
+def experiment_id(experiment: str, tracking_uri: str | None = None) -> str | None:
+    """The id of ``experiment`` in the store, None when it has none (nothing is created)."""
+    uri = tracking_uri or resolve_tracking_uri()
+    if not store_exists(uri):
+        return None
+    exp = client(uri).get_experiment_by_name(experiment)
+    return exp.experiment_id if exp is not None else None
+
+
 def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s: float = 120.0,
                  dry_run: bool = False) -> list[str]:
     """Mark RUNNING runs whose process is gone as KILLED; return their ids.

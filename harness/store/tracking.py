@@ -30,12 +30,19 @@ from harness.store.commit import read_commit as _read_commit
 from harness.store.grid_run import attach_report, start_grid_run
 from harness.store.restore import restore_run
 from harness.store.run_tracker import RETURN_KEY, RunTracker, read_artifact_text
-from harness.store.runs import RunInfoLite, existing_runs, mark_orphans, run_status
+from harness.store.runs import (
+    RunInfoLite,
+    existing_runs,
+    experiment_id,
+    mark_orphans,
+    run_info,
+    run_status,
+)
 from harness.store.ui_links import ui_links
 
 __all__ = [
     "RETURN_KEY", "RunInfoLite", "RunTracker", "StoreError", "_read_commit",
-    "attach_report", "client", "ensure_experiment", "existing_runs", "git_commit",
-    "mark_orphans", "read_artifact_text", "resolve_tracking_uri", "restore_run",
-    "run_status", "start_grid_run", "store_exists", "ui_links",
+    "attach_report", "client", "ensure_experiment", "existing_runs", "experiment_id",
+    "git_commit", "mark_orphans", "read_artifact_text", "resolve_tracking_uri",
+    "restore_run", "run_info", "run_status", "start_grid_run", "store_exists", "ui_links",
 ]

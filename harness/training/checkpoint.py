@@ -7,14 +7,18 @@ population a stopped configuration belongs to without loading tensors). The stat
 is ``$HARNESS_HOME`` by default, or the folder or fsspec URI named by
 ``HARNESS_STATE_URI`` (``harness.store.state_uri``: a store every node of a cluster
 reaches, so a population killed on one node resumes on another). Written atomically,
-read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors), and checked
-against the population's own structure (:func:`mismatch`, ``Trainer.check_state``)
-before anything is restored: a checkpoint that does not fit is refused and kept, like
-one that cannot be read."""
+read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors) after its
+sha256 digest (written in the file's header) is checked, and checked against the
+population's own structure and values (:func:`mismatch`, ``Trainer.check_state``) and
+the store (``harness.training.runner``) before anything is restored. A checkpoint that
+fails any check is refused (:class:`CheckpointRefused`) and kept: moved aside with the
+reason (:func:`move_aside`), and the population starts from episode 0."""
 
 from __future__ import annotations
 
 import hashlib
+import io
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,8 +28,12 @@ import torch
 from harness.config import RunConfig
 from harness.store.state_uri import StateLocation, experiment_folder, write_atomic
 
-FORMAT = 2
+FORMAT = 3
 MANIFEST = "members.txt"
+#: a checkpoint file: this line, the sha256 (hex) of what follows and a newline, then the
+#: ``torch.save`` bytes of the payload
+MAGIC = b"harness-checkpoint/3\n"
+REFUSED = "refused-"  # a refused checkpoint's name prefix (and its reason's, ``.txt``)
 
 
 def population_key(configs: RunConfig | Sequence[RunConfig]) -> str:
@@ -56,33 +64,79 @@ def populations(experiment: str) -> dict[str, list[str]]:
     return out
 
 
+def encode(payload: dict[str, Any]) -> bytes:
+    """A checkpoint file's bytes: :data:`MAGIC`, the payload's sha256, the payload."""
+    buf = io.BytesIO()
+    torch.save({"format": FORMAT, **payload}, buf)
+    body = buf.getvalue()
+    return MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
+
+
 def save(path: StateLocation, payload: dict[str, Any], members: Sequence[str] = ()) -> None:
     """Write ``payload`` (and the members' manifest) atomically: never half a checkpoint."""
     if members:
         write_atomic(path.parent / MANIFEST, lambda fh: fh.write("\n".join(members).encode()))
-    write_atomic(path, lambda fh: torch.save({"format": FORMAT, **payload}, fh))
+    data = encode(payload)
+    write_atomic(path, lambda fh: fh.write(data))
+
+
+def _read(path: StateLocation) -> bytes:
+    if isinstance(path, Path):
+        return path.read_bytes()
+    with path.open_read() as fh:  # a remote store: a reader of the object
+        return fh.read()
 
 
 def load(path: StateLocation) -> dict[str, Any] | None:
-    """The checkpoint at ``path``, or None when there is none."""
+    """The checkpoint at ``path``, or None when there is none; :class:`CheckpointRefused`
+    when it is not a whole checkpoint of this format (its digest is checked first)."""
     if not path.exists():
         return None
-    if isinstance(path, Path):
-        payload = torch.load(path, weights_only=True, map_location="cpu")
-    else:  # a remote store: a seekable reader of the object
-        with path.open_read() as fh:
-            payload = torch.load(fh, weights_only=True, map_location="cpu")
+    data = _read(path)
+    head = len(MAGIC) + 65
+    if not data.startswith(MAGIC) or len(data) < head or data[head - 1:head] != b"\n":
+        raise CheckpointRefused(f"not a checkpoint of format {FORMAT} (no {MAGIC[:-1]!r} "
+                                "header)")
+    body = data[head:]
+    if hashlib.sha256(body).hexdigest().encode() != data[len(MAGIC):head - 1]:
+        raise CheckpointRefused("its sha256 digest does not match its contents (changed or "
+                                "damaged since it was written)")
+    try:
+        payload = torch.load(io.BytesIO(body), weights_only=True, map_location="cpu")
+    except Exception as exc:  # noqa: BLE001 (whatever a damaged or hostile file raises)
+        raise CheckpointRefused(f"it cannot be read ({type(exc).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{path}: checkpoint format {found} is not {FORMAT}")
+        raise CheckpointRefused(f"checkpoint format {found} is not {FORMAT}")
     return payload
 
 
-class CheckpointMismatch(ValueError):
-    """A readable checkpoint that is not one of this population (wrong structure).
+def move_aside(path: StateLocation, reason: str) -> StateLocation:
+    """Keep a refused checkpoint: renamed ``refused-<UTC time>.pt`` in its folder with its
+    reason beside it (``.txt``), and the members' manifest removed, so no plan resumes it
+    and nothing is lost. Returns where it is now."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    aside = path.parent / f"{REFUSED}{stamp}.pt"
+    note = path.parent / f"{REFUSED}{stamp}.txt"
+    write_atomic(note, lambda fh: fh.write(f"{path.name} refused: {reason}\n".encode()))
+    if isinstance(path, Path):
+        path.replace(aside)
+    else:
+        data = _read(path)
+        write_atomic(aside, lambda fh: fh.write(data))
+        path.unlink(missing_ok=True)
+    (path.parent / MANIFEST).unlink(missing_ok=True)
+    return aside
 
-    Raised before anything is restored, so the caller can refuse it and keep it.
-    """
+
+class CheckpointRefused(ValueError):
+    """A checkpoint that must not be used (damaged, edited, another population's or
+    another run's): the caller keeps it (:func:`move_aside`) and starts afresh."""
+
+
+class CheckpointMismatch(CheckpointRefused):
+    """A readable checkpoint that is not one of this population (wrong structure or
+    values). Raised before anything is restored."""
 
 
 def mismatch(expected: Any, found: Any, where: str = "",

@@ -5,13 +5,16 @@ hashes, the learner's tensors, the optimisers, the replay and the generators. A 
 is refused (:class:`~harness.training.checkpoint.CheckpointMismatch`) unless it has this
 population's members, keys, list lengths, tensor dtypes and shapes (a replay buffer's
 fill may be anything up to its capacity) and each member's bookkeeping is one a member
-can have; a tensor of the wrong shape is refused here rather than broadcast into place.
+can have; a tensor of the wrong shape is refused here rather than broadcast into place,
+and a value no population can hold (:func:`value_problem`) is refused too.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import Any
+
+import torch
 
 from harness.config import RunConfig
 from harness.training import checkpoint
@@ -53,6 +56,9 @@ def check_state(state: Any, configs: Sequence[RunConfig], own: dict[str, Any],
     for k, (m, cfg) in enumerate(zip(members, configs, strict=True)):
         if problem := member_problem(m, cfg):
             raise CheckpointMismatch(f"members[{k}]: {problem}")
+    unknown = sorted(set(state) - set(own) - set(_ENVELOPE))
+    if unknown:
+        raise CheckpointMismatch(f"top level: unexpected key {str(unknown[0])[:40]!r}")
     expected = {**own, "members": members}  # the members: checked above
     found = {k: v for k, v in state.items() if k in expected}
     problem = checkpoint.mismatch(
@@ -66,3 +72,48 @@ def check_state(state: Any, configs: Sequence[RunConfig], own: dict[str, Any],
             bool((replay["cursor"] < 0).any()) or bool((replay["cursor"] >= capacity).any()):
         raise CheckpointMismatch(f"replay: fills, sizes or cursors outside the capacity "
                                  f"{capacity}")
+    if problem := value_problem(state, [m["status"] == "running" for m in members]):
+        raise CheckpointMismatch(problem)
+
+
+# What a checkpoint holds besides ``Trainer.state_dict``: its format and the members' runs.
+_ENVELOPE = ("format", "run_ids")
+# Tensors of the state whose rows are members and must be finite for a running member.
+_FINITE = ("learner", "optimizers", "replay", "best_actors")
+
+
+def _tensors(value: Any, where: str) -> list[tuple[str, Any]]:
+    if isinstance(value, dict):
+        return [t for k, v in value.items() for t in _tensors(v, f"{where}.{k}")]
+    if isinstance(value, list | tuple):
+        return [t for i, v in enumerate(value) for t in _tensors(v, f"{where}[{i}]")]
+    return [(where, value)] if isinstance(value, torch.Tensor) else []
+
+
+def value_problem(state: dict[str, Any], running: Sequence[bool]) -> str | None:
+    """The first value a population cannot have, or None: a non-finite float in a running
+    member's row (networks, targets, optimiser moments, replay, best actor), an Adam step
+    count that is negative, fractional or above the member's updates, a negative second
+    moment, a negative update count. A failed member's rows may be anything (it failed
+    because they were not finite)."""
+    rows = torch.tensor(list(running), dtype=torch.bool)
+    updates = state["updates"]
+    if bool((updates < 0).any()):
+        return "updates: a negative update count"
+    for part in _FINITE:
+        for where, t in _tensors(state[part], part):
+            if not t.is_floating_point() or t.dim() == 0 or t.shape[0] != len(running):
+                continue
+            bad = ~torch.isfinite(t[rows]).reshape(int(rows.sum()), -1).all(dim=1)
+            if bool(bad.any()):
+                return f"{where}: a non-finite value in a running member's row"
+    for group, opt in state["optimizers"].items():
+        step = opt.get("step") if isinstance(opt, dict) else None
+        if isinstance(step, torch.Tensor) and step.shape == updates.shape and bool(
+                ((step < 0) | (step != step.round()) | (step > updates)).any()):
+            return (f"optimizers.{group}.step: an Adam step count that is negative, "
+                    "fractional or above the member's updates")
+        for i, sq in enumerate(opt.get("exp_avg_sq", []) if isinstance(opt, dict) else []):
+            if isinstance(sq, torch.Tensor) and bool((sq < 0).any()):
+                return f"optimizers.{group}.exp_avg_sq[{i}]: a negative second moment"
+    return None

@@ -12,6 +12,7 @@ running member, resumable from the last checkpoint). :func:`train` is the single
 from __future__ import annotations
 
 import signal
+import sys
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -32,7 +33,15 @@ from harness.contract import (
 )
 from harness.grids.ownership import Claims, holder
 from harness.interrupts import Interrupted
-from harness.store.tracking import RunTracker, existing_runs, resolve_tracking_uri, run_status
+from harness.store.tracking import (
+    RunTracker,
+    existing_runs,
+    experiment_id,
+    mark_orphans,
+    resolve_tracking_uri,
+    run_info,
+    run_status,
+)
 from harness.training import checkpoint
 from harness.training.algos import SHARED_FIELDS
 from harness.training.checkpoint import CheckpointMismatch
@@ -108,11 +117,24 @@ def train(config: RunConfig, *, experiment: str, grid: str | None = None,
                          f"(it holds the claim in {claims.root}); wait for it or stop it")
     hook = None if on_episode is None else (lambda _k, ep, row: on_episode(ep, row))
     try:
+        uri = tracking_uri or resolve_tracking_uri()
         return train_population([config], experiment=experiment, grid=grid,
                                 studies=[studies or []], command=command,
-                                tracking_uri=tracking_uri, on_episode=hook)[0]
+                                tracking_uri=uri, on_episode=hook,
+                                reopen=[_own_killed_run(experiment, key, uri)])[0]
     finally:
         claims.close()
+
+
+def _own_killed_run(experiment: str, key: str, uri: str) -> str | None:
+    """The run a rerun of configuration ``key`` goes on in, as a grid does: its latest
+    KILLED run, once the runs whose process is gone are marked KILLED (orphans; the
+    caller holds the configuration's claim, so none of its runs is live elsewhere).
+    None when it has none (or a FINISHED one: nothing is trained then)."""
+    mark_orphans(experiment, uri)
+    runs = existing_runs(experiment, uri).get(key, [])
+    killed = sorted((r for r in runs if r.status == "KILLED"), key=lambda r: -r.start_time)
+    return killed[0].run_id if killed else None
 
 
 def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str | None = None,
@@ -144,7 +166,18 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
             if run.status == "FINISHED":
                 done[k] = TrainResult(run.run_id, "FINISHED", 0.0, skipped=True)
     path = checkpoint.checkpoint_path(experiment, configs)
-    state = _load_checkpoint(path, uri)
+    studies = list(studies) if studies is not None else [[] for _ in configs]
+    kwargs: dict[str, Any] = {}
+    try:
+        state = _load_checkpoint(path, uri, experiment, configs)
+        # Checked against this population before any run is touched.
+        trainer = _restore(path, configs, state, kwargs) if state else None
+    except checkpoint.CheckpointRefused as exc:
+        aside = checkpoint.move_aside(path, str(exc))
+        print(f"warning: checkpoint {path} refused: {exc}; kept as {aside.name}; the "
+              f"population of {len(configs)} starts from episode 0", file=sys.stderr,
+              flush=True)
+        state = trainer = None
     if state is None:  # a fresh population leaves out what is done
         todo = [k for k in range(len(configs)) if k not in done]
     else:
@@ -154,7 +187,6 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     members = [configs[k] for k in todo]
     if state is None:
         path = checkpoint.checkpoint_path(experiment, members)
-    studies = list(studies) if studies is not None else [[] for _ in configs]
     if state:
         run_ids = state["run_ids"]
     else:  # a run to reopen only while it is still KILLED (or an orphan's RUNNING)
@@ -178,10 +210,10 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
                                  m.reason or None, tracking_s=tracker.log_seconds)
 
     hook = None if on_episode is None else (lambda i, ep, row: on_episode(todo[i], ep, row))
-    kwargs: dict[str, Any] = dict(save=save, on_episode=hook, on_member_end=member_end)
-    # A checkpoint is checked against this population before any run is touched: one
-    # that does not fit is refused and kept, like one that cannot be read.
-    trainer = _restore(path, members, state, kwargs) if state else None
+    kwargs.update(save=save, on_episode=hook, on_member_end=member_end)
+    if trainer is not None:  # restored before the hooks existed
+        trainer.barrier.save, trainer.on_episode = save, hook
+        trainer.on_member_end = member_end
     for i, k in enumerate(todo):
         if k in done or (state and run_status(run_ids[i], uri) not in ("RUNNING", "KILLED")):
             continue
@@ -206,7 +238,9 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
                     trainer.skip(i, "its run ended elsewhere")
             trainer.run()
     except (Interrupted, KeyboardInterrupt) as exc:
-        reason = f"interrupted ({exc or 'KeyboardInterrupt'}); resumable from checkpoint"
+        reason = (f"interrupted ({exc or 'KeyboardInterrupt'}); resumable from checkpoint"
+                  if path.exists() else f"interrupted ({exc or 'KeyboardInterrupt'}) before "
+                  "its first checkpoint; a rerun starts it from episode 0 in this run")
         _end_open(trackers, results, "KILLED", reason, t0)
     except Exception as exc:  # a fault of the population itself: every open member fails
         reason = f"{type(exc).__name__}: {exc}"
@@ -241,38 +275,60 @@ def _end_open(trackers: dict[int, RunTracker], results: dict[int, TrainResult], 
 
 def _restore(path: Any, members: list[RunConfig], state: dict[str, Any],
              kwargs: dict[str, Any]) -> Trainer | None:
-    """The population restored from ``state``, or ValueError if the checkpoint does not
-    fit it (nothing is changed: the checkpoint stays, the runs are not touched).
+    """The population restored from ``state``, or :class:`~harness.training.checkpoint.
+    CheckpointRefused` if the checkpoint does not fit it (nothing is changed: the runs
+    are not touched).
 
     Any other fault returns None: the population is then built again where its failure
     is recorded on its runs.
     """
     if len(state["run_ids"]) != len(members):
-        raise ValueError(f"checkpoint {path} holds {len(state['run_ids'])} MLflow run ids "
-                         f"for {len(members)} members; it is kept: move it away to start "
-                         "afresh")
+        raise checkpoint.CheckpointRefused(f"it holds {len(state['run_ids'])} MLflow run ids "
+                                           f"for {len(members)} members")
     try:
         return Trainer.from_checkpoint(members, [None] * len(members), state, **kwargs)
     except CheckpointMismatch as exc:
-        raise ValueError(f"checkpoint {path} does not fit this population ({exc}); it is "
-                         "kept: move it away to start afresh") from None
+        raise checkpoint.CheckpointRefused(f"it does not fit this population ({exc})") from None
     except Exception:
         return None
 
 
-def _load_checkpoint(path: Any, uri: str) -> dict[str, Any] | None:
-    try:
-        state = checkpoint.load(path)
-    except Exception as exc:  # nothing is overwritten: a person decides what to do
-        raise ValueError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc}); "
-                         "move it away to start this run afresh") from exc
-    if state:
-        ids = state.get("run_ids")
-        if not isinstance(ids, list) or not ids or not all(isinstance(i, str) for i in ids):
-            raise ValueError(f"checkpoint {path} has no MLflow run ids; move it away to "
-                             "start afresh")
-        for run_id in ids:
-            if run_status(run_id, uri) is None:
-                raise ValueError(f"checkpoint {path} belongs to MLflow run {run_id}, which "
-                                 f"is not in {uri}; move the checkpoint away to start afresh")
+# A member's status in a checkpoint → the statuses its MLflow run may have then.
+_RUN_STATUS = {"running": ("RUNNING", "KILLED"), "finished": ("FINISHED",),
+               "failed": ("FAILED",), "skipped": ("RUNNING", "KILLED", "FINISHED", "FAILED")}
+
+
+def _load_checkpoint(path: Any, uri: str, experiment: str,
+                     configs: Sequence[RunConfig]) -> dict[str, Any] | None:
+    """The population's checkpoint, checked against the store: each run id names a run
+    of ``experiment`` whose config hash is its member's and whose status is one the
+    member's can have (so no checkpoint redirects one run's training into another);
+    :class:`~harness.training.checkpoint.CheckpointRefused` otherwise. None: no checkpoint.
+    """
+    state = checkpoint.load(path)
+    if not state:
+        return state
+    ids = state.get("run_ids")
+    if not isinstance(ids, list) or not ids or not all(isinstance(i, str) for i in ids):
+        raise checkpoint.CheckpointRefused("it has no MLflow run ids")
+    members = state.get("members")
+    if not isinstance(members, list) or len(members) != len(ids) or len(ids) != len(configs):
+        raise checkpoint.CheckpointRefused(f"it holds {len(ids)} MLflow run ids for "
+                                           f"{len(configs)} members")
+    exp_id = experiment_id(experiment, uri)
+    for k, (run_id, cfg) in enumerate(zip(ids, configs, strict=True)):
+        run = run_info(run_id, uri)
+        if run is None or run.experiment_id != exp_id:
+            raise checkpoint.CheckpointRefused(
+                f"run_ids[{k}]: MLflow run {run_id[:40]} is not in experiment {experiment} "
+                f"of {uri}")
+        if run.config_hash != cfg.config_hash():
+            raise checkpoint.CheckpointRefused(
+                f"run_ids[{k}]: MLflow run {run_id} is configuration {run.config_hash}, not "
+                f"its member's {cfg.config_hash()}")
+        status = members[k].get("status") if isinstance(members[k], dict) else None
+        if run.status not in _RUN_STATUS.get(status, ()):
+            raise checkpoint.CheckpointRefused(
+                f"members[{k}]: status {str(status)[:20]!r} but its MLflow run {run_id} is "
+                f"{run.status}")
     return state

@@ -1,10 +1,10 @@
-"""Wall time of a refusal: each command on bad input, in a fresh process, median of 5.
+"""Wall time of a refusal: each command on bad input, in a fresh process, median of 3.
 
     .venv/bin/python benchmarks/refusal_speed.py
 
 Each case runs ``python -m harness_cli …`` in a fresh interpreter (what a user's shell
 does) with ``HARNESS_HOME`` in a temporary folder, checks that it exits 2 with one
-``error:`` line and created nothing, and prints the median wall and CPU time of 5 runs. The
+``error:`` line and created nothing, and prints the median wall and CPU time of 3 runs. The
 figures are wall time: on a loaded machine they grow with the load (say the load with
 them); ``os.getloadavg()`` is printed first.
 """
@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-REPEATS = 5
+REPEATS = 3
 
 
 def _cases(tmp: Path) -> dict[str, list[str]]:
@@ -31,8 +31,23 @@ def _cases(tmp: Path) -> dict[str, list[str]]:
     edited.mkdir()
     (edited / "manifest.json").write_text(json.dumps(
         {"format": "harness-export/1", "experiment": "x", "runs": [], "sha256": "0" * 64}))
+    smoke = str(ROOT / "ablations" / "smoke.yaml")
+    cuda7 = tmp / "cuda7.yaml"
+    cuda7.write_text((ROOT / "ablations" / "smoke.yaml").read_text().replace(
+        "overrides: {}", "overrides: {device: 'cuda:7'}"))
+    huge = tmp / "huge.yaml"  # 10,000 runs, one over the cap's refusal: 10,001 runs
+    huge.write_text("name: huge\nprofile: smoke\naxes:\n  algo: [ddpg]\n  strategy: [random]\n"
+                    "  reward: [all]\n  seed: [" + ", ".join(map(str, range(10_001))) + "]\n")
     return {
         "grid (missing file)": ["grid", str(tmp / "nope.yaml")],
+        "grid --stale-after -1": ["grid", smoke, "--stale-after", "-1"],
+        "grid --stale-after nan": ["grid", smoke, "--stale-after", "nan"],
+        "grid --stale-after 0": ["grid", smoke, "--stale-after", "0"],
+        "grid --stale-after 1": ["grid", smoke, "--stale-after", "1"],
+        "grid --export /proc/x": ["grid", smoke, "--export", "/proc/x"],
+        "grid device cuda:7": ["grid", str(cuda7)],
+        "grid of 10,001 runs": ["grid", str(huge)],
+        "run --set device=cuda": ["run", "--algo", "ddpg", "--set", "device=cuda"],
         "run (unknown field)": ["run", "--algo", "ddpg", "--set", "nosuchfield=1"],
         "import (missing folder)": ["import", str(tmp / "nope")],
         "import (edited manifest)": ["import", str(edited)],

@@ -17,6 +17,7 @@ import os
 import re
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from types import ModuleType
 from typing import Annotated, Any, Literal
 
@@ -492,6 +493,10 @@ def check_device(name: str) -> str:
         return name
     if name != "auto" and not _DEVICE.fullmatch(name):
         raise ValueError(f"device: {short(name)} is not cpu, cuda, cuda:N or auto")
+    if not any(Path(p).exists() for p in _GPU_DRIVER_FILES):  # no GPU driver: no CUDA,
+        if name == "auto":  # answered without importing torch (seconds)
+            return "cpu"
+        raise ValueError(f"device: {name!r} requested but CUDA is not available")
     import torch
 
     if name == "auto":
@@ -505,6 +510,9 @@ def check_device(name: str) -> str:
 
 
 _DEVICE = re.compile(r"cuda(:[0-9]{1,3})?")
+# What a machine whose torch can see a GPU has: NVIDIA's driver, or ROCm's (whose torch
+# answers torch.cuda too).
+_GPU_DRIVER_FILES = ("/proc/driver/nvidia/version", "/dev/nvidiactl", "/dev/kfd")
 
 
 def error_message(err: Mapping[str, Any]) -> str:

@@ -27,11 +27,19 @@ def _population(text: str) -> int | str:
 
 def cmd_grid(args: argparse.Namespace) -> int:
     """Check the grid and the selection, then run it (the launcher's exit status)."""
-    from harness.grids.grid import GridError, check_workers, load_grid
+    from harness.grids.grid import (
+        GridError,
+        check_export_dir,
+        check_stale_after,
+        check_workers,
+        load_grid,
+    )
     from harness.grids.selection import parse_selection
 
     try:  # a bad grid is refused before the launcher (torch, MLflow, Ray) is imported
         check_workers(args.workers, args.backend)
+        check_stale_after(args.stale_after)
+        check_export_dir(None if args.dry_run else args.export)
         parse_selection(load_grid(args.file), args.study, args.where)
     except GridError as exc:
         return fail(str(exc))
@@ -87,7 +95,8 @@ def register(sub: Any) -> None:
                       help="list what would run (and in which population), the estimated "
                       "time per study and the committed export's runs; change nothing")
     grid.add_argument("--stale-after", type=float, default=120.0, metavar="SECONDS",
-                      help="a RUNNING run of another host is an orphan after this heartbeat age")
+                      help="a RUNNING run of another host is an orphan after this heartbeat "
+                      "age; at least 30, the heartbeat interval")
     grid.add_argument("--no-progress", action="store_true",
                       help="no progress (a bar on a terminal, else a line every 15 s)")
     grid.add_argument("--export", metavar="DIR", default=None,

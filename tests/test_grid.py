@@ -295,13 +295,37 @@ def test_missing_file(tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFi
 
 
 @pytest.mark.parametrize("argv", [["--workers", "0"], ["--workers", "two"],
-                                  ["--backend", "slurm"], ["--stale-after", "0"]])
+                                  ["--backend", "slurm"], ["--stale-after", "0"],
+                                  ["--stale-after", "-1"], ["--stale-after", "nan"],
+                                  ["--stale-after", "29.9"], ["--export", "/proc/x"],
+                                  ["--export", "/etc/hostname"]])
 def test_bad_arguments(argv: list[str], fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     assert main_grid([str(GRIDS / "smoke.yaml"), *argv]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
-    assert any(word in err for word in ("workers", "backend", "stale-after"))
+    assert any(word in err for word in ("workers", "backend", "stale-after", "export"))
+    if argv[0] == "--stale-after" and argv[1] != "two":
+        assert err.startswith("error: --stale-after: must be a number of seconds of at least "
+                              "30, the runs' heartbeat interval (got ")
+    if argv[0] == "--export":
+        assert err.startswith(f"error: --export: {argv[1]!r} ")
     assert not fresh_home.exists()
+
+
+def test_cuda_is_refused_without_importing_torch_where_no_gpu_driver_is() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom harness.config import check_device\n"
+            "try:\n    check_device('cuda:7')\nexcept ValueError as e:\n    print(e)\n"
+            "print(check_device('auto'), 'torch' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    if any(Path(p).exists() for p in ("/proc/driver/nvidia/version", "/dev/nvidiactl",
+                                      "/dev/kfd")):
+        pytest.skip("this machine has a GPU driver")
+    assert done.stdout.splitlines() == [
+        "device: 'cuda:7' requested but CUDA is not available", "cpu False"]
 
 
 # --------------------------------------------------------------------------- input limits

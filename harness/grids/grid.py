@@ -10,7 +10,9 @@ within the input limits (:func:`load_grid`), turns the first validation error in
 
 from __future__ import annotations
 
+import math
 import os
+import tempfile
 from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
@@ -75,6 +77,36 @@ def check_workers(workers: int | None, backend: str) -> None:
         why = (f"twice this machine's {os.cpu_count() or 1} cores" if backend == "local"
                else "the cap of the ray backend")
         raise GridError(f"--workers: {workers} is more than {cap} ({why})")
+
+
+HEARTBEAT_S = 30.0  # a run's heartbeat interval (RunTracker): no run is stale sooner
+
+
+def check_stale_after(seconds: float) -> None:
+    """GridError naming ``--stale-after`` unless it is a finite number of seconds of at
+    least the heartbeat interval (a live run of another host would be taken for dead)."""
+    if not (math.isfinite(seconds) and seconds >= HEARTBEAT_S):
+        raise GridError(f"--stale-after: must be a number of seconds of at least "
+                        f"{HEARTBEAT_S:g}, the runs' heartbeat interval (got {seconds})")
+
+
+def check_export_dir(folder: str | None) -> None:
+    """GridError naming ``--export`` unless ``folder`` is None, a writable folder, or can
+    be made in a writable folder (checked before anything trains)."""
+    if folder is None:
+        return
+    path = Path(folder)
+    probe = path if path.exists() else next(
+        (p for p in path.absolute().parents if p.exists()), Path("/"))
+    if path.exists() and not path.is_dir():
+        raise GridError(f"--export: {short(folder)} exists and is not a folder")
+    try:  # a real write: permissions alone do not tell (root, /proc, a read-only mount)
+        fd, name = tempfile.mkstemp(prefix=".export-probe-", dir=probe)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise GridError(f"--export: {short(folder)} cannot be written ({probe}: "
+                        f"{exc.strerror or type(exc).__name__})") from None
 
 
 def _where(err: Mapping[str, Any]) -> str:

@@ -50,7 +50,7 @@ from harness.contract import (
     recorded_episodes,
     stop_signals,
 )
-from harness.grids.grid import Grid, GridError, RunSpec, load
+from harness.grids.grid import Grid, GridError, RunSpec, check_stale_after, load
 from harness.grids.ownership import Claims
 from harness.grids.planning import Planned, Population, pack, plan
 from harness.grids.pools import Job, JobResult, LocalPool, Pool, RayPool
@@ -182,8 +182,10 @@ def _check_args(backend: str, workers: int | None, population: int | str | None,
     if population is not None and population != "auto" and (
             not isinstance(population, int) or population < 1):
         return f"population: must be a positive integer or auto (got {population!r})"
-    if not stale_after_s > 0:
-        return f"stale-after: must be > 0 seconds (got {stale_after_s})"
+    try:
+        check_stale_after(stale_after_s)
+    except GridError as exc:
+        return str(exc).removeprefix("--")
     return None
 
 

@@ -314,6 +314,10 @@ def test_grid_no_gif_without_export_is_refused_in_a_fresh_process(tmp_path: Path
      "run.json: params: 'backdoor' is not a field of its config.yaml"),
     ("tag", lambda r: r["tags"].update(seed="9"),
      "run.json: tags.seed: '9' is not its config.yaml's '0'"),
+    # A run made a grid invocation by a tag: planning would not see it, a re-import
+    # would add another copy of the configuration (issue 41.5).
+    ("kind", lambda r: r["tags"].update({"harness.kind": "grid"}),
+     "run.json: tags.harness.kind: 'grid' contradicts its config.yaml"),
 ])
 def test_import_refuses_run_json_that_is_not_its_config(
         exported: dict[str, Path], store: str, tmp_path: Path, field: str, edit,

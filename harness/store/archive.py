@@ -48,6 +48,7 @@ from harness.contract import (
     TAG_IMPORTING,
     TAG_PARENT_RUN,
     TAG_ROOT_RUN,
+    TAG_RUN_KIND,
     TAG_RUN_NAME,
     short,
 )
@@ -267,6 +268,11 @@ def _checked(folder: Path, manifest: Manifest) -> list[tuple[_Entry, RunRecord, 
         if record.tags.get(TAG_RUN_NAME, record.run_name) != record.run_name:
             raise ArchiveError(f"{base / RUN_FILE}: run_name {short(record.run_name)} is "
                                f"not its {TAG_RUN_NAME} tag")
+        if TAG_RUN_KIND in record.tags:  # an export holds member runs only
+            raise ArchiveError(f"{base / RUN_FILE}: tags.{TAG_RUN_KIND}: "
+                               f"{short(record.tags[TAG_RUN_KIND])} contradicts its "
+                               f"{CONFIG_FILE} (an exported run is a training run, not a "
+                               "grid invocation)")
         recomputed = config.config_hash()
         if {recomputed, record.tags.get(TAG_CONFIG_HASH)} != {entry.config_hash}:
             raise ArchiveError(

@@ -16,12 +16,17 @@ from harness_cli.common import ENVIRONMENT, add_command
 def cmd_ui(args: argparse.Namespace) -> int:
     """Serve the MLflow UI until Ctrl-C or SIGTERM; the server's exit status."""
     from harness.contract import resolve_tracking_uri
-    from harness.store.client import store_exists
+    from harness.store.client import client, sqlite_path, store_exists
     from harness.store.ui_links import ui_links
 
     uri = resolve_tracking_uri()
+    db = sqlite_path(uri)
+    if db is not None and not db.exists():  # created by the harness, not by MLflow's
+        client(uri)  # server, so its Default experiment keeps its artifacts inside it
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
            "--host", "127.0.0.1", "--port", str(args.port), "--workers", "1"]
+    if db is not None:  # the artifacts of experiments the UI creates: inside the store
+        cmd += ["--default-artifact-root", (db.parent / "artifacts").as_uri()]
     base = f"http://127.0.0.1:{args.port}"
     print(f"MLflow UI on {base} for {uri}", file=sys.stderr)
     if store_exists(uri):  # each experiment's runs table (not MLflow 3's GenAI overview)

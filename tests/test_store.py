@@ -69,8 +69,9 @@ def test_an_old_store_whose_default_writes_outside_is_refused(fresh_home: Path) 
     with sqlite3.connect(fresh_home / "mlflow.db") as conn:  # as MLflow itself makes it
         conn.execute("UPDATE experiments SET artifact_location = 'file:///elsewhere/mlruns/0' "
                      "WHERE experiment_id = 0")
-    with pytest.raises(StoreError, match=r"^experiment 'Default' of .* keeps its artifacts in "
-                                         r"/elsewhere/mlruns/0, outside .*: use another "
+    with pytest.raises(StoreError, match=r"^experiment 'Default' of .* keeps its artifacts at "
+                                         r"/elsewhere/mlruns/0, outside .* \(an experiment "
+                                         r"MLflow created, not the harness\): use another "
                                          r"--experiment name$"):
         ensure_experiment("Default")
 

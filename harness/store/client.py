@@ -127,15 +127,25 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
 
 
 def _check_artifacts_inside(name: str, location: str, db: Path | None) -> None:
-    """Refuse an experiment of a local store whose artifacts live outside its folder
-    (``Default`` of a store created before :func:`_create_store`: ``./mlruns/0``)."""
-    if db is None or not location.startswith("file:"):
+    """Refuse an experiment of a local store whose artifacts live outside its folder,
+    whatever the location's scheme: a bare path or ``file:`` outside it (``Default`` of a
+    store MLflow created itself: ``<cwd>/mlruns/0``), ``mlflow-artifacts:`` (only a
+    tracking server serves it: a store ``mlflow server`` created first) or any other
+    scheme. A tracking server's experiments are the server's to place."""
+    if db is None:
         return
-    where = Path(unquote(urlparse(location).path)).resolve()
-    if not where.is_relative_to(db.parent.resolve()):
-        raise StoreError(f"experiment {name!r} of {db} keeps its artifacts in {where}, outside "
-                         f"{db.parent} (a store made by an older version): use another "
-                         "--experiment name")
+    scheme = urlparse(location).scheme
+    if scheme in ("", "file") or (len(scheme) == 1 and os.name == "nt"):
+        raw = unquote(urlparse(location).path) if scheme == "file" else location
+        where = Path(raw).resolve()
+        if where.is_relative_to(db.parent.resolve()):
+            return
+        shown = str(where)
+    else:
+        shown = location
+    raise StoreError(f"experiment {name!r} of {db} keeps its artifacts at {shown}, outside "
+                     f"{db.parent} (an experiment MLflow created, not the harness): use "
+                     "another --experiment name")
 
 
 def log_params(mlflow_client: MlflowClient, run_id: str, params: dict[str, str]) -> None:

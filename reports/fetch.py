@@ -31,6 +31,7 @@ from harness.contract import (  # the names the writer uses
     EVAL_COLUMNS,
     EVAL_PREFIX,
     EVAL_TABLE,
+    FINAL_EVAL_TABLE,
     LEARNER_COLUMNS,
     TAG_ALGO,
     TAG_CONFIG_HASH,
@@ -80,13 +81,16 @@ class GridData:
     ``note`` is empty for the runs aggregated and says why a run is left out otherwise.
     ``health``/``health_rules`` are the run's health tags (empty when not recorded).
     ``episodes`` / ``evals``: run id → per-episode / per-evaluation frame, for the runs
-    aggregated only. ``params``: run id → the run's MLflow params (its run config)."""
+    aggregated only. ``finals``: run id → the run's final evaluation (one row per policy
+    and scenario, ``final_eval.parquet``), for the aggregated runs that have one (runs
+    recorded before it have none). ``params``: run id → the run's MLflow params."""
 
     experiment: str
     runs: pd.DataFrame
     episodes: dict[str, pd.DataFrame] = field(default_factory=dict)
     evals: dict[str, pd.DataFrame] = field(default_factory=dict)
     params: dict[str, dict[str, str]] = field(default_factory=dict)
+    finals: dict[str, pd.DataFrame] = field(default_factory=dict)
 
     @property
     def used(self) -> pd.DataFrame:
@@ -306,11 +310,15 @@ def fetch_grid(experiment: str, tracking_uri: str, cache_dir: Path | None = None
     todo = [row for _, row in runs[runs["note"] == ""].iterrows()]
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         results = list(pool.map(lambda row: _cached_run(client, row, cache_dir), todo))
-    for row, (eps, evs, src) in zip(todo, results, strict=True):
+        finals = list(pool.map(lambda row: _read_artifact(client, row["artifact_uri"],
+                                                          FINAL_EVAL_TABLE), todo))
+    for row, (eps, evs, src), final in zip(todo, results, finals, strict=True):
         runs.loc[runs["run_id"] == row["run_id"], "source"] = src
         if eps.empty:
             runs.loc[runs["run_id"] == row["run_id"], "note"] = "no episodes recorded"
             continue
         data.episodes[row["run_id"]] = eps
         data.evals[row["run_id"]] = evs
+        if final is not None and not final.empty:
+            data.finals[row["run_id"]] = final
     return data

@@ -30,9 +30,12 @@ LABELS = {"ddpg": "DDPG", "td3": "TD3", "sac": "SAC", "random": "random",
 METRICS = ("success_pct", "reached_pct", "mean_return", "std_after", "std_all",
            "conv_episode", "eval_reached_last_pct", "eval_reached_mean_pct",
            "eval_return_last", "eval_success_last_pct", "collapse_episode",
-           "collapse_level", "success_guide_pct", "success_policy_pct", "guide_share_pct")
-#: the per-run metrics of :data:`METRICS` that describe the convergence or the split
-CONV_METRICS, SPLIT_METRICS = METRICS[10:12], METRICS[12:]
+           "collapse_level", "success_guide_pct", "success_policy_pct", "guide_share_pct",
+           "final_reached_pct", "final_success_pct", "final_return", "best_reached_pct",
+           "best_success_pct", "best_return", "final_guide_success_pct", "final_rest_return")
+#: the per-run metrics of :data:`METRICS` that describe the convergence or the split, and
+#: the final evaluation (each seed's mean over its scenarios; NaN for a run without one)
+CONV_METRICS, SPLIT_METRICS, FINAL_METRICS = METRICS[10:12], METRICS[12:15], METRICS[15:]
 NA = "n/a"
 PAPER_YAML = Path(__file__).parent / "data" / "paper.yaml"
 
@@ -51,6 +54,27 @@ def _last(df: pd.DataFrame, col: str) -> float:
 def _mean(df: pd.DataFrame, col: str) -> float:
     v = df[col].dropna()
     return float(v.mean()) if len(v) else math.nan
+
+
+def final_means(table: pd.DataFrame | None) -> dict[str, float]:
+    """A run's final evaluation (``final_eval.parquet``) as :data:`FINAL_METRICS` and
+    ``final_episodes`` (its scenarios per policy); NaN where it has none."""
+    out = dict.fromkeys((*FINAL_METRICS, "final_episodes"), math.nan)
+    if table is None or table.empty:
+        return out
+    for who, prefix in (("final", "final"), ("best", "best")):
+        rows = table[table["policy"] == who]
+        if len(rows):
+            out[f"{prefix}_reached_pct"] = 100 * float(rows["reached"].mean())
+            out[f"{prefix}_success_pct"] = 100 * float(rows["success"].mean())
+            out[f"{prefix}_return"] = float(rows["return"].mean())
+    guide, rest = table[table["policy"] == "guide"], table[table["policy"] == "rest"]
+    if len(guide):
+        out["final_guide_success_pct"] = 100 * float(guide["success"].mean())
+    if len(rest):
+        out["final_rest_return"] = float(rest["return"].mean())
+    out["final_episodes"] = float(len(table[table["policy"] == "final"]))
+    return out
 
 
 def run_metrics(data: GridData, window: int | None = None) -> pd.DataFrame:
@@ -87,10 +111,12 @@ def run_metrics(data: GridData, window: int | None = None) -> pd.DataFrame:
             "eval_return_last": _last(ev, "return"),
             "eval_success_last_pct": 100 * _last(ev, "success_rate"),
             "n_evals": int(ev["reached_rate"].notna().sum()),
+            **final_means(data.finals.get(run["run_id"])),
         })
     cols = ["run_id", "run_name", *CONFIG_KEYS, "seed", "episodes", *METRICS[:6],
             "conv_status", "conv_direction", "window", "conv_level", "conv_start",
-            *CONV_METRICS, *SPLIT_METRICS, *METRICS[6:10], "n_evals"]
+            *CONV_METRICS, *SPLIT_METRICS, *METRICS[6:10], "n_evals", *FINAL_METRICS,
+            "final_episodes"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -112,11 +138,14 @@ def aggregate(per_run: pd.DataFrame) -> pd.DataFrame:
         row["n_converged"] = int((grp["conv_status"] == "converged").sum())
         row["n_collapsed"] = int((grp["conv_status"] == "collapsed").sum())
         row["n_evals"] = int(grp["n_evals"].sum())
+        finals = grp["final_episodes"].dropna()
+        row["n_final"] = int(finals.count())  # seeds with a final evaluation
+        row["final_episodes"] = int(finals.min()) if len(finals) else 0
         for m in METRICS:
             row[m], row[f"{m}_lo"], row[f"{m}_hi"] = metrics.mean_ci(grp[m].to_numpy())
         rows.append(row)
-    cols = [*CONFIG_KEYS, "n_seeds", "n_converged", "n_collapsed", "n_evals",
-            *[f"{m}{s}" for m in METRICS for s in ("", "_lo", "_hi")]]
+    cols = [*CONFIG_KEYS, "n_seeds", "n_converged", "n_collapsed", "n_evals", "n_final",
+            "final_episodes", *[f"{m}{s}" for m in METRICS for s in ("", "_lo", "_hi")]]
     agg = pd.DataFrame(rows, columns=cols)
     if agg.empty:
         return agg.set_index(list(CONFIG_KEYS))
@@ -295,6 +324,16 @@ def _config_table(name: str, caption: str, agg: pd.DataFrame, keys: list[Key],
     return Table(name, caption, pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
+def _greedy_success_column(agg: pd.DataFrame, keys: list[Key]) -> Column:
+    """Table 4's greedy success: the final evaluation's (N scenarios a seed, named in the
+    label) where every run of the table has one, else the last periodic evaluation's."""
+    have = [k for k in keys if k in agg.index]
+    if have and all(int(agg.loc[k, "n_final"]) == int(agg.loc[k, "n_seeds"]) for k in have):
+        n = min(int(agg.loc[k, "final_episodes"]) for k in have)
+        return (f"Greedy success % (final eval, {n} ep./seed)", "final_success_pct", 1)
+    return ("Greedy success % (last eval)", "eval_success_last_pct", 1)
+
+
 def table4(agg: pd.DataFrame) -> Table:
     """Table 4: algorithm × strategy, reward ``all`` — success (the paper's, then split by
     who acted: guide-led and policy-led training episodes, and the greedy success),
@@ -308,7 +347,7 @@ def table4(agg: pd.DataFrame) -> Table:
         ("Success % (ours)", "success_pct", 1), ("Success % (paper)", "paper:success_rate", 2),
         ("Success % guide-led (1-rate >= 0.5)", "success_guide_pct", 1),
         ("Success % policy-led (1-rate < 0.5)", "success_policy_pct", 1),
-        ("Greedy success % (last eval)", "eval_success_last_pct", 1),
+        _greedy_success_column(agg, keys),
         ("Reached % (ours)", "reached_pct", 1),
         ("Avg reward (ours)", "mean_return", 1),
         ("Avg reward (paper)", "paper:average_reward", 2),
@@ -342,17 +381,32 @@ def table5(agg: pd.DataFrame) -> Table:
 
 
 def eval_table(agg: pd.DataFrame) -> Table:
-    """Greedy evaluation (policy alone, no guide, no noise), every configuration run."""
+    """Greedy evaluation (policy alone, no guide, no noise), every configuration run: the
+    last periodic evaluation, and where the runs have one the final evaluation (final
+    and best actors on N scenarios each, the guide and an arm at rest on the same)."""
     keys = list(agg.index)
     cols: list[Column] = [
         ("Eval reached % (last)", "eval_reached_last_pct", 1),
         ("Eval reached % (mean of evals)", "eval_reached_mean_pct", 1),
         ("Eval success % (last)", "eval_success_last_pct", 1),
         ("Eval return (last)", "eval_return_last", 1)]
+    final = bool(len(agg)) and int(agg["n_final"].max()) > 0
+    if final:
+        cols += [("Final reached %", "final_reached_pct", 1),
+                 ("Final success %", "final_success_pct", 1),
+                 ("Final return", "final_return", 1),
+                 ("Best-actor success %", "best_success_pct", 1),
+                 ("Guide success %", "final_guide_success_pct", 1),
+                 ("Rest return", "final_rest_return", 1)]
     t = _config_table("greedy_eval", "Greedy evaluation of the learned policies", agg, keys,
                       [{} for _ in keys], cols)
     t.data["n_evals"] = [int(agg.loc[k, "n_evals"]) for k in keys]
     t.display["Evals"] = [str(v) for v in t.data["n_evals"]]
+    if final:
+        t.data["final_episodes"] = [int(agg.loc[k, "final_episodes"]) for k in keys]
+        t.display["Final eval episodes / seed"] = [
+            f"{int(agg.loc[k, 'final_episodes'])} ({int(agg.loc[k, 'n_final'])} seeds)"
+            for k in keys]
     return t
 
 

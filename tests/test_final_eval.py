@@ -181,3 +181,34 @@ def test_the_cli_evaluates_a_grid_and_a_run_in_a_fresh_process(
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines()[-1].startswith("error: run 'nosuchrun'")
+
+
+def test_the_report_reads_the_final_evaluation_and_names_its_episode_count(
+        store: str, tmp_path: Path) -> None:
+    """Tables 4's greedy column and the greedy-evaluation table come from the final
+    evaluation, each seed's mean over its scenarios, recomputed here from the tables."""
+    from reports.fetch import fetch_grid
+    from reports.tables import aggregate, eval_table, run_metrics, table4
+
+    for seed in (0, 1):
+        for strategy in ("random", "dynamic"):
+            result = train(_config("ddpg", seed=seed, strategy=strategy), experiment="rep")
+            assert result.status == "FINISHED"
+    data = fetch_grid("rep", store, tmp_path / "cache")
+    assert len(data.finals) == 4
+    per_run = run_metrics(data)
+    for _, row in per_run.iterrows():
+        table = data.finals[row["run_id"]]
+        final = table[table["policy"] == "final"]
+        assert row["final_success_pct"] == 100 * final["success"].mean()
+        assert row["final_return"] == final["return"].mean()
+        assert row["final_episodes"] == 3
+    agg = aggregate(per_run)
+    t4 = table4(agg)
+    label = "Greedy success % (final eval, 3 ep./seed)"
+    assert label in t4.display.columns
+    greedy = eval_table(agg)
+    assert list(greedy.display["Final eval episodes / seed"]) == ["3 (2 seeds)"] * 2
+    key = ("ddpg", "dynamic", "all")
+    want = per_run[per_run["strategy"] == "dynamic"]["final_return"].mean()
+    assert agg.loc[key, "final_return"] == pytest.approx(want)

@@ -4,7 +4,7 @@
 # x 300 steps, width 64), on the kinematic arm (env.arm: joints set to q + v dt, no
 # dynamics step; docs/environment.md). The dynamic-arm half of the comparison is the
 # remedies study's `none` and `layernorm_bc` arms (exports/remedies), imported, not rerun:
-# `harness arm-compare` (reports/arm_compare.py) puts the two side by side.
+# `.venv/bin/python -m reports.arm_compare` puts the two side by side.
 # 3 algorithms x 2 arms x 3 seeds = 18 runs, one population of 6 per algorithm.
 name: arm_kinematic
 profile: standard

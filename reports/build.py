@@ -230,7 +230,38 @@ def _paper_ids(data: GridData) -> set[str] | None:
     labels = remedies.remedy_labels(data, data.runs)
     if not remedies.has_remedies(labels):
         return None
-    return set(data.runs.loc[labels == "none", "run_id"])
+    if (labels == "none").any():
+        return set(data.runs.loc[labels == "none", "run_id"])
+    # Every run has a remedy (a grid asking Table 4 again under a sound learner): the
+    # tables are its main arm's, the arm most runs have (the others: _arm_tables).
+    return set(data.runs.loc[labels == _main_arm(labels), "run_id"])
+
+
+def _main_arm(labels: pd.Series) -> str:
+    """The remedy most runs have (ties: the first in name order)."""
+    counts = labels.value_counts()
+    return sorted(counts[counts == counts.max()].index)[0]
+
+
+def _arm_tables(data: GridData, per_run: pd.DataFrame, health: dict[str, RunHealth],
+                exclude_unhealthy: bool) -> list[Table]:
+    """In a grid where every run has a remedy: Table 4 and the claims again for each
+    other arm (``table4_<arm>``, ``claims_<arm>``), the main arm's being the report's."""
+    labels = remedies.remedy_labels(data, per_run)
+    if not remedies.has_remedies(labels) or (labels == "none").any() or \
+            readings.paper_ids(data.runs) is not None:
+        return []
+    main, out = _main_arm(labels), []
+    for arm in sorted(set(labels) - {main}):
+        runs = per_run[labels == arm]
+        t4, claims = table4(aggregate(runs)), claims_table(runs, skip_missing=True)
+        add_run_counts(claims, runs, data, health, exclude_unhealthy,
+                       among=set(runs["run_id"]))
+        slug = arm.replace("+", "_")
+        out += [Table(f"table4_{slug}", f"{t4.caption}, arm {arm}", t4.data, t4.display),
+                Table(f"claims_{slug}", f"{claims.caption}, arm {arm}", claims.data,
+                      claims.display)]
+    return out
 
 
 def build_report(grid_name: str, tracking_uri: str, out_dir: Path, **kw) -> Path:
@@ -284,6 +315,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     complete = completeness.table(done)
     # few-seeds aggregates (of the paper's runs), axis tables, claims under each reading
     extra = aggregates.report_tables(data, paper, per_run)
+    extra += _arm_tables(data, per_run, health, exclude_unhealthy)
     by_reading = readings.claims_by_reading(data, per_run, health, exclude_unhealthy)
     extra += [by_reading] if by_reading is not None else []
     # onsets and greedy vs guide vs rest of every run; the remedies page where they exist

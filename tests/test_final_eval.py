@@ -212,3 +212,28 @@ def test_the_report_reads_the_final_evaluation_and_names_its_episode_count(
     key = ("ddpg", "dynamic", "all")
     want = per_run[per_run["strategy"] == "dynamic"]["final_return"].mean()
     assert agg.loc[key, "final_return"] == pytest.approx(want)
+
+
+def test_a_grid_where_every_run_has_a_remedy_gets_table4_per_arm(
+        store: str, tmp_path: Path) -> None:
+    """The sound-learner grid's shape: Table 4 (random vs dynamic) under each remedy arm,
+    the main arm's (most runs) as the report's own, the other's as table4_<arm>."""
+    from harness.grids.launch import run_grid
+    from reports.build import make_report
+
+    grid = {"name": "soundish", "profile": "smoke",
+            "axes": {"algo": ["ddpg"], "strategy": ["random", "dynamic"], "reward": ["all"],
+                     "seed": [0, 1], "critic_norm": ["layernorm"], "bc_alpha": [None, 2.5]},
+            "studies": {"layernorm_bc": {"bc_alpha": [2.5]},
+                        "layernorm": {"bc_alpha": [None], "seed": [0]}},
+            "overrides": {"episodes": 2}}
+    assert run_grid(grid, workers=1, progress=False) == 0
+    out = tmp_path / "report"
+    make_report("soundish", store, out)
+    main = (out / "table4.md").read_text()
+    assert "| DDPG | random | 2 |" in main and "| DDPG | dynamic | 2 |" in main
+    other = (out / "table4_layernorm.md").read_text()
+    assert "arm layernorm" in other.splitlines()[0]
+    assert "| DDPG | random | 1 |" in other and "| DDPG | dynamic | 1 |" in other
+    assert (out / "claims_layernorm.md").exists()
+    assert "Greedy success % (final eval, 1 ep./seed)" in main

@@ -200,7 +200,7 @@ def test_harness_run_killed_before_its_first_checkpoint_reruns_in_the_same_run(
     import time
 
     argv = [sys.executable, "-m", "harness_cli", "run", "--algo", "ddpg", "--profile", "smoke",
-            "--quiet", "--set", "episodes=60", "--set", "checkpoint_every=1000",
+            "--quiet", "--set", "episodes=400", "--set", "checkpoint_every=1000",
             "--set", "final_eval_episodes=0"]
     proc = subprocess.Popen(argv, env=os.environ.copy(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -210,16 +210,17 @@ def test_harness_run_killed_before_its_first_checkpoint_reruns_in_the_same_run(
         if Path(store.removeprefix("sqlite:///")).exists():
             exp = client.get_experiment_by_name("adhoc")
             runs = client.search_runs([exp.experiment_id]) if exp else []
-            if runs and client.get_metric_history(runs[0].info.run_id, "episode/return"):
+            if runs and runs[0].info.status == "RUNNING":  # created: training has begun
                 run = runs[0]
+                time.sleep(1.0)
                 break
         time.sleep(0.2)
-    assert run is not None, "the run never logged an episode"
+    assert run is not None, "the run never started"
     proc.send_signal(sig)
     proc.wait(timeout=60)
-    key = make_config("ddpg", "smoke", episodes=60, checkpoint_every=1000).config_hash()
+    key = make_config("ddpg", "smoke", episodes=400, checkpoint_every=1000).config_hash()
     assert not checkpoint.checkpoint_path("adhoc", make_config(
-        "ddpg", "smoke", episodes=60, checkpoint_every=1000)).exists()
+        "ddpg", "smoke", episodes=400, checkpoint_every=1000)).exists()
     status = client.get_run(run.info.run_id)
     if sig == signal.SIGTERM:
         assert status.info.status == "KILLED"

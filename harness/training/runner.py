@@ -36,16 +36,14 @@ from harness.interrupts import Interrupted
 from harness.store.tracking import (
     RunTracker,
     existing_runs,
-    experiment_id,
     mark_orphans,
     resolve_tracking_uri,
-    run_info,
     run_status,
 )
 from harness.training import checkpoint
 from harness.training.algos import SHARED_FIELDS
-from harness.training.checkpoint import CheckpointMismatch
 from harness.training.peers import PeerTrainer, is_peer, require_sb3
+from harness.training.resume import load_checked, restore
 from harness.training.trainer import Member, Trainer, resolve_device
 
 
@@ -169,9 +167,9 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     studies = list(studies) if studies is not None else [[] for _ in configs]
     kwargs: dict[str, Any] = {}
     try:
-        state = _load_checkpoint(path, uri, experiment, configs)
+        state = load_checked(path, uri, experiment, configs)
         # Checked against this population before any run is touched.
-        trainer = _restore(path, configs, state, kwargs) if state else None
+        trainer = restore(path, configs, state, kwargs) if state else None
     except checkpoint.CheckpointRefused as exc:
         aside = checkpoint.move_aside(path, str(exc))
         print(f"warning: checkpoint {path} refused: {exc}; kept as {aside.name}; the "
@@ -271,64 +269,3 @@ def _end_open(trackers: dict[int, RunTracker], results: dict[int, TrainResult], 
             tracker.finish(status, reason=reason)
             results[i] = TrainResult(tracker.run_id, status, time.time() - t0, reason,
                                      tracking_s=tracker.log_seconds)
-
-
-def _restore(path: Any, members: list[RunConfig], state: dict[str, Any],
-             kwargs: dict[str, Any]) -> Trainer | None:
-    """The population restored from ``state``, or :class:`~harness.training.checkpoint.
-    CheckpointRefused` if the checkpoint does not fit it (nothing is changed: the runs
-    are not touched).
-
-    Any other fault returns None: the population is then built again where its failure
-    is recorded on its runs.
-    """
-    if len(state["run_ids"]) != len(members):
-        raise checkpoint.CheckpointRefused(f"it holds {len(state['run_ids'])} MLflow run ids "
-                                           f"for {len(members)} members")
-    try:
-        return Trainer.from_checkpoint(members, [None] * len(members), state, **kwargs)
-    except CheckpointMismatch as exc:
-        raise checkpoint.CheckpointRefused(f"it does not fit this population ({exc})") from None
-    except Exception:
-        return None
-
-
-# A member's status in a checkpoint → the statuses its MLflow run may have then.
-_RUN_STATUS = {"running": ("RUNNING", "KILLED"), "finished": ("FINISHED",),
-               "failed": ("FAILED",), "skipped": ("RUNNING", "KILLED", "FINISHED", "FAILED")}
-
-
-def _load_checkpoint(path: Any, uri: str, experiment: str,
-                     configs: Sequence[RunConfig]) -> dict[str, Any] | None:
-    """The population's checkpoint, checked against the store: each run id names a run
-    of ``experiment`` whose config hash is its member's and whose status is one the
-    member's can have (so no checkpoint redirects one run's training into another);
-    :class:`~harness.training.checkpoint.CheckpointRefused` otherwise. None: no checkpoint.
-    """
-    state = checkpoint.load(path)
-    if not state:
-        return state
-    ids = state.get("run_ids")
-    if not isinstance(ids, list) or not ids or not all(isinstance(i, str) for i in ids):
-        raise checkpoint.CheckpointRefused("it has no MLflow run ids")
-    members = state.get("members")
-    if not isinstance(members, list) or len(members) != len(ids) or len(ids) != len(configs):
-        raise checkpoint.CheckpointRefused(f"it holds {len(ids)} MLflow run ids for "
-                                           f"{len(configs)} members")
-    exp_id = experiment_id(experiment, uri)
-    for k, (run_id, cfg) in enumerate(zip(ids, configs, strict=True)):
-        run = run_info(run_id, uri)
-        if run is None or run.experiment_id != exp_id:
-            raise checkpoint.CheckpointRefused(
-                f"run_ids[{k}]: MLflow run {run_id[:40]} is not in experiment {experiment} "
-                f"of {uri}")
-        if run.config_hash != cfg.config_hash():
-            raise checkpoint.CheckpointRefused(
-                f"run_ids[{k}]: MLflow run {run_id} is configuration {run.config_hash}, not "
-                f"its member's {cfg.config_hash()}")
-        status = members[k].get("status") if isinstance(members[k], dict) else None
-        if run.status not in _RUN_STATUS.get(status, ()):
-            raise checkpoint.CheckpointRefused(
-                f"members[{k}]: status {str(status)[:20]!r} but its MLflow run {run_id} is "
-                f"{run.status}")
-    return state

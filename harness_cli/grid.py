@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shlex
 import sys
@@ -22,6 +23,16 @@ def _population(text: str) -> int | str:
             f"expected a positive integer or auto, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer or auto, got {text!r}")
+    return value
+
+
+def _hours(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 < value <= 24 * 365):
+        raise argparse.ArgumentTypeError(f"expected a number of hours > 0, got {text!r}")
     return value
 
 
@@ -56,7 +67,8 @@ def cmd_grid(args: argparse.Namespace) -> int:
                     progress=not args.no_progress, population=args.population,
                     studies=args.study or None, where=args.where or None,
                     export=args.export,
-                    export_left_out=[GREEDY_GIF] if args.no_gif else [])
+                    export_left_out=[GREEDY_GIF] if args.no_gif else [],
+                    max_hours=args.max_hours)
 
 
 def register(sub: Any) -> None:
@@ -75,6 +87,10 @@ def register(sub: Any) -> None:
     grid.add_argument("--population", type=_population, default="auto", metavar="K|auto",
                       help="runs trained together per process (default auto: chosen for "
                       "the workers by the cost model in docs/populations.md)")
+    grid.add_argument("--max-hours", type=_hours, default=None, metavar="H",
+                      help="pack no population the cost model estimates longer than H "
+                      "hours (× the machine factor, as --dry-run prints), so each can "
+                      "finish and be exported inside one sitting (default: no bound)")
     grid.add_argument("--study", action="append", default=[], metavar="NAME",
                       help="run only the runs of this study of the grid (repeatable; the "
                       "same runs and hashes as in the whole grid)")

@@ -298,12 +298,14 @@ def test_missing_file(tmp_path: Path, fresh_home: Path, capsys: pytest.CaptureFi
                                   ["--backend", "slurm"], ["--stale-after", "0"],
                                   ["--stale-after", "-1"], ["--stale-after", "nan"],
                                   ["--stale-after", "29.9"], ["--export", "/proc/x"],
-                                  ["--export", "/etc/hostname"]])
+                                  ["--export", "/etc/hostname"], ["--max-hours", "0"],
+                                  ["--max-hours", "nan"], ["--max-hours", "-2"]])
 def test_bad_arguments(argv: list[str], fresh_home: Path, capsys: pytest.CaptureFixture) -> None:
     assert main_grid([str(GRIDS / "smoke.yaml"), *argv]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
-    assert any(word in err for word in ("workers", "backend", "stale-after", "export"))
+    assert any(word in err for word in ("workers", "backend", "stale-after", "export",
+                                        "max-hours"))
     if argv[0] == "--stale-after" and argv[1] != "two":
         assert err.startswith("error: --stale-after: must be a number of seconds of at least "
                               "30, the runs' heartbeat interval (got ")

@@ -88,3 +88,36 @@ def test_no_run_of_a_short_grid_takes_more_member_steps_than_the_model_counts(
                                                                "episode/length"))
                 for r in runs)
     assert len(runs) == 4 and 0 < taken <= steps
+
+
+def test_max_hours_packs_no_population_the_model_says_is_longer() -> None:
+    """``--max-hours``: auto K tries only K whose populations fit (K = 1 when none does);
+    a given K is lowered until its populations fit."""
+    grid = parse_grid({**GRID, "axes": {**GRID["axes"], "seed": [0, 1, 2, 3, 4, 5]},
+                       "overrides": {"episodes": 200, "gif": False}})
+    specs = expand(grid)
+    free = pack(grid.name, specs, None, workers=1)
+    assert [len(p.specs) for p in free] == [12]  # one worker: one population of all
+    one = population_cost([specs[0].config]) * MACHINE_FACTOR
+    bound = population_cost([s.config for s in specs[:4]]) * MACHINE_FACTOR
+    packed = pack(grid.name, specs, None, workers=1, max_s=bound)
+    assert all(p.cost * MACHINE_FACTOR <= bound for p in packed)
+    assert sum(len(p.specs) for p in packed) == 12 and max(len(p.specs) for p in packed) <= 4
+    given = pack(grid.name, specs, 12, workers=1, max_s=bound)
+    assert max(len(p.specs) for p in given) <= 4
+    tiny = pack(grid.name, specs, None, workers=1, max_s=one / 2)  # nothing fits: singles
+    assert [len(p.specs) for p in tiny] == [1] * 12
+
+
+def test_the_kinematic_arm_costs_its_cheaper_env_step() -> None:
+    from harness.grids.planning import KINEMATIC_STEP_S, env_step_s
+
+    dyn = parse_grid(GRID)
+    kin = parse_grid({**GRID, "overrides": {**GRID["overrides"],
+                                            "env_options": {"arm": "kinematic"}}})
+    assert env_step_s(expand(kin)[0].config) == KINEMATIC_STEP_S
+    assert env_step_s(expand(dyn)[0].config) == ENV_STEP_S
+    c_dyn = population_cost([s.config for s in expand(dyn)])
+    c_kin = population_cost([s.config for s in expand(kin)])
+    steps = 4 * 12 * 30 + (12 // 6 + 2) * 3 * 30 * 4 + 4 * 20 * 30 * 4  # train, evals, final
+    assert c_dyn - c_kin == pytest.approx(steps * (ENV_STEP_S - KINEMATIC_STEP_S))

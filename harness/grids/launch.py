@@ -195,7 +195,8 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
              tracking_uri: str | None = None, command: str | None = None,
              progress: bool = True, population: int | str | None = "auto",
              studies: list[str] | None = None, where: list[str] | None = None,
-             export: str | Path | None = None, export_left_out: Iterable[str] = ()) -> int:
+             export: str | Path | None = None, export_left_out: Iterable[str] = (),
+             max_hours: float | None = None) -> int:
     """Run (or with ``dry_run`` only list) every run of a grid, or only those of its
     ``studies`` and ``where`` (``AXIS=VALUE`` texts; :mod:`harness.grids.selection`); return
     the exit code.
@@ -203,6 +204,8 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
     ``population``: members per population (an int), ``auto`` (chosen for the workers by
     the cost model) or None (same as auto). ``export``: a folder that each population's
     FINISHED runs are added to (``harness export``), leaving out ``export_left_out``.
+    ``max_hours``: no population is packed that the cost model estimates longer
+    (``harness.grids.planning.pack``'s ``max_s``), so each can finish inside a sitting.
     0: every run of the grid is FINISHED; 1: some
     run failed, was killed (a SIGTERM/SIGINT of the driver included) or is still running
     elsewhere; 2: the grid (or an argument) is invalid, nothing was touched.
@@ -233,6 +236,7 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
         print(f"error: --export: {exc}", file=sys.stderr)
         return 2
     k = None if population in (None, "auto") else int(population)
+    max_s = None if max_hours is None else max_hours * 3600.0
     n_workers = workers or (os.cpu_count() or 1)
     if dry_run:  # read-only: a store that does not exist is not created
         try:
@@ -241,9 +245,9 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
         except Exception as exc:
             return _store_error(uri, exc)
         todo = [p.spec for p in planned if p.action in ("start", "resume")]
-        populations = pack(grid.name, todo, k, n_workers, [p.spec for p in planned])
+        populations = pack(grid.name, todo, k, n_workers, [p.spec for p in planned], max_s)
         print(_plan_text(grid, planned, orphans, populations))
-        print(_estimate_text(grid, planned, populations, k, n_workers))
+        print(_estimate_text(grid, planned, populations, k, n_workers, max_s))
         return 0
     stop = _Stop()
     claims: Claims | None = None
@@ -270,7 +274,7 @@ def run_grid(grid_path_or_obj: str | Path | Grid | Mapping[str, Any], *,
                            ray_address=ray_address, stale_after_s=stale_after_s,
                            command=command or shlex.join(sys.argv), progress=progress,
                            claims=claims, stop=stop, source=grid_path_or_obj,
-                           selection=selection, after=after)
+                           selection=selection, after=after, max_s=max_s)
         finally:
             if pool is not None:
                 pool.close()  # a no-op when the run closed it already
@@ -304,9 +308,10 @@ def _export_line(grid: Grid, hashes: set[str]) -> str:
 
 
 def _estimate_text(grid: Grid, planned: list[Planned], populations: list[Population],
-                   k: int | None, workers: int) -> str:
+                   k: int | None, workers: int, max_s: float | None = None) -> str:
     """Member-steps and the estimated wall time per study and for the grid's rest, the
-    committed export's count, and a warning when the rest is hours or days of work."""
+    longest population against ``max_s`` when given, the committed export's count, and
+    a warning when the rest is hours or days of work."""
     from harness.grids.planning import MACHINE_FACTOR, estimate_s, member_steps
 
     todo = [p.spec for p in planned if p.action in ("start", "resume")]
@@ -325,6 +330,14 @@ def _estimate_text(grid: Grid, planned: list[Planned], populations: list[Populat
     lines.append(f"  grid {grid.name}: {member_steps([s.config for s in todo]):,} "
                  f"member-steps to do in {len(populations)} population(s), "
                  f"≈ {_duration(total)}")
+    if max_s is not None and populations:
+        longest = max(populations, key=lambda p: p.cost)
+        over = [p for p in populations if p.cost * MACHINE_FACTOR > max_s]
+        lines.append(f"  --max-hours {max_s / 3600:g}: the longest population "
+                     f"({longest.label}) ≈ {_duration(longest.cost * MACHINE_FACTOR)}"
+                     + (f"; {len(over)} population(s) cannot fit, even as single runs "
+                        "or resumed as checkpointed" if over else
+                        ": every population fits"))
     lines.append(_export_line(grid, {s.config_hash for s in every}))
     if total >= HOURS_WARNING_S:
         scale = "days" if total >= 86400 else "hours"
@@ -352,7 +365,8 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
             backend: Backend, ray_address: str | None, stale_after_s: float,
             command: str, progress: bool, claims: Claims, stop: _Stop, source: Any,
             selection: Selection,
-            after: Callable[[Iterable[str]], str] | None = None) -> int:
+            after: Callable[[Iterable[str]], str] | None = None,
+            max_s: float | None = None) -> int:
     """:func:`run_grid` once the grid is valid (and the local pool, if any, warming up)."""
     from harness.store import tracking
 
@@ -395,7 +409,8 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                 print(f"error: backend {backend}: {type(exc).__name__}: {exc}",
                       file=sys.stderr)
                 return 2
-        populations = pack(grid.name, todo, k, pool.workers, [p.spec for p in planned])
+        populations = pack(grid.name, todo, k, pool.workers, [p.spec for p in planned],
+                           max_s)
         parent = _open_grid_run(grid, uri, command, source,
                                 _plan_text(grid, planned, orphans, populations, marked=True))
         reopen = {p.spec.config_hash: p.run_id for p in planned if p.action == "resume"}

@@ -135,6 +135,9 @@ def _claim(experiment: str, planned: list[Planned], claims: Claims) -> None:
 # ``benchmarks/population.py --costs``, the frame's rest as what whole runs at K = 1, 6
 # and 12 took beyond those (docs/profiles.md).
 ENV_STEP_S = 0.00065  # one member's env step (PyBullet's sub-steps, reward, guide)
+# The same on the kinematic arm (env option arm: kinematic, no dynamics sub-steps): the
+# env alone is ≈ 4× cheaper (0.075 against 0.31 ms on an idle core, issue 36).
+KINEMATIC_STEP_S = 0.00017
 FRAME_S = 0.0025  # a lock-step frame's acting, replay writes and bookkeeping, whatever K
 MEMBER_FRAME_S = 0.00025  # the same, per member (its noise, replay row, episode record)
 UPDATE_OVERHEAD_S = {"ddpg": 0.0025, "td3": 0.0025, "sac": 0.0045}  # per stacked update
@@ -153,7 +156,8 @@ def population_cost(configs: list[RunConfig]) -> float:
     cfg, k = configs[0], len(configs)
     work = (cfg.hidden ** 2 * cfg.batch_size) / (64 ** 2 * 64)
     per_member = UPDATE_MEMBER_S.get(cfg.algo, 0.0005) * work ** 0.8
-    frame = (FRAME_S + (ENV_STEP_S + MEMBER_FRAME_S) * k + cfg.updates_per_step
+    env_s = sum(env_step_s(c) for c in configs) / k
+    frame = (FRAME_S + (env_s + MEMBER_FRAME_S) * k + cfg.updates_per_step
              * (UPDATE_OVERHEAD_S.get(cfg.algo, 0.0045) + per_member * k))
     # Each member's evaluations (every eval_every episodes and at its last), played alone
     # with the population's stacked greedy forward, and the two baselines played once.
@@ -161,8 +165,14 @@ def population_cost(configs: list[RunConfig]) -> float:
     eval_steps = evals * cfg.eval_episodes * cfg.max_steps * k
     # The final evaluation: final and best actors, guide, rest, each member alone.
     final_steps = len(FINAL_EVAL_POLICIES) * cfg.final_eval_episodes * cfg.max_steps * k
-    return (cfg.episodes * cfg.max_steps * frame + eval_steps * (ENV_STEP_S + FRAME_S)
-            + final_steps * FINAL_STEP_S + START_S + START_MEMBER_S * k)
+    return (cfg.episodes * cfg.max_steps * frame + eval_steps * (env_s + FRAME_S)
+            + final_steps * (FINAL_STEP_S - ENV_STEP_S + env_s) + START_S
+            + START_MEMBER_S * k)
+
+
+def env_step_s(config: RunConfig) -> float:
+    """The model's cost of one env step of ``config``: the kinematic arm's or the rest's."""
+    return KINEMATIC_STEP_S if config.env_options.get("arm") == "kinematic" else ENV_STEP_S
 
 
 #: How much longer than :func:`population_cost` a population takes on this 2-core machine
@@ -211,11 +221,15 @@ def _split(specs: list[RunSpec], k: int) -> list[list[RunSpec]]:
 
 
 def pack(grid_name: str, todo: list[RunSpec], population: int | None, workers: int,
-         every: list[RunSpec] | None = None) -> list[Population]:
+         every: list[RunSpec] | None = None, max_s: float | None = None) -> list[Population]:
     """Populations for ``todo`` (``population``: K, or None for auto), longest first.
 
     ``every`` is every run of the grid: a checkpointed population is rebuilt with all of
-    its members, also those already done (they are skipped inside it).
+    its members, also those already done (they are skipped inside it). ``max_s``: no new
+    population is estimated (model × :data:`MACHINE_FACTOR`) to take longer than this
+    many seconds — auto K tries only such K (K = 1 when none fits), a given K is lowered
+    until it fits — so each population can finish inside one sitting
+    (``harness grid --max-hours``).
     """
     by_hash = {s.config_hash: s for s in todo}
     out: list[Population] = []
@@ -233,13 +247,24 @@ def pack(grid_name: str, todo: list[RunSpec], population: int | None, workers: i
         if spec.config_hash not in taken:
             groups.setdefault(_shared_key(spec.config), []).append(spec)
     fixed_cost = [population_cost([s.config for s in p.specs]) for p in out]
+
+    def fits(chunks: list[list[RunSpec]]) -> bool:
+        return max_s is None or all(population_cost([s.config for s in c]) * MACHINE_FACTOR
+                                    <= max_s for c in chunks)
+
     if population is not None:
-        chunks = [c for g in groups.values() for c in _split(g, population)]
+        k = population
+        chunks = [c for g in groups.values() for c in _split(g, k)]
+        while k > 1 and not fits(chunks):
+            k -= 1
+            chunks = [c for g in groups.values() for c in _split(g, k)]
     else:
         best: tuple[float, int, list[list[RunSpec]]] | None = None
         largest = min(MAX_AUTO_K, max((len(g) for g in groups.values()), default=1))
         for k in range(1, largest + 1):
             cand = [c for g in groups.values() for c in _split(g, k)]
+            if k > 1 and not fits(cand):
+                continue
             span = makespan(fixed_cost + [population_cost([s.config for s in c])
                                           for c in cand], workers)
             if best is None or span < best[0] * 0.999:

@@ -452,3 +452,36 @@ def test_import_refusal_in_a_fresh_process_loads_no_heavy_module(
     assert len(done.stderr.strip().splitlines()) == 1
     assert done.stderr.startswith(message)
     assert not (tmp_path / "home").exists()
+
+
+_DIES_AFTER_ITS_LAST_RUN = """
+import os, signal, sys
+from mlflow.tracking import MlflowClient
+from harness_cli.main import main
+real = MlflowClient.delete_tag
+def dying(self, run_id, key):
+    if key == "harness.importing":  # every run whole, the last tag not yet removed
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real(self, run_id, key)
+MlflowClient.delete_tag = dying
+sys.exit(main(["import", sys.argv[1], "--no-progress"]))
+"""
+
+
+def test_an_import_killed_after_a_whole_run_leaves_no_stale_importing_tag(
+        exported: dict[str, Path], store: str, capsys: pytest.CaptureFixture) -> None:
+    home = Path(store.removeprefix("sqlite:///")).parent
+    killed = subprocess.run([sys.executable, "-c", _DIES_AFTER_ITS_LAST_RUN,
+                             str(exported["export"])], capture_output=True, text=True,
+                            cwd=ROOT, timeout=300,
+                            env={"HARNESS_HOME": str(home), "PATH": "/usr/bin:/bin"})
+    assert killed.returncode == -9, killed.stderr
+    client = MlflowClient(tracking_uri=store)
+    exp = client.get_experiment_by_name("carried").experiment_id
+    (left,) = client.search_runs([exp])  # whole, its tag not yet removed
+    assert left.info.status == "FINISHED" and "harness.importing" in left.data.tags
+    assert cli_main(["import", str(exported["export"]), "--no-progress"]) == 0
+    active = client.search_runs([exp])
+    assert len(active) == 3 and {r.info.status for r in active} == {"FINISHED"}
+    assert not any("harness.importing" in r.data.tags for r in active)
+    assert left.info.run_id in {r.info.run_id for r in active}  # kept, not re-imported

@@ -347,12 +347,19 @@ def _run_exists(mlflow_client: Any, run_id: str) -> bool:
 def _clear_partial(experiment: str, tracking_uri: str, claims: Any) -> None:
     """Delete what killed imports left: runs still carrying :data:`TAG_IMPORTING` and
     no config hash, each ended as KILLED first, so no RUNNING run stays behind. A run
-    another import writes now is left alone (that import holds its claim)."""
+    another import writes now is left alone (that import holds its claim). A whole run
+    (its config hash set) that still carries the tag — an import killed between the two
+    — keeps the run and loses the stale tag."""
     from harness.store.client import client
     from harness.store.runs import existing_runs
 
     mlflow_client = client(tracking_uri)
-    for run in existing_runs(experiment, tracking_uri).get("", []):
+    runs = existing_runs(experiment, tracking_uri)
+    for key, whole in runs.items():  # killed after the run was whole: only its tag is left
+        for run in whole if key else []:
+            if run.tags.get(TAG_IMPORTING) == key and run.status != "RUNNING":
+                mlflow_client.delete_tag(run.run_id, TAG_IMPORTING)
+    for run in runs.get("", []):
         key = run.tags.get(TAG_IMPORTING)
         if not key:
             continue

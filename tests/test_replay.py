@@ -202,8 +202,8 @@ def test_the_cli_replays_a_run_in_a_fresh_process(store: str, tmp_path: Path) ->
     assert first[1] < 0 and first[2] <= 0 and first[4] >= 0  # repulsion, energy: ≤ 0
     assert lines[-1] == f"GIF written: {gif}"
     assert gif.read_bytes()[:4] == b"GIF8"
-    # By name and by config-hash prefix too (unique in this store).
-    for ref in ("td3-dynamic-all-s0", _config("td3").config_hash()[:6]):
+    # By name, by config-hash prefix and by the 8-character run id the reports print.
+    for ref in ("td3-dynamic-all-s0", _config("td3").config_hash()[:6], result.run_id[:8]):
         assert main(["replay", ref, "--episodes", "1"]) == 0
 
 
@@ -222,7 +222,8 @@ def test_the_cli_refuses_unknown_old_and_ambiguous_runs(
         assert err.startswith("error: ") and err.count("\n") == 1, err
         return err
 
-    assert "no training run has this id, name or config-hash prefix" in refused("feedbeef")
+    assert ("no training run has this id (or id prefix), name or config-hash prefix"
+            in refused("feedbeef"))
     assert "ambiguous, 2 runs match" in refused(config.config_hash()[:5])
     assert "ambiguous, 2 runs match" in refused(config.run_name)
     assert main(["replay", config.run_name, "--experiment", "two", "--episodes", "1"]) == 0

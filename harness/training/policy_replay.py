@@ -56,11 +56,13 @@ def build_policy(config: RunConfig, tensors: dict[str, torch.Tensor], obs_dim: i
 _REF = re.compile(r"[A-Za-z0-9_.,=+-]{1,250}")
 _RUN_ID = re.compile(r"[0-9a-f]{32}")
 _HASH_PREFIX = re.compile(r"[0-9a-f]{1,12}")
+_RUN_ID_PREFIX = re.compile(r"[0-9a-f]{8,31}")
 
 
 def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> Run:
-    """The one training run that ``ref`` names: its run id, its name or a prefix of its
-    config hash (in ``experiment`` only, when given); else :class:`PolicyError`."""
+    """The one training run that ``ref`` names: its run id or a prefix of it of 8
+    characters or more (the form reports and summaries print), its name or a prefix of
+    its config hash (in ``experiment`` only, when given); else :class:`PolicyError`."""
     from mlflow.exceptions import MlflowException
 
     if not _REF.fullmatch(ref):
@@ -88,9 +90,15 @@ def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> R
         for run in client.search_runs(ids, filter_string=query, max_results=50):
             if not is_grid_run(run.data.tags):
                 found[run.info.run_id] = run
+    if _RUN_ID_PREFIX.fullmatch(ref):  # the 8-character ids the report and summaries print
+        from harness.contract import iter_runs
+
+        for exp_id in ids:
+            found |= {r.info.run_id: r for r in iter_runs(client, exp_id)
+                      if r.info.run_id.startswith(ref)}
     if not found:
-        raise PolicyError(f"run {short(ref)}: no training run has this id, name or "
-                          "config-hash prefix")
+        raise PolicyError(f"run {short(ref)}: no training run has this id (or id prefix), "
+                          "name or config-hash prefix")
     if len(found) > 1:
         which = ", ".join(f"{r.info.run_id[:8]} ({r.info.run_name} in "
                           f"{names.get(r.info.experiment_id, '?')})" for r in found.values())

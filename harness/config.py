@@ -345,6 +345,16 @@ class RunConfig(BaseModel):
         return self
 
     @model_validator(mode="after")
+    def _one_update_a_step_for_ours(self) -> RunConfig:
+        # The loop makes one stacked update a frame (Algorithm 1): a run asking for more
+        # would silently get one. stable-baselines3's peers take gradient_steps as asked.
+        if self.updates_per_step != 1 and not self.algo.startswith(PEER_PREFIX):
+            raise ValueError(f"updates_per_step: {self.algo} makes one update an env step "
+                             f"(the paper's Algorithm 1); got {self.updates_per_step} "
+                             "(only the sb3-* peers take another)")
+        return self
+
+    @model_validator(mode="after")
     def _batch_splits_between_q_critics(self) -> RunConfig:
         # TorchRL's SAC (with a value network) trains each Q-critic on half the batch.
         if self.algo == "sac" and self.batch_size % 2:

@@ -29,3 +29,16 @@ def test_the_shared_groups_are_the_fields_a_population_checks() -> None:
     assert set(MEMBER_SHARED) == set(SHARED_FIELDS)
     assert not set(MEMBER_SHARED) & {*FIELD_GROUPS["run"], *FIELD_GROUPS["env"],
                                      *FIELD_GROUPS["exploration"]}
+
+
+def test_more_than_one_update_a_step_is_refused_for_our_learners() -> None:
+    """The loop makes one update a frame: asking for more must not silently get one."""
+    import pytest
+
+    from harness.config import make_config
+
+    for algo in ("ddpg", "td3", "sac"):
+        with pytest.raises(ValueError, match=rf"updates_per_step: {algo} makes one update an "
+                           r"env step \(the paper's Algorithm 1\); got 2"):
+            make_config(algo, "smoke", updates_per_step=2)
+        assert make_config(algo, "smoke", updates_per_step=1).updates_per_step == 1

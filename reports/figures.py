@@ -24,7 +24,9 @@ from reports.figure_style import (  # noqa: F401 (re-exported: the report's figu
     PNG_METADATA,
     RC,
     Rect,
+    coincide,
     padded,
+    shared_style,
 )
 from reports.health_figure import (  # noqa: F401 (re-exported)
     HEALTH_PANELS,
@@ -37,6 +39,8 @@ from reports.tables import LABELS, REWARDS, STRATEGIES, load_paper
 BAND_RESAMPLES = 1000
 BAND_TEXT = "band: 95 % bootstrap interval of the IQM over seeds"
 PAPER_DASH = (0, (7, 2, 1.5, 2))  # dash-dot: the paper's level
+#: a paper level's legend entry: its mean over the whole of its 5000-episode schedule
+PAPER_MEAN = "paper {level:.0f} (mean over 5000 ep.)"
 
 
 @dataclass
@@ -124,27 +128,53 @@ def _marks(ax: object, color: str, x: np.ndarray, m: np.ndarray, c: Curve) -> No
                     mec="black", mew=0.6)
 
 
-def _paper(ax: object, color: str, level: float, conv: float, x_max: float, slot: int
-           ) -> bool:
-    """The paper's mean return (dash-dot line, its value near the right edge: the
-    ``slot``-th curve's left of the one before, so close levels stay legible) and its
-    convergence episode (a diamond at the top, or an arrow at the right edge with the
-    episode when it lies beyond the curve); whether anything was drawn."""
+def _paper(ax: object, color: str, level: float, conv: float, x_max: float
+           ) -> list[Line2D]:
+    """The paper's mean return (a dash-dot line) and convergence episode (a diamond at
+    the top, when within our episodes), and their legend entries: the texts stay off the
+    data, in the panel's legend row. The mean return is the paper's over its 5000
+    episodes, said so in its entry (:data:`PAPER_MEAN`), not a level at any one of ours."""
+    out = []
     if not math.isnan(level):
         ax.axhline(level, color=color, ls=PAPER_DASH, lw=0.9, label="_paper")
-        ax.annotate(f"paper {level:.0f}", (0.995 - 0.16 * slot, level), xycoords=(
-                    "axes fraction", "data"), xytext=(0, 1), textcoords="offset points",
-                    ha="right", va="bottom", fontsize=6, color=color)  # side by side
+        out.append(Line2D([], [], color=color, ls=PAPER_DASH, lw=0.9,
+                          label=PAPER_MEAN.format(level=level)))
     if not math.isnan(conv):
         if conv <= x_max:
             ax.plot([conv], [1.0], "D", color=color, ms=5, mec="black", mew=0.6,
                     transform=ax.get_xaxis_transform(), clip_on=False, label="_paper")
+            out.append(Line2D([], [], color=color, ls="", marker="D", ms=5, mec="black",
+                              mew=0.6, label=f"paper: converged at ~{conv:.0f}"))
         else:
-            ax.annotate(f"paper conv. ~{conv:.0f} \u2192", (0.99, 0.985),
-                        xycoords="axes fraction", ha="right", va="top", fontsize=6.5,
-                        color=color, bbox={"fc": "white", "ec": color, "lw": 0.6,
-                                           "boxstyle": "round,pad=0.2"})
-    return not (math.isnan(level) and math.isnan(conv))
+            out.append(Line2D([], [], color=color, ls="", marker=r"$\rightarrow$", ms=7,
+                              label=f"paper: converged at ~{conv:.0f}, beyond our "
+                              f"{x_max:.0f} episodes"))
+    return out
+
+
+#: a curves figure's rows in inches, alone and on a page: the panels, the x labels, one
+#: legend entry (the legend row holds the most entries of a panel), the key
+ALONE_IN, PAGE_IN = (3.0, 0.45, 0.13, 0.25), (1.35, 0.28, 0.11, 0.18)
+LEGEND_PAD = 0.06  # inches: the legend's border above and below its entries
+ALONE_PAD = (0.5, 0.1)  # inches above (the title) and below the rows, alone
+
+
+def _entries(algo: str, curves: list[Curve]) -> int:
+    """A panel's legend entries: its curves and their paper marks (:func:`_paper`)."""
+    marks = [paper_marks(algo, c.label) for c in curves if c.returns]
+    return len(marks) + sum(not math.isnan(v) for m in marks for v in m)
+
+
+def _rows_in(panels: dict[str, list[Curve]], alone: bool) -> tuple[float, ...]:
+    panel, xlab, entry, key = ALONE_IN if alone else PAGE_IN
+    most = max((_entries(a, c) for a, c in panels.items()), default=1)
+    return panel, xlab, entry * max(1, most) + LEGEND_PAD, key
+
+
+def curves_height(panels: dict[str, list[Curve]], alone: bool = False) -> float:
+    """The height (inches) of :func:`curves_figure`'s rows for ``panels`` (on a page:
+    the area the PDF gives it, less its pads; alone: the figure's, with the title)."""
+    return sum(_rows_in(panels, alone)) + (sum(ALONE_PAD) if alone else 0.0)
 
 
 def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None = None,
@@ -152,42 +182,52 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
     """One panel per algorithm, all on one y-range; each curve with its band, its mean
     convergence episode marked (dashed line and dot) and its mean collapse episode
     (dotted line and a cross); the paper's mean return (dash-dot) and convergence
-    episode (a diamond, or an arrow with the episode when beyond our curves) of the
-    curves that are the paper's (:func:`paper_marks`). Each panel's legend (converged,
-    collapsed seeds / seeds and the level) sits under it, a key of the marks under all.
+    episode (a diamond) of the curves that are the paper's (:func:`paper_marks`). Each
+    panel's legend (converged, collapsed seeds / seeds and the level; the paper's values,
+    named there, not written on the data) sits under it, a key of the marks under all.
+    Curves that coincide (:func:`reports.figure_style.coincide`) take turns along their
+    path, so none hides another.
 
-    Alone (``fig`` None): a 12 × 4.7 in figure titled ``title``. Drawn into ``rect`` of
-    ``fig`` (a page of the PDF): untitled, the page's caption says it."""
+    Alone (``fig`` None): a figure 12 in wide, :func:`curves_height` tall, titled
+    ``title``. Drawn into ``rect`` of ``fig`` (a page of the PDF): untitled, the page's
+    caption says it."""
     alone = fig is None
+    rows = _rows_in(panels, alone)
     if fig is None:
-        fig = Figure(figsize=(12, 4.7))
+        height = curves_height(panels, alone=True)
+        fig = Figure(figsize=(12, height))
+        rect = (0.065, ALONE_PAD[1] / height, 0.99, 1 - ALONE_PAD[0] / height)
     left, bottom, right, top = rect or (0.065, 0.02, 0.99, 0.9)
-    # rows: the panels, their legends, the key (on a page: smaller)
-    gs = fig.add_gridspec(3, max(1, len(panels)), left=left, bottom=bottom, right=right,
-                          top=top, wspace=0.18, hspace=0.32 if alone else 0.6,
-                          height_ratios=(5, 0.85, 0.5) if alone else (5, 1.2, 0.55))
+    # rows: the panels, their x labels, their legends, the key (no space between)
+    gs = fig.add_gridspec(4, max(1, len(panels)), left=left, bottom=bottom, right=right,
+                          top=top, wspace=0.18, hspace=0.0, height_ratios=rows)
     bands = {algo: [(c, *curve_band(c.returns, window)) for c in curves if c.returns]
              for algo, curves in panels.items()}
     lows = [b[3].min() for bs in bands.values() for b in bs]
     highs = [b[4].max() for bs in bands.values() for b in bs]
-    paper_any, data_axes = False, []
+    data_axes = []
     for col, (algo, drawn) in enumerate(bands.items()):
-        ax, leg = fig.add_subplot(gs[0, col]), fig.add_subplot(gs[1, col])
+        ax, leg = fig.add_subplot(gs[0, col]), fig.add_subplot(gs[2, col])
         data_axes.append(ax)
         ax.set_title(LABELS.get(algo, algo))
         ax.set_xlabel("episode")
-        for slot, (color, (c, x, m, lo, hi)) in enumerate(zip(COLORS, drawn, strict=False)):
-            ax.plot(x, m, color=color, lw=1.2, label=_curve_label(c))
+        marks: list[Line2D] = []
+        shared = coincide([m for _, _, m, _, _ in drawn])
+        for color, (c, x, m, lo, hi), turn in zip(COLORS, drawn, shared, strict=False):
+            ax.plot(x, m, color=color, lw=1.2, ls=shared_style(*turn),
+                    label=_curve_label(c))
             ax.fill_between(x, lo, hi, color=color, alpha=0.25, lw=0)
             _marks(ax, color, x, m, c)
             level, conv = paper_marks(algo, c.label)
-            paper_any |= _paper(ax, color, level, conv, float(x[-1]), slot)
+            marks += _paper(ax, color, level, conv, float(x[-1]))
             lows += [level] if not math.isnan(level) else []
             highs += [level] if not math.isnan(level) else []
         leg.axis("off")
         if drawn:
-            leg.legend(*ax.get_legend_handles_labels(), loc="upper center", fontsize=6.5,
-                       frameon=False)
+            handles, labels = ax.get_legend_handles_labels()
+            leg.legend([*handles, *marks], [*labels, *(h.get_label() for h in marks)],
+                       loc="upper center", fontsize=6.5 if alone else 5.5, frameon=False,
+                       labelspacing=0.25, borderaxespad=0.0)
         else:
             ax.text(0.5, 0.5, "n/a (no finished runs)", ha="center", va="center",
                     transform=ax.transAxes)
@@ -200,14 +240,7 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
                   label="convergence episode (mean of converged seeds)"),
            Line2D([], [], color="black", ls=":", marker="X", ms=6, lw=0.9,
                   label="collapse episode (mean of collapsed seeds)")]
-    if paper_any:
-        key += [Line2D([], [], color="black", ls=PAPER_DASH, lw=0.9,
-                       label="paper: mean return over its 5000 episodes (Tables 4, 5)"),
-                Line2D([], [], color="black", ls="", marker="D", ms=5,
-                       label="paper: convergence episode, \u00a75.2.1 (a box with \u2192: "
-                       "beyond our episodes)")]
-    key_legend(fig.add_subplot(gs[2, :]), key, ncol=3, size=6.5 if alone else 5.5)
+    key_legend(fig.add_subplot(gs[3, :]), key, ncol=3, size=6.5 if alone else 5.5)
     if alone:
-        fig.suptitle(title)
+        fig.suptitle(title, y=1 - 0.12 / fig.get_figheight(), va="top")
     return fig
-

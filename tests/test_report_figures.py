@@ -49,16 +49,19 @@ def test_the_papers_levels_and_convergence_episodes_are_marked() -> None:
     levels = sorted(ln.get_ydata()[0] for ln in ddpg.get_lines()
                     if ln.get_label() == "_paper")
     assert levels == [-111.25, 80.70]  # Table 4: DDPG random, dynamic (reward all)
-    texts = [t.get_text() for t in ddpg.texts]
-    # the paper's DDPG converges at ~3000, beyond our 60 episodes: said at the edge
-    assert "paper conv. ~3000 \u2192" in texts and "paper 81" in texts
+    assert not ddpg.texts  # the paper's values are named in the legend, off the data
+    legend = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]  # DDPG's
+    # the paper's DDPG converges at ~3000, beyond our 60 episodes: said so; its levels
+    # are means over its 5000 episodes, said so
+    assert "paper: converged at ~3000, beyond our 60 episodes" in legend
+    assert {"paper 81 (mean over 5000 ep.)", "paper -111 (mean over 5000 ep.)"} <= set(legend)
     key = [t.get_text() for t in fig.axes[-1].get_legend().get_texts()]
     assert any("IQM over seeds" in k for k in key)
-    assert any("paper: mean return" in k for k in key)
     # a curve that is not the paper's (the validation page's) gets no paper mark
     other = curves_figure("t", {"ddpg": [Curve("ours", [ramp(0, 1)] * 2)]})
     assert not [ln for ln in data_axes(other)[0].get_lines() if ln.get_label() == "_paper"]
-    assert not any("paper" in t.get_text() for t in other.axes[-1].get_legend().get_texts())
+    assert not any("paper" in t.get_text() for ax in other.axes if ax.get_legend()
+                   for t in ax.get_legend().get_texts())
 
 
 def seed(label: str, level: float, unhealthy: bool = False, flagged: float = np.nan

@@ -19,6 +19,7 @@ from reports import (
     pdf_report,
     readings,
     remedies,
+    report_figures,
     validation,
 )
 from reports.completeness import Completeness
@@ -28,9 +29,6 @@ from reports.figures import (
     PDF_METADATA,
     PNG_METADATA,
     RC,
-    Curve,
-    curves_figure,
-    health_figure,
 )
 from reports.health_page import (
     RunHealth,
@@ -43,10 +41,6 @@ from reports.health_page import (
 )
 from reports.paper_claims import claims_table
 from reports.tables import (
-    ALGOS,
-    LABELS,
-    REWARDS,
-    STRATEGIES,
     Table,
     aggregate,
     eval_table,
@@ -58,40 +52,6 @@ from reports.tables import (
     to_markdown,
     write_table,
 )
-
-FIG9_TITLE = "Figure 9: random vs dynamic action selection (reward all)"
-FIG10_TITLE = "Figure 10: reward subsets (strategy dynamic)"
-HEALTH_TITLE = "Learner health per configuration (every run judged; the key is below)"
-
-
-def _curve(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame, key: tuple[str, ...],
-           label: str) -> Curve:
-    sel = per_run[(per_run["algo"] == key[0]) & (per_run["strategy"] == key[1])
-                  & (per_run["reward"] == key[2])].sort_values("seed")
-    rets = [data.episodes[r]["return"].to_numpy(dtype=float) for r in sel["run_id"]]
-    if key not in agg.index:
-        return Curve(label, rets)
-    row = agg.loc[key]
-    return Curve(label, rets, float(row["conv_episode"]), int(row["n_converged"]),
-                 float(row["collapse_episode"]), float(row["collapse_level"]),
-                 int(row["n_collapsed"]))
-
-
-def _panels(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame
-            ) -> dict[str, dict[str, list[Curve]]]:
-    """Figure 9's and Figure 10's panels: algorithm → curves."""
-    return {
-        FIG9_TITLE: {a: [_curve(data, per_run, agg, (a, s, "all"), s) for s in STRATEGIES]
-                     for a in ALGOS},
-        FIG10_TITLE: {a: [_curve(data, per_run, agg, (a, "dynamic", r), LABELS[r])
-                          for r in REWARDS] for a in ALGOS}}
-
-
-def _figures(panels: dict[str, dict[str, list[Curve]]], window: int | None,
-             series: list) -> dict[str, object]:
-    fig9, fig10 = (curves_figure(title, p, window) for title, p in panels.items())
-    return {"fig9": fig9, "fig10": fig10,
-            "health": health_figure(HEALTH_TITLE, series, window)}
 
 
 def _health_line(health: dict[str, RunHealth], excluded: int | None
@@ -193,12 +153,12 @@ def _block(pairs: list[tuple[str, str]]) -> list[str]:
 
 
 def _markdown(grid_name: str, summary: list[tuple[str, str]], tables: list[Table],
-              complete: Table) -> str:
+              complete: Table, figures: list[str]) -> str:
     parts = [f"# Report: {grid_name}", "", "```", *_block(summary), "```", "",
              to_markdown(complete)]
     for t in tables[:2]:
         parts += [to_markdown(t)]
-    parts += ["![Figure 9](fig9.png)", "", "![Figure 10](fig10.png)", ""]
+    parts += figures  # the figures drawn, a line for each not (report_figures)
     parts += [to_markdown(t) for t in tables[2:]]
     parts += ["![Learner health](health.png)", ""]
     return "\n".join(parts)
@@ -328,18 +288,23 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                        [*completeness.summary(done), *_provenance(data, command)])
     with matplotlib.rc_context(RC):  # ours vs SB3, only where the grid has sb3-* runs
         val_md, val_section = validation.page(data, out_dir, window)
-    (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables, complete)
+    figures = report_figures.plan(data, per_run, paper, agg, health_series(data, health))
+    (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables, complete,
+                                                 figures.markdown())
                                        + "".join("\n" + to_markdown(t)
                                                  for t in [*extra, *mech, *cures])
                                        + val_md)
     pdf_path = out_dir / "report.pdf"
     with matplotlib.rc_context(RC):
-        panels, series = _panels(data, paper, agg), health_series(data, health)
-        figs = _figures(panels, window, series)
-        for name, fig in figs.items():
+        for name, fig in figures.render(window).items():
             fig.savefig(out_dir / f"{name}.png", dpi=110, metadata=PNG_METADATA)
             fig.savefig(out_dir / f"{name}.pdf", metadata=PDF_METADATA)
+        for stem in figures.absent:  # not drawn: no file left from an earlier build
+            for ext in ("png", "pdf"):
+                (out_dir / f"{stem}.{ext}").unlink(missing_ok=True)
         pdf_report.write(pdf_path, pdf_report.Contents(
-            grid_name, summary, tables, complete, extra, panels, series, HEALTH_TITLE,
-            window, val_section, mech, cures))
+            grid_name, summary, tables, complete, extra,
+            {title: p for title, p in figures.curves.values()}, figures.health,
+            report_figures.HEALTH_TITLE, window, val_section, mech, cures,
+            figures.notes, (figures.arms_title, figures.arms) if figures.arms else None))
     return Report(pdf_path, done)

@@ -1,10 +1,11 @@
 """What goes where in ``report.pdf`` (the layout engine is :mod:`reports.pdf`).
 
 Title page: provenance and definitions, the claims' overall verdicts, the completeness
-of the grid (and the missing configurations). Then Tables 4 and 5, Figures 9 and 10,
-the claims with their verdicts, the greedy evaluation, the aggregates for few seeds and
-the extra axes, the mechanism (onsets; greedy policy vs guide alone vs rest), the
-remedies page (where the grid has remedies), the health figure; the appendices list the
+of the grid (and the missing configurations). Then Tables 4 and 5, Figures 9 and 10
+(where the grid has their comparisons; else a line each saying why not), the claims
+with their verdicts, the greedy evaluation, the aggregates for few seeds and the extra
+axes, the mechanism (onsets; greedy policy vs guide alone vs rest), the remedies page
+and figure (where the grid has remedies), the health figure; the appendices list the
 runs aggregated, the runs left out (when some are) and the health of every run.
 """
 
@@ -18,19 +19,27 @@ from reports.figures import (
     Curve,
     SeedSeries,
     curves_figure,
+    curves_height,
     health_figure,
     health_limits,
 )
-from reports.health_figure import row_heights
+from reports.health_figure import health_colors, row_heights
 from reports.pdf import Document
 from reports.readings import TABLE_NAME as BY_READING
+from reports.remedies_figure import ArmPanels, remedies_figure, remedies_height
 from reports.tables import Table, split_groups
 from reports.validation import CAPTION as VALIDATION_CAPTION
 
 HEALTH_ROWS = 3  # configurations per page of the health figure
-CURVES_HEIGHT, HEALTH_ROW_HEIGHT = 2.8, 1.85  # inches (the curves: with their legends)
+HEALTH_ROW_HEIGHT = 1.85  # inches
 CURVES_PAD = (0.6, 0.05, 0.1, 0.25)  # the legends under the panels are inside the area
 CURVES_CAPTION = ": smoothed return, IQM over seeds with its 95 % bootstrap band (marks: the key)"
+ARMS_CAPTION = ("Figure R: {title}. Return: smoothed as Figures 9-10, the IQM over seeds "
+                "(their mean for fewer than 4); reach: the periodic greedy evaluations' "
+                "reached %, the mean over seeds; each with its 95 % bootstrap band. A "
+                "star at the last episode: the final evaluation's reached % (mean over "
+                "seeds), where the runs have one. A random-strategy arm is dashed; arms "
+                "that coincide take turns along their path.")
 
 
 @dataclass
@@ -56,6 +65,10 @@ class Contents:
     mechanism: list[Table] = field(default_factory=list)
     #: verdicts, outcomes, onsets per remedy (:func:`reports.remedies.report_tables`)
     remedies: list[Table] = field(default_factory=list)
+    #: one line per figure not drawn (:mod:`reports.report_figures`)
+    figure_notes: list[str] = field(default_factory=list)
+    #: the remedies figure's title and panels (:mod:`reports.remedies_figure`), or None
+    arms: tuple[str, ArmPanels] | None = None
 
 
 def verdicts(claims: Table) -> list[tuple[str, str]]:
@@ -125,7 +138,10 @@ def write(path: Path, c: Contents) -> None:
     doc.heading("Results: the paper's figures")
     for caption, panels in c.panels.items():
         doc.figure(lambda fig, rect, p=panels: curves_figure("", p, c.window, fig, rect),
-                   CURVES_HEIGHT, caption + CURVES_CAPTION, pad=CURVES_PAD)
+                   curves_height(panels) + sum(CURVES_PAD[1::2]),
+                   caption + CURVES_CAPTION, pad=CURVES_PAD)
+    if c.figure_notes:
+        doc.fields([("", note) for note in c.figure_notes])
     doc.heading("Claims and their verdicts")
     by_reading = [t for t in c.extra if t.name == BY_READING]  # beside the claims
     for t in (claims, *(part for b in by_reading for part in split_groups(b))):
@@ -142,21 +158,29 @@ def write(path: Path, c: Contents) -> None:
         doc.fields(remedy_verdicts(c.remedies[0]))
         for t in c.remedies:
             doc.table(t)
+    if c.arms is not None:
+        title, arms = c.arms
+        doc.figure(lambda fig, rect: remedies_figure("", arms, c.window, fig, rect),
+                   remedies_height(arms, alone=False) + sum(CURVES_PAD[1::2]),
+                   ARMS_CAPTION.format(title=title), pad=CURVES_PAD)
     if c.validation is not None:
         table, panels = c.validation
         doc.heading("Validation: ours against stable-baselines3")
         doc.table(table)
         if panels:
             doc.figure(lambda fig, rect: curves_figure("", panels, c.window, fig, rect),
-                       CURVES_HEIGHT, VALIDATION_CAPTION, pad=CURVES_PAD)
+                       curves_height(panels) + sum(CURVES_PAD[1::2]), VALIDATION_CAPTION,
+                       pad=CURVES_PAD)
     chunks = health_pages(row_heights(c.health, HEALTH_ROW_HEIGHT))
     limits = health_limits(c.health, c.window)  # one y-range per column on every page
+    colors = health_colors(c.health)  # and one colour per line name
     doc.heading("Learner health")
     for k, (start, hs) in enumerate(chunks or [(0, [])], 1):
         part = f" ({k}/{len(chunks)})" if len(chunks) > 1 else ""
         chunk = c.health[start:start + len(hs)]
         doc.figure(lambda fig, rect, ch=chunk: health_figure("", ch, c.window, fig, rect,
-                                                             limits, HEALTH_ROW_HEIGHT),
+                                                             limits, HEALTH_ROW_HEIGHT,
+                                                             colors),
                    0.85 + (sum(hs) if any(h != HEALTH_ROW_HEIGHT for h in hs) else
                            HEALTH_ROW_HEIGHT * max(1, len(chunk))),
                    f"Figure H{part}: {c.health_title}", pad=(0.45, 0.7, 0.1, 0.3))

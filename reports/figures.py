@@ -154,7 +154,7 @@ def _paper(ax: object, color: str, level: float, conv: float, x_max: float
 
 #: a curves figure's rows in inches, alone and on a page: the panels, the x labels, one
 #: legend entry (the legend row holds the most entries of a panel), the key
-ALONE_IN, PAGE_IN = (3.0, 0.45, 0.13, 0.25), (1.35, 0.28, 0.11, 0.18)
+ALONE_IN, PAGE_IN = (3.0, 0.45, 0.13, 0.25), (1.35, 0.4, 0.11, 0.18)
 LEGEND_PAD = 0.06  # inches: the legend's border above and below its entries
 ALONE_PAD = (0.5, 0.1)  # inches above (the title) and below the rows, alone
 

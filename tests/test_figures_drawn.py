@@ -12,14 +12,17 @@ import pandas as pd
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgba
+from matplotlib.figure import Figure
 from matplotlib.text import Text
 from matplotlib.transforms import Bbox
 
 from reports import report_figures
 from reports.fetch import GridData
 from reports.figure_style import ARM_COLORS, arm_color, coincide, name_colors
-from reports.figures import Curve, SeedSeries, curves_figure, health_figure
-from reports.remedies_figure import ArmCurve, remedies_figure
+from reports.figures import Curve, SeedSeries, curves_figure, curves_height, health_figure
+from reports.pdf import LANDSCAPE
+from reports.pdf_report import CURVES_PAD
+from reports.remedies_figure import ArmCurve, remedies_figure, remedies_height
 
 N = 60
 ARMS = {"none": {}, "layernorm+bc": {"critic_norm": "layernorm", "bc_alpha": "2.5"},
@@ -171,6 +174,14 @@ def assert_nothing_overlaps(fig) -> list[tuple[str, Bbox]]:
     return found
 
 
+def page_rect(height_in: float) -> tuple[float, float, float, float]:
+    """A figure's area on a landscape page: the text width less the PDF's pads, and
+    ``height_in`` inches, as :meth:`reports.pdf.Document.figure` gives it."""
+    w, h = LANDSCAPE
+    left, right = (0.7 + CURVES_PAD[0]) / w, 1 - (0.7 + CURVES_PAD[2]) / w
+    return left, 0.2, right, 0.2 + height_in / h
+
+
 def standard_panels() -> dict[str, list[Curve]]:
     """Figure 10 of the standard study: three subsets a panel, the paper's levels close
     together (SAC: 87 and 67; DDPG: 54, 19 and 81)."""
@@ -186,11 +197,10 @@ def test_no_text_overlaps_another_and_the_papers_labels_lie_off_the_data(alone: 
                                                                         ) -> None:
     if alone:
         fig = curves_figure("Figure 10: reward subsets", standard_panels())
-    else:  # drawn into a PDF page's area
-        from matplotlib.figure import Figure
-
-        fig = Figure(figsize=(11.69, 8.27))
-        curves_figure("", standard_panels(), fig=fig, rect=(0.1, 0.3, 0.95, 0.9))
+    else:  # drawn into the area a PDF page gives it (curves_height)
+        fig = Figure(figsize=LANDSCAPE)
+        curves_figure("", standard_panels(), fig=fig,
+                      rect=page_rect(curves_height(standard_panels())))
     found = assert_nothing_overlaps(fig)
     paper = [box for text, box in found if text.startswith("paper")]
     assert len(paper) >= 9  # three levels a panel, and the convergence episodes
@@ -206,6 +216,10 @@ def test_the_remedies_and_health_figures_have_no_text_on_another() -> None:
     fp = report_figures.plan(data, runs, runs[runs["run_id"].str.contains("-none-")],
                              pd.DataFrame(), [])
     assert_nothing_overlaps(remedies_figure(fp.arms_title, fp.arms))
+    page = Figure(figsize=LANDSCAPE)
+    remedies_figure("", fp.arms, fig=page,
+                    rect=page_rect(remedies_height(fp.arms, alone=False)))
+    assert_nothing_overlaps(page)
     ep = np.arange(1.0, N + 1)
     cols = {"return": np.linspace(0, -1, N), "explore": np.linspace(1, 0.01, N),
             "saturation": np.full(N, 0.3), "q_abs": np.geomspace(1, 1e6, N)}

@@ -190,9 +190,12 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
 
     Alone (``fig`` None): a figure 12 in wide, :func:`curves_height` tall, titled
     ``title``. Drawn into ``rect`` of ``fig`` (a page of the PDF): untitled, the page's
-    caption says it."""
+    caption says it; an area taller than :func:`curves_height` goes to the panels."""
     alone = fig is None
     rows = _rows_in(panels, alone)
+    if rect is not None:  # a page's area taller than the rows need: taller panels
+        rows = (max(rows[0], (rect[3] - rect[1]) * fig.get_figheight() - sum(rows[1:])),
+                *rows[1:])
     if fig is None:
         height = curves_height(panels, alone=True)
         fig = Figure(figsize=(12, height))

@@ -33,6 +33,9 @@ from reports.validation import CAPTION as VALIDATION_CAPTION
 HEALTH_ROWS = 3  # configurations per page of the health figure
 HEALTH_ROW_HEIGHT = 1.85  # inches
 CURVES_PAD = (0.6, 0.05, 0.1, 0.25)  # the legends under the panels are inside the area
+#: inches: Figures 9 and 10 share a page when together at most this tall (with their
+#: pads; the page's heading and captions beside), else each gets a page, this tall
+CURVES_PAIR, CURVES_ALONE = 5.77, 4.6
 CURVES_CAPTION = ": smoothed return, IQM over seeds with its 95 % bootstrap band (marks: the key)"
 ARMS_CAPTION = ("Figure R: {title}. Return: smoothed as Figures 9-10, the IQM over seeds "
                 "(their mean for fewer than 4); reach: the periodic greedy evaluations' "
@@ -136,10 +139,12 @@ def write(path: Path, c: Contents) -> None:
     doc.table(t4)
     doc.table(t5)
     doc.heading("Results: the paper's figures")
-    for caption, panels in c.panels.items():
+    heights = [curves_height(p) + sum(CURVES_PAD[1::2]) for p in c.panels.values()]
+    if sum(heights) > CURVES_PAIR:  # one a page: taller panels
+        heights = [max(h, CURVES_ALONE) for h in heights]
+    for (caption, panels), height in zip(c.panels.items(), heights, strict=True):
         doc.figure(lambda fig, rect, p=panels: curves_figure("", p, c.window, fig, rect),
-                   curves_height(panels) + sum(CURVES_PAD[1::2]),
-                   caption + CURVES_CAPTION, pad=CURVES_PAD)
+                   height, caption + CURVES_CAPTION, pad=CURVES_PAD)
     if c.figure_notes:
         doc.fields([("", note) for note in c.figure_notes])
     doc.heading("Claims and their verdicts")

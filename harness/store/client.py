@@ -3,7 +3,10 @@ and experiments created once with their artifacts inside the store's folder."""
 
 from __future__ import annotations
 
+import logging
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import cast
 from urllib.parse import unquote, urlparse
@@ -20,6 +23,7 @@ from harness.contract import (
 )
 from harness.grids.ownership import store_lock
 from harness.store.patient import patient
+from harness.store.storage import quiet_store_logs, storage_error, store_place
 
 BATCH_LIMIT = 900  # MLflow accepts at most 1000 metrics per log_batch call
 PARAM_BATCH = 90  # and at most 100 params
@@ -42,25 +46,47 @@ def client(tracking_uri: str | None = None) -> MlflowClient:
     (:func:`harness.store.patient.retry_locked`); the first open of a local sqlite store
     in this process is made under ``ownership.store_lock``, so two processes never race
     in MLflow's schema migration of a fresh database (``duplicate column name``), and a
-    fresh one is built whole beside its place first (:func:`_create_store`)."""
+    fresh one is built whole beside its place first (:func:`_create_store`).
+
+    A store that cannot be created or written (disk full, read-only) is a
+    :class:`~harness.store.storage.StorageError` (one line), here and from every call of
+    the client; MLflow's traceback log of it is dropped (:func:`quiet_store_logs`).
+    """
+    quiet_store_logs()
     uri = tracking_uri or resolve_tracking_uri()
     db = sqlite_path(uri)
     if db is None or uri in _OPENED:
         return patient_client(MlflowClient(uri))
-    with store_lock(db):
-        if not db.exists():
-            _create_store(db)
-        try:  # builds (and if need be migrates) the store, cached per URI
-            out = MlflowClient(uri)
-            out.get_experiment("0")
-        except Exception as exc:  # noqa: BLE001 (whatever sqlalchemy or MLflow raise)
-            first = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
-            raise StoreError(
-                f"store {db} cannot be opened ({first}); it is half-created (a process was "
-                f"killed while an older version created it) or damaged: if it holds no runs "
-                f"you need, move it aside and rerun (mv {db} {db}.broken)") from None
+    try:
+        with store_lock(db):
+            if not db.exists():
+                _create_store(db)
+            out = _open(uri, db)
+    except OSError as exc:  # the store's folder or lock file cannot be made
+        full = storage_error(exc, store_place(uri), "created")
+        if full is None:
+            raise
+        raise full from None
     _OPENED.add(uri)
     return patient_client(out)
+
+
+def _open(uri: str, db: Path) -> MlflowClient:
+    """Open (and if need be migrate) the store, cached per URI: a :class:`StoreError` for
+    a half-created or damaged one, a ``StorageError`` when it cannot be written."""
+    try:
+        out = MlflowClient(uri)
+        out.get_experiment("0")
+        return out
+    except Exception as exc:  # noqa: BLE001 (whatever sqlalchemy or MLflow raise)
+        full = storage_error(exc, store_place(uri))
+        if full is not None:
+            raise full from None
+        first = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+        raise StoreError(
+            f"store {db} cannot be opened ({first}); it is half-created (a process was "
+            f"killed while an older version created it) or damaged: if it holds no runs "
+            f"you need, move it aside and rerun (mv {db} {db}.broken)") from None
 
 
 def _create_store(db: Path) -> None:
@@ -77,9 +103,30 @@ def _create_store(db: Path) -> None:
         stale.unlink(missing_ok=True)
     tmp = db.with_name(f"{db.name}.creating-{os.getpid()}")
     root = experiment_dir(db.parent / "artifacts", "Default").as_uri()
-    store = SqlAlchemyStore(f"sqlite:///{tmp}", root)
-    store.engine.dispose()
-    os.replace(tmp, db)
+    try:
+        with _quiet_creation():
+            store = SqlAlchemyStore(f"sqlite:///{tmp}", root)
+            store.engine.dispose()
+        os.replace(tmp, db)
+    except Exception as exc:
+        tmp.unlink(missing_ok=True)  # a half-built file only takes the space a store needs
+        full = storage_error(exc, f"the MLflow store {db}", "created")
+        if full is not None:
+            raise full from None
+        raise
+
+
+@contextmanager
+def _quiet_creation() -> Iterator[None]:
+    """MLflow's "Creating initial MLflow database tables..." lines left out: creating the
+    store is the harness's business (an error is one line of its own)."""
+    logger = logging.getLogger("mlflow.store.db.utils")
+    level = logger.level
+    logger.setLevel(max(level, logging.WARNING))
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def patient_client(mlflow_client: MlflowClient) -> MlflowClient:

@@ -8,13 +8,14 @@ import socket
 import tempfile
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext, suppress
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 import yaml
 from mlflow.entities import Metric, RunTag
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from harness.config import RunConfig
@@ -26,7 +27,6 @@ from harness.contract import (
     SUMMARY_PREFIX,
     TAG_CODE_HASH,
     TAG_CONFIG_HASH,
-    TAG_FAILURE_REASON,
     TAG_GIT_COMMIT,
     TAG_GRID,
     TAG_HEARTBEAT,
@@ -40,6 +40,7 @@ from harness.contract import (
     TAG_RESUMED_CODE_HASH,
     TAG_RUN_NAME,
     TAG_STUDIES,
+    TRACEBACK_FILE,
     resolve_tracking_uri,
 )
 from harness.store.client import (
@@ -51,6 +52,8 @@ from harness.store.client import (
 )
 from harness.store.commit import git_commit, source_tags
 from harness.store.fingerprint import code_hash
+from harness.store.runs import end_run
+from harness.store.storage import StorageError
 
 
 class RunTracker:
@@ -97,16 +100,17 @@ class RunTracker:
         parent = extra.pop(TAG_PARENT_RUN, None)
         live += [RunTag(k, v) for k, v in extra.items()]
         if resume_run_id is not None:
-            mlflow_client.update_run(resume_run_id, status="RUNNING")
             history = mlflow_client.get_metric_history(resume_run_id, RETURN_KEY)
             logged = max((m.step for m in history), default=0)
             before = mlflow_client.get_run(resume_run_id).data.tags
             legs = [v for v in before.get(TAG_RESUMED_CODE_HASH, "").split(",") if v]
             legs += [] if code_hash() in legs else [code_hash()]
-            mlflow_client.log_batch(resume_run_id, tags=live + [
-                RunTag(TAG_RESUMED, "true"), RunTag(TAG_RESUMED_CODE_HASH, ",".join(legs))])
-            if TAG_KILLED_REASON in before:
-                mlflow_client.delete_tag(resume_run_id, TAG_KILLED_REASON)  # it is alive again
+            mlflow_client.update_run(resume_run_id, status="RUNNING")
+            with _killed_on_storage_error(mlflow_client, resume_run_id):
+                mlflow_client.log_batch(resume_run_id, tags=live + [
+                    RunTag(TAG_RESUMED, "true"), RunTag(TAG_RESUMED_CODE_HASH, ",".join(legs))])
+                if TAG_KILLED_REASON in before:
+                    mlflow_client.delete_tag(resume_run_id, TAG_KILLED_REASON)  # alive again
             tracker = cls(mlflow_client, resume_run_id, logged_until=logged,
                           stored_returns={m.step: m.value for m in history})
         else:
@@ -129,10 +133,12 @@ class RunTracker:
             # RUNNING run with no pid that nothing would ever end.
             tags |= {t.key: t.value for t in live}
             run = mlflow_client.create_run(exp_id, run_name=run_name or config.run_name, tags=tags)
-            log_params(mlflow_client, run.info.run_id, config.flat_params())
-            tracker = cls(mlflow_client, run.info.run_id)
-            tracker.log_text(yaml.safe_dump(config.model_dump(), sort_keys=True), CONFIG_FILE)
-            tracker.log_text((command or "") + "\n", COMMAND_FILE)
+            with _killed_on_storage_error(mlflow_client, run.info.run_id):
+                log_params(mlflow_client, run.info.run_id, config.flat_params())
+                tracker = cls(mlflow_client, run.info.run_id)
+                tracker.log_text(yaml.safe_dump(config.model_dump(), sort_keys=True),
+                                 CONFIG_FILE)
+                tracker.log_text((command or "") + "\n", COMMAND_FILE)
         tracker.log_seconds += time.time() - t0
         return tracker
 
@@ -195,8 +201,11 @@ class RunTracker:
             self.client.log_batch(self.run_id, tags=[RunTag(k, v) for k, v in tags.items()])
 
     def log_text(self, text: str, name: str) -> None:
-        """Store ``text`` as the artifact ``name``."""
-        with self._timed():
+        """Store ``text`` as the artifact ``name``. A failure's traceback
+        (``traceback.txt``) is kept where the store can take it: a store that cannot must
+        not keep the failed run from being ended."""
+        with self._timed(), (suppress(StorageError) if name == TRACEBACK_FILE
+                             else nullcontext()):
             self.client.log_text(self.run_id, text, name)
 
     def log_table(self, frame: pd.DataFrame, name: str) -> None:
@@ -215,8 +224,17 @@ class RunTracker:
 
     def finish(self, status: str, reason: str | None = None,
                summary: dict[str, Any] | None = None) -> None:
-        """Flush, log the summary, and end the run with ``status`` (FINISHED/FAILED/KILLED)."""
-        self.flush()
+        """Flush, log the summary, and end the run with ``status`` (FINISHED/FAILED/KILLED).
+
+        A run ends FINISHED only with every point and its summary stored. A FAILED or
+        KILLED end on a store that refuses writes (disk full) is best effort for the
+        points still buffered and the reason tag, and still sets the status (an update in
+        place, which such a store may take); a ``StorageError`` from that leaves the run
+        RUNNING, an orphan that the next start marks KILLED.
+        """
+        with suppress(StorageError) if status != "FINISHED" else nullcontext():
+            self.flush()
+        self._pending = []
         with self._timed():
             if summary:
                 ts = int(time.time() * 1000)
@@ -224,10 +242,23 @@ class RunTracker:
                            for k, v in summary.items()]
                 self.client.log_batch(self.run_id, metrics=metrics)
             if reason:
-                key = TAG_FAILURE_REASON if status == "FAILED" else TAG_KILLED_REASON
-                self.client.set_tag(self.run_id, key, reason[:4900])
-            self.client.set_terminated(self.run_id, status=status)
+                end_run(self.client, self.run_id, status, reason)
+            else:
+                self.client.set_terminated(self.run_id, status=status)
         self.status = status
+
+
+@contextmanager
+def _killed_on_storage_error(mlflow_client: MlflowClient, run_id: str) -> Iterator[None]:
+    """A run whose start the store refused (disk full) is ended KILLED, where the store
+    can still take that, before the error goes on: none is left RUNNING by a live
+    process."""
+    try:
+        yield
+    except StorageError as exc:
+        with suppress(MlflowException):
+            end_run(mlflow_client, run_id, "KILLED", f"{exc}; a rerun resumes it")
+        raise
 
 
 def read_artifact_text(client: MlflowClient, run_id: str, name: str) -> str:

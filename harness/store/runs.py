@@ -3,8 +3,11 @@ status, and the orphans (RUNNING runs whose process is gone) marked KILLED."""
 
 from __future__ import annotations
 
+import os
+import socket
 import time
 from collections.abc import Iterable
+from contextlib import suppress
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -12,6 +15,7 @@ from mlflow.exceptions import MlflowException
 
 from harness.contract import (
     TAG_CONFIG_HASH,
+    TAG_FAILURE_REASON,
     TAG_HEARTBEAT,
     TAG_HOST,
     TAG_KILLED_REASON,
@@ -22,6 +26,7 @@ from harness.contract import (
 )
 from harness.store.client import client, store_exists
 from harness.store.liveness import process_alive
+from harness.store.storage import StorageError
 
 
 @dataclass(frozen=True)
@@ -109,13 +114,19 @@ def experiment_id(experiment: str, tracking_uri: str | None = None) -> str | Non
     return exp.experiment_id if exp is not None else None
 
 
+ORPHAN_REASON = "process died without ending the run"
+
+
 def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s: float = 120.0,
-                 dry_run: bool = False) -> list[str]:
-    """Mark RUNNING runs whose process is gone as KILLED; return their ids.
+                 dry_run: bool = False, reason: str = ORPHAN_REASON) -> list[str]:
+    """Mark RUNNING runs whose process is gone as KILLED (``killed_reason``: ``reason``);
+    return their ids.
 
     A run is an orphan when its process ran on this host and is dead, or (for runs of
     other hosts) when its heartbeat is older than ``stale_after_s``. The parent run of a
-    grid invocation whose driver died is one too.
+    grid invocation whose driver died is one too. A store that cannot be written raises
+    :class:`~harness.store.storage.StorageError` (the runs stay orphans for the next
+    start).
     """
     uri = tracking_uri or resolve_tracking_uri()
     orphans = []
@@ -131,10 +142,38 @@ def mark_orphans(experiment: str, tracking_uri: str | None = None, stale_after_s
     if not dry_run:
         mlflow_client = client(uri)
         for run_id in orphans:
-            mlflow_client.set_tag(run_id, TAG_KILLED_REASON,
-                                  "process died without ending the run")
-            mlflow_client.set_terminated(run_id, status="KILLED")
+            end_run(mlflow_client, run_id, "KILLED", reason)
     return orphans
+
+
+def end_run(mlflow_client: Any, run_id: str, status: str, reason: str) -> None:
+    """End ``run_id`` with ``status`` and its reason tag (``killed_reason`` or
+    ``failure_reason``). The tag is best effort on a store that cannot take it (a full
+    disk may still take the status, an update in place); the status is not."""
+    key = TAG_FAILURE_REASON if status == "FAILED" else TAG_KILLED_REASON
+    with suppress(StorageError):
+        mlflow_client.set_tag(run_id, key, reason[:4900])
+    mlflow_client.set_terminated(run_id, status=status)
+
+
+def end_own_runs(experiment: str, reason: str, tracking_uri: str | None = None) -> list[str]:
+    """End KILLED (``killed_reason``: ``reason``) the runs of ``experiment`` that this
+    process left RUNNING (its host and pid), e.g. when the store refused a write in the
+    middle of a population; their ids. Best effort: what the store cannot take stays
+    RUNNING, an orphan that the next start marks."""
+    uri = tracking_uri or resolve_tracking_uri()
+    me, host = str(os.getpid()), socket.gethostname()
+    ended = []
+    try:
+        mine = [r.run_id for rs in existing_runs(experiment, uri).values() for r in rs
+                if r.status == "RUNNING" and r.tags.get(TAG_PID) == me
+                and r.tags.get(TAG_HOST) == host]
+        for run_id in mine:  # (a store with none is never opened, nor created)
+            end_run(client(uri), run_id, "KILLED", reason)
+            ended.append(run_id)
+    except (MlflowException, OSError):  # the store cannot take it (or be read) now
+        pass
+    return ended
 
 
 #: "The latest FINISHED run" of a configuration, the one the report reads and an export

@@ -18,6 +18,7 @@ a reader sees the old object or the new one, never half of one).
 
 from __future__ import annotations
 
+import errno
 import os
 import uuid
 from collections.abc import Callable, Iterator
@@ -188,9 +189,22 @@ def experiment_folder(sub: str, experiment: str) -> StateLocation:
     return root / check_experiment_name(experiment)
 
 
+#: The errors of a disk that refuses a write: raised again naming the file written.
+_STORAGE_ERRNOS = (errno.ENOSPC, errno.EROFS, errno.EDQUOT)
+
+
 def write_atomic(path: StateLocation, write: Callable[[IO[bytes]], object]) -> None:
-    """Write ``path`` whole or not at all, locally (``contract.atomic_write``) or remotely."""
-    if isinstance(path, Path):
-        atomic_write(path, write)
-    else:
-        path.write_atomic(write)
+    """Write ``path`` whole or not at all, locally (``contract.atomic_write``) or remotely.
+
+    A full or read-only disk is an ``OSError`` that names ``path`` (the OS's own names
+    no file): ``[Errno 28] No space left on device: '<path>'``.
+    """
+    try:
+        if isinstance(path, Path):
+            atomic_write(path, write)
+        else:
+            path.write_atomic(write)
+    except OSError as exc:
+        if exc.errno in _STORAGE_ERRNOS and not exc.filename:
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        raise

@@ -119,10 +119,19 @@ def _plan_text(grid: Grid, planned: list[Planned], orphans: list[str],
             + (f" ({', '.join(orphans)})" if orphans else ""))
 
 
+def _reason_cell(reason: str) -> str:
+    """A reason's first line, cut to 100 characters; a storage failure's whole (its cause
+    comes last: ``the MLflow store … cannot be written: database or disk is full``)."""
+    from harness.store.storage import reason_line
+
+    full = reason_line(reason)
+    return full if full is not None else reason.splitlines()[0][:100] if reason else ""
+
+
 def _summary_text(grid: Grid, outcomes: list[Outcome]) -> str:
     rows = [[o.spec.run_name, o.spec.config_hash, o.status,
-             "-" if o.wall_s is None else f"{o.wall_s:.1f}", o.reason.splitlines()[0][:100]
-             if o.reason else ""] for o in outcomes]
+             "-" if o.wall_s is None else f"{o.wall_s:.1f}", _reason_cell(o.reason)]
+            for o in outcomes]
     counts: dict[str, int] = {}
     for o in outcomes:
         counts[o.status] = counts.get(o.status, 0) + 1
@@ -348,7 +357,15 @@ def _estimate_text(grid: Grid, planned: list[Planned], populations: list[Populat
 
 
 def _store_error(uri: str, exc: Exception) -> int:
-    """An unreachable tracking server, a foreign database, ...: one line, exit 2."""
+    """An unreachable tracking server, a foreign database, ...: one line, exit 2; a store
+    that cannot be created or written (disk full, read-only): one line naming the cause,
+    exit 1 (nothing is wrong with the grid)."""
+    from harness.store.storage import storage_error
+
+    full = storage_error(exc, f"{harness_home()} (HARNESS_HOME)")
+    if full is not None:
+        print(f"error: {full}", file=sys.stderr)
+        return 1
     print(f"error: tracking store {uri}: {type(exc).__name__}: {exc}".splitlines()[0],
           file=sys.stderr)
     return 2
@@ -369,6 +386,7 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
             max_s: float | None = None) -> int:
     """:func:`run_grid` once the grid is valid (and the local pool, if any, warming up)."""
     from harness.store import tracking
+    from harness.store.storage import first_storage_line
 
     if backend == "ray" and ray_address and uri.startswith("sqlite:"):
         print(f"warning: the Ray workers log to {uri}: on a multi-node cluster set "
@@ -399,7 +417,7 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                 p.spec, "RUNNING", reason=f"running elsewhere ({why}); skipped",
                 run_id=p.run_id)
     todo = [p.spec for p in planned if p.action in ("start", "resume")]
-    parent = ""
+    parent, full, left = "", None, 0
     if todo and not stop.signum:
         if pool is None:
             try:
@@ -428,10 +446,13 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
                           for s in p.specs],
                     reopen=[reopen.get(s.config_hash) for s in p.specs])
                 for p in populations]
-        if _run_all(grid, pool, populations, jobs, outcomes, uri, progress, stop, parent,
-                    after):
-            # A worker died or the driver was stopped: leave no run RUNNING in the store.
-            tracking.mark_orphans(grid.name, uri, stale_after_s=stale_after_s)
+        died = _run_all(grid, pool, populations, jobs, outcomes, uri, progress, stop, parent,
+                        after)
+        full = first_storage_line(o.reason for o in outcomes.values())
+        if died or full:
+            # A worker died, the driver was stopped or the store refused a write: leave
+            # no run RUNNING in the store (the workers are gone now).
+            full, left = _end_left_runs(grid.name, uri, stale_after_s, full, outcomes)
     for spec in todo:  # stopped before they started
         outcomes.setdefault(spec.config_hash, Outcome(spec, "KILLED", reason="interrupted "
                                                       "before it started"))
@@ -439,14 +460,56 @@ def _launch(grid: Grid, pool: Pool | None, uri: str, *, k: int | None, workers: 
     text = _summary_text(grid, ordered)
     print(text)
     if parent:
-        _close_grid_run(parent, uri, text, ordered, bool(stop.signum))
+        closing = _close_grid_run(parent, uri, text, ordered, bool(stop.signum))
+        if closing is not None:  # the grid run is left RUNNING, for the next start to mark
+            full, left = full or closing, left + 1
+    if full:
+        print(f"error: {_storage_line(full, ordered, left)}", file=sys.stderr)
     return 0 if all(o.status == "FINISHED" for o in ordered) else 1
+
+
+def _end_left_runs(experiment: str, uri: str, stale_after_s: float, full: str | None,
+                   outcomes: dict[str, Outcome]) -> tuple[str | None, int]:
+    """Mark KILLED the runs left RUNNING by a dead process (a worker, or one whose store
+    refused a write; reason: the storage error ``full`` when there is one) and read them
+    so in ``outcomes``. Returns the storage error (``full``, or the one that kept the
+    marking from the store) and how many runs it left RUNNING (orphans for the next
+    start to mark)."""
+    from harness.store import tracking
+    from harness.store.runs import ORPHAN_REASON
+    from harness.store.storage import StorageError
+
+    reason = f"{full}; a rerun resumes it" if full else ORPHAN_REASON
+    try:
+        marked = set(tracking.mark_orphans(experiment, uri, stale_after_s=stale_after_s,
+                                           reason=reason))
+    except StorageError as exc:
+        try:
+            left = len(tracking.mark_orphans(experiment, uri, stale_after_s=stale_after_s,
+                                             dry_run=True))
+        except Exception:  # noqa: BLE001 (not even readable: say what is known)
+            left = 0
+        return full or str(exc), left
+    for key, o in outcomes.items():
+        if o.run_id in marked:
+            outcomes[key] = Outcome(o.spec, "KILLED", o.wall_s, o.reason, o.run_id)
+    return full, 0
+
+
+def _storage_line(full: str, outcomes: list[Outcome], left: int) -> str:
+    """The grid's one line for a store that refused writes: the cause, what it left and
+    what to do."""
+    undone = sum(o.status != "FINISHED" for o in outcomes)
+    stuck = f", {left} left RUNNING (the next start marks them KILLED)" if left else ""
+    return (f"{full}; {undone} of {len(outcomes)} run(s) not FINISHED{stuck}; free space "
+            "(or make the store writable) and run the grid again")
 
 
 def _open_grid_run(grid: Grid, uri: str, command: str, source: Any, plan_text: str) -> str:
     """The parent run of this invocation, holding the grid file and the plan ("" on error)."""
     from harness.store import tracking
 
+    run_id = ""
     try:
         name = f"grid-{grid.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         run_id = tracking.start_grid_run(grid.name, name, command, uri)
@@ -454,28 +517,38 @@ def _open_grid_run(grid: Grid, uri: str, command: str, source: Any, plan_text: s
         mlflow_client.log_text(run_id, _grid_text(source, grid), GRID_FILE)
         mlflow_client.log_text(run_id, plan_text + "\n", PLAN_FILE)
         mlflow_client.log_text(run_id, command + "\n", COMMAND_FILE)
-        return run_id
-    except Exception as exc:  # the grid still runs; only its parent run is missing
-        print(f"warning: no grid run in MLflow: {type(exc).__name__}: {exc}".splitlines()[0],
+    except Exception as exc:  # the grid still runs; only its parent run (or files) missing
+        what = f"grid run {run_id} lacks its files" if run_id else "no grid run in MLflow"
+        print(f"warning: {what}: {type(exc).__name__}: {exc}".splitlines()[0],
               file=sys.stderr)
-        return ""
+    return run_id  # once created, it is ended at the end like any
 
 
 def _close_grid_run(run_id: str, uri: str, summary_text: str, outcomes: list[Outcome],
-                    stopped: bool) -> None:
+                    stopped: bool) -> str | None:
+    """End the grid run with its summary; its status is set even when the store cannot
+    take the summary. Returns the storage error (one line) that left it RUNNING, if one
+    did; any other error is a warning."""
     from harness.store import tracking, ui_summary
+    from harness.store.storage import StorageError
 
     status = ("KILLED" if stopped or any(o.status == "KILLED" for o in outcomes)
               else "FINISHED" if all(o.status in ("FINISHED", "RUNNING") for o in outcomes)
               else "FAILED")
     try:
         mlflow_client = tracking.client(uri)
-        mlflow_client.log_text(run_id, summary_text + "\n", SUMMARY_FILE)
-        ui_summary.log_grid_summary(mlflow_client, run_id, [o.run_id for o in outcomes])
+        try:
+            mlflow_client.log_text(run_id, summary_text + "\n", SUMMARY_FILE)
+            ui_summary.log_grid_summary(mlflow_client, run_id, [o.run_id for o in outcomes])
+        except StorageError:  # the summary is printed; the status matters more
+            pass
         mlflow_client.set_terminated(run_id, status=status)
+    except StorageError as exc:
+        return str(exc)
     except Exception as exc:
         print(f"warning: grid run {run_id}: {type(exc).__name__}: {exc}".splitlines()[0],
               file=sys.stderr)
+    return None
 
 
 #: A plain progress line this often (seconds) when stderr is not a terminal (CI, nohup).

@@ -177,10 +177,41 @@ def _execute(job: Job) -> JobResult:
             run_names=job.names or None, tags=job.tags or None, reopen=job.reopen or None)
         return JobResult([MemberOutcome(r.status, r.wall_s, r.reason or "", r.run_id)
                           for r in results])
-    except Exception as exc:  # a bug outside train's own guard: every member failed
-        reason = f"{type(exc).__name__}: {exc}"
-        return JobResult([MemberOutcome("FAILED", time.time() - t0, reason)
-                          for _ in job.configs])
+    except Exception as exc:  # outside train's own guard: a bug, or a store refusing writes
+        return JobResult(_after_fault(job, exc, time.time() - t0))
+
+
+def _after_fault(job: Job, exc: Exception, wall_s: float) -> list[MemberOutcome]:
+    """The members' outcomes when training raised: the runs this worker left RUNNING are
+    ended KILLED (where the store can take it; else they are orphans for the next start)
+    and each member reads as its run stands in the store (a member that had FINISHED
+    before the fault is FINISHED), with the fault's one-line reason."""
+    from harness.store.runs import end_own_runs, existing_runs
+    from harness.store.storage import StorageError, storage_error
+
+    full = storage_error(exc, "the store")
+    reason = str(full) if full is not None else f"{type(exc).__name__}: {exc}"
+    shown = f"{StorageError.__name__}: {reason}" if full is not None else reason
+    ended = set(end_own_runs(job.experiment, f"{reason}; a rerun resumes it",
+                             job.tracking_uri))
+    try:
+        from harness.config import RunConfig
+
+        hashes = [RunConfig(**c).config_hash() for c in job.configs]
+        runs = existing_runs(job.experiment, job.tracking_uri)
+    except Exception:  # noqa: BLE001 (the store cannot be read: every member failed)
+        return [MemberOutcome("FAILED", wall_s, shown) for _ in job.configs]
+    out = []
+    for key in hashes:
+        newest = max(runs.get(key, []), key=lambda r: r.start_time, default=None)
+        if newest is None:
+            out.append(MemberOutcome("FAILED", wall_s, shown))
+        elif newest.status == "FINISHED":
+            out.append(MemberOutcome("FINISHED", None, "", newest.run_id))
+        else:
+            status = "KILLED" if newest.run_id in ended or newest.status == "KILLED" else "FAILED"
+            out.append(MemberOutcome(status, wall_s, shown, newest.run_id))
+    return out
 
 
 def _quiet_pybullet() -> None:

@@ -20,13 +20,25 @@ ENVIRONMENT = """environment:
 EXIT_ARGS = "  2  invalid arguments, grid or store (nothing was changed)"
 
 
-def fail(message: str) -> int:
-    """Print ``error: <message>`` as one line of at most 300 characters; exit status 2."""
+def fail(message: str, status: int = 2) -> int:
+    """Print ``error: <message>`` as one line of at most 300 characters; return ``status``
+    (2: refused before anything was done)."""
     line = " ".join(message.split())
     if len(line) > _MESSAGE_MAX:
         line = line[:_MESSAGE_MAX - 1] + "…"
     print(f"error: {line}", file=sys.stderr)
-    return 2
+    return status
+
+
+def storage_failure(exc: BaseException) -> str | None:
+    """The one line for an error of a store that cannot be written (disk full, read-only:
+    the MLflow store, its artifacts, the claims or checkpoints under ``HARNESS_HOME``),
+    None for any other error."""
+    from harness.contract import harness_home
+    from harness.store.storage import storage_error
+
+    full = storage_error(exc, f"{harness_home()} (HARNESS_HOME)")
+    return None if full is None else str(full)
 
 
 class Refused(Exception):

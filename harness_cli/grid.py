@@ -10,7 +10,7 @@ import sys
 from typing import Any
 
 from harness.contract import GREEDY_GIF
-from harness_cli.common import add_command, epilog, fail
+from harness_cli.common import add_command, epilog, fail, storage_failure
 
 
 def _population(text: str) -> int | str:
@@ -61,14 +61,20 @@ def cmd_grid(args: argparse.Namespace) -> int:
     if args.state_uri:  # the launcher and its workers read it from the environment
         os.environ["HARNESS_STATE_URI"] = args.state_uri
     command = args.command or shlex.join(["harness", *sys.argv[1:]])
-    return run_grid(args.file, workers=args.workers, backend=args.backend,
-                    dry_run=args.dry_run, ray_address=args.ray_address,
-                    stale_after_s=args.stale_after, command=command,
-                    progress=not args.no_progress, population=args.population,
-                    studies=args.study or None, where=args.where or None,
-                    export=args.export,
-                    export_left_out=[GREEDY_GIF] if args.no_gif else [],
-                    max_hours=args.max_hours)
+    try:
+        return run_grid(args.file, workers=args.workers, backend=args.backend,
+                        dry_run=args.dry_run, ray_address=args.ray_address,
+                        stale_after_s=args.stale_after, command=command,
+                        progress=not args.no_progress, population=args.population,
+                        studies=args.study or None, where=args.where or None,
+                        export=args.export,
+                        export_left_out=[GREEDY_GIF] if args.no_gif else [],
+                        max_hours=args.max_hours)
+    except Exception as exc:  # a store the launcher did not expect to refuse a write
+        full = storage_failure(exc)
+        if full is None:
+            raise
+        return fail(full, 1)
 
 
 def register(sub: Any) -> None:

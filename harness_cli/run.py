@@ -20,7 +20,7 @@ from harness.config import (
     make_config,
 )
 from harness.contract import ECHO_MAX, check_experiment_name, short
-from harness_cli.common import add_command, epilog, fail, profiles_text
+from harness_cli.common import add_command, epilog, fail, profiles_text, storage_failure
 
 
 def _overrides(pairs: list[str]) -> dict[str, Any]:
@@ -72,12 +72,32 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = train(config, experiment=args.experiment, command=command, on_episode=progress)
     except ValueError as exc:
         return fail(str(exc))
+    except Exception as exc:  # a store that cannot be written: one line, exit 1
+        full = storage_failure(exc)
+        if full is None:
+            raise
+        bar.close()  # before the error line
+        return _stored_nothing_more(args.experiment, full)
     finally:
         bar.close()
     note = " (already finished: nothing to do)" if result.skipped else ""
     print(f"{config.run_name}: {result.status}{note} run_id={result.run_id} "
           f"wall={result.wall_s:.1f}s" + (f" reason={result.reason}" if result.reason else ""))
-    return 0 if result.status == "FINISHED" else 1
+    if result.status == "FINISHED":
+        return 0
+    from harness.store.storage import reason_line
+
+    full = reason_line(result.reason or "")  # the run ended, the store refused a write
+    return 1 if full is None else fail(full, 1)
+
+
+def _stored_nothing_more(experiment: str, full: str) -> int:
+    """The store refused a write: this process's run, if it is still RUNNING, is ended
+    KILLED where the store can take it (else the next start marks it); one line, exit 1."""
+    from harness.store.runs import end_own_runs
+
+    end_own_runs(experiment, f"{full}; a rerun resumes it")
+    return fail(full, 1)
 
 
 def register(sub: Any) -> None:
@@ -87,7 +107,8 @@ def register(sub: Any) -> None:
                       "in MLflow; a configuration already FINISHED there is not trained "
                       "again.",
                       profiles_text() + "\n\n" + epilog("  0  the run FINISHED",
-                                                         "  1  it FAILED or was KILLED"))
+                                                         "  1  it FAILED or was KILLED, or "
+                                                         "the store cannot be written"))
     run.add_argument("--algo", required=True, choices=ALGOS, help="DRL algorithm (required)")
     run.add_argument("--strategy", default="dynamic", choices=STRATEGIES,
                      help="action selection: the guided blend (dynamic) or the learner "

@@ -36,7 +36,7 @@ SLOW_FILES = frozenset({
     "test_plot.py",
     "test_replay.py", "test_ui_summary.py",
     "test_cluster.py", "test_final_eval.py", "test_checkpoint_trust.py",
-    "test_artifact_locations.py",
+    "test_artifact_locations.py", "test_storage_errors.py",
 })
 # Files whose other tests are pure: only these tests are slow (tests already marked
 # `@pytest.mark.slow` in their file need no entry).

@@ -263,7 +263,7 @@ def axis_tables(data: GridData, per_run: pd.DataFrame) -> list[Table]:
 def report_tables(data: GridData, paper: pd.DataFrame, per_run: pd.DataFrame
                   ) -> list[Table]:
     """The tables this module adds to a report: IQM and P(dynamic > random) of the runs
-    of Tables 4-5 (``paper``, the runs ``reports.build._paper_ids`` picks), and the axis tables
+    of Tables 4-5 (``paper``, the runs ``reports.arm_tables.paper_ids`` picks), and the axis tables
     of all the runs (``per_run``)."""
     tagged = with_tags(paper, data.runs)
     pooled = [a.removeprefix(AXIS_TAG_PREFIX) for a in axis_columns(tagged) if _varies(tagged, a)]

@@ -13,6 +13,7 @@ import pandas as pd
 
 from reports import (
     aggregates,
+    arm_tables,
     completeness,
     mechanism,
     metrics,
@@ -178,52 +179,6 @@ class Report:
         return self.completeness.exit_code if self.completeness else 0
 
 
-def _paper_ids(data: GridData) -> set[str] | None:
-    """The runs the paper's tables, claims and Figures 9-10 aggregate: those of the
-    studies ``table4``/``table5`` (:func:`reports.readings.paper_ids`); in a grid without
-    them, the runs of the paper's method, every remedy off, when some run has one on (a
-    remedies grid: its arms are compared on the remedies page, not pooled into Table 4's
-    dynamic row); else ``None``, every run."""
-    ids = readings.paper_ids(data.runs)
-    if ids is not None:
-        return ids
-    labels = remedies.remedy_labels(data, data.runs)
-    if not remedies.has_remedies(labels):
-        return None
-    if (labels == "none").any():
-        return set(data.runs.loc[labels == "none", "run_id"])
-    # Every run has a remedy (a grid asking Table 4 again under a sound learner): the
-    # tables are its main arm's, the arm most runs have (the others: _arm_tables).
-    return set(data.runs.loc[labels == _main_arm(labels), "run_id"])
-
-
-def _main_arm(labels: pd.Series) -> str:
-    """The remedy most runs have (ties: the first in name order)."""
-    counts = labels.value_counts()
-    return sorted(counts[counts == counts.max()].index)[0]
-
-
-def _arm_tables(data: GridData, per_run: pd.DataFrame, health: dict[str, RunHealth],
-                exclude_unhealthy: bool) -> list[Table]:
-    """In a grid where every run has a remedy: Table 4 and the claims again for each
-    other arm (``table4_<arm>``, ``claims_<arm>``), the main arm's being the report's."""
-    labels = remedies.remedy_labels(data, per_run)
-    if not remedies.has_remedies(labels) or (labels == "none").any() or \
-            readings.paper_ids(data.runs) is not None:
-        return []
-    main, out = _main_arm(labels), []
-    for arm in sorted(set(labels) - {main}):
-        runs = per_run[labels == arm]
-        t4, claims = table4(aggregate(runs)), claims_table(runs, skip_missing=True)
-        add_run_counts(claims, runs, data, health, exclude_unhealthy,
-                       among=set(runs["run_id"]))
-        slug = arm.replace("+", "_")
-        out += [Table(f"table4_{slug}", f"{t4.caption}, arm {arm}", t4.data, t4.display),
-                Table(f"claims_{slug}", f"{claims.caption}, arm {arm}", claims.data,
-                      claims.display)]
-    return out
-
-
 def build_report(grid_name: str, tracking_uri: str, out_dir: Path, **kw) -> Path:
     """:func:`make_report`, returning the path of ``report.pdf`` only."""
     return make_report(grid_name, tracking_uri, out_dir, **kw).pdf
@@ -265,7 +220,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
                          "aggregate with --exclude-unhealthy")
     out_dir.mkdir(parents=True, exist_ok=True)
     per_run = run_metrics(data, window)
-    among = _paper_ids(data)
+    among = arm_tables.paper_ids(data)
     paper = per_run if among is None else per_run[per_run["run_id"].isin(among)]
     agg = aggregate(paper)
     claims = claims_table(paper)
@@ -275,7 +230,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
     complete = completeness.table(done)
     # few-seeds aggregates (of the paper's runs), axis tables, claims under each reading
     extra = aggregates.report_tables(data, paper, per_run)
-    extra += _arm_tables(data, per_run, health, exclude_unhealthy)
+    extra += arm_tables.other_arms(data, per_run, health, exclude_unhealthy)
     by_reading = readings.claims_by_reading(data, per_run, health, exclude_unhealthy)
     extra += [by_reading] if by_reading is not None else []
     # onsets and greedy vs guide vs rest of every run; the remedies page where they exist

@@ -66,14 +66,20 @@ def test_a_write_that_fails_midway_leaves_the_old_checkpoint_and_no_litter(
 def test_a_wrong_checkpoint_in_the_store_is_refused_and_kept(memory_uri: str) -> None:
     config = make_config("sac", "smoke")
     path = checkpoint.checkpoint_path("exp", config)
-    path.write_atomic(lambda fh: torch.save({"format": 1}, fh))
-    with pytest.raises(ValueError, match=r"^memory://.*/checkpoint.pt: checkpoint format 1 "
-                                         r"is not 2$"):
+    path.write_atomic(lambda fh: torch.save({"format": 1}, fh))  # an older format
+    with pytest.raises(checkpoint.CheckpointRefused,
+                       match=r"^not a checkpoint of format 3 \(no b'harness-checkpoint/3' "
+                             r"header\)$"):
         checkpoint.load(path)
-    path.write_atomic(lambda fh: fh.write(b"not a checkpoint"))
-    with pytest.raises(Exception):  # noqa: B017 (torch's own error: unreadable)
+    data = checkpoint.encode({"run_ids": ["x"]})
+    path.write_atomic(lambda fh: fh.write(data[:-1] + bytes([data[-1] ^ 1])))  # one bit
+    with pytest.raises(checkpoint.CheckpointRefused, match="sha256 digest does not match"):
         checkpoint.load(path)
     assert path.exists()  # kept for a person to look at
+    aside = checkpoint.move_aside(path, "a test")  # a remote store: copied, then removed
+    assert not path.exists() and aside.exists() and aside.name.startswith("refused-")
+    note = aside.parent / (aside.name.removesuffix(".pt") + ".txt")
+    assert note.read_text() == "checkpoint.pt refused: a test\n"
 
 
 def test_a_local_state_uri_is_the_default_layout_exactly(

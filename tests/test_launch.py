@@ -148,10 +148,12 @@ def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
     path = tiny_grid(tmp_path / "g.yaml")
     grid = parse_grid(yaml.safe_load(path.read_text()))
     good, bad = expand(grid)
-    # A corrupt checkpoint makes exactly one of the two runs fail.
+    # A file where one run's checkpoint folder goes makes exactly that run fail (its
+    # first checkpoint cannot be written; a corrupt checkpoint would be refused, kept
+    # aside and retrained: tests/test_checkpoint_trust.py).
     broken = harness_home() / "checkpoints" / grid.name / bad.config_hash
-    broken.mkdir(parents=True)
-    (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    broken.parent.mkdir(parents=True)
+    broken.write_bytes(b"not a folder")
 
     assert run_grid(path, workers=2, command="harness grid g.yaml") == 1
     out, err = capsys.readouterr()
@@ -170,7 +172,7 @@ def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
     assert tracking.read_artifact_text(MlflowClient(store), run.info.run_id,
                                        "command.txt").strip() == "harness grid g.yaml"
 
-    (broken / "checkpoint.pt").unlink()
+    broken.unlink()
     assert run_grid(path, workers=2, progress=False) == 0
     out = capsys.readouterr().out
     assert "done earlier" in out and "grid tiny: 2 runs: 2 FINISHED" in out

@@ -22,6 +22,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from harness.contract import EPISODES_TABLE
+from harness.store.manifest import ARTIFACTS_DIR
+
 #: the columns compared (those both runs recorded; a column one version added is skipped)
 COMPARED = ("return", "success", "reached", "collided", "d_target", "length", "rate",
             "explore", "loss_actor", "loss_critic", "q_batch", "q_policy", "td_error",
@@ -31,8 +34,8 @@ COMPARED = ("return", "success", "reached", "collided", "d_target", "length", "r
 
 def _runs(folder: Path) -> dict[str, tuple[str, Path]]:
     manifest = json.loads((folder / "manifest.json").read_text())
-    return {e["config_hash"]: (e["run_name"], folder / e["config_hash"] / "artifacts"
-                                / "episodes.parquet") for e in manifest["runs"]}
+    return {e["config_hash"]: (e["run_name"], folder / e["config_hash"] / ARTIFACTS_DIR
+                                / EPISODES_TABLE) for e in manifest["runs"]}
 
 
 def first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str | None:

@@ -120,7 +120,9 @@ def _create_store(db: Path) -> None:
 def _quiet_creation() -> Iterator[None]:
     """MLflow's "Creating initial MLflow database tables..." lines left out: creating the
     store is the harness's business (an error is one line of its own)."""
-    logger = logging.getLogger("mlflow.store.db.utils")
+    from mlflow.store.db import utils as db_utils
+
+    logger = logging.getLogger(db_utils.__name__)
     level = logger.level
     logger.setLevel(max(level, logging.WARNING))
     try:

@@ -18,6 +18,7 @@ from collections.abc import Iterable
 from typing import NamedTuple
 
 from mlflow.exceptions import MlflowException
+from mlflow.store.db import utils as db_utils
 
 #: What sqlite and the OS say when the storage refuses a write → how the harness says it.
 _TEXTS = (
@@ -31,7 +32,7 @@ _TEXTS = (
 _ERRNOS = {errno.ENOSPC: "no space left on device", errno.EROFS: "read-only file system",
            errno.EDQUOT: "disk quota exceeded"}
 #: The loggers that print a traceback before MLflow re-raises a database error.
-_NOISY_LOGGERS = ("mlflow.store.db.utils",)
+_NOISY_LOGGERS = (db_utils.__name__,)  # MLflow's store logger (its tracebacks)
 
 
 class Cause(NamedTuple):

@@ -72,14 +72,8 @@ def episodes_done(experiment: str, hashes: set[str], tracking_uri: str | None = 
 
 def run_status(run_id: str | None, tracking_uri: str | None = None) -> str | None:
     """Status of an active run ``run_id`` (RUNNING, FINISHED, ...), None when there is none."""
-    if not run_id:
-        return None
-    try:
-        run = client(tracking_uri or resolve_tracking_uri()).get_run(run_id)
-    except MlflowException:
-        return None
-    return run.info.status if run.info.lifecycle_stage == "active" else None
-
+    found = run_info(run_id, tracking_uri)
+    return found.status if found is not None else None
 
 
 @dataclass(frozen=True)

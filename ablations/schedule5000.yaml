@@ -5,11 +5,14 @@
 # the remedy that gets every greedy policy to the target (LayerNorm critics + TD3+BC) on
 # both strategies (a random control for the remedy too), then Table 5's other reward
 # subsets under the dynamic strategy with the paper's method: 60 + 30 = 90 runs.
-# The arm: the dynamic one until the arm-validation study (docs/environment.md, *The
-# kinematic arm validated*) says the kinematic arm tells the same story; a
-# kinematic-arm run is another configuration (env.arm enters the hash).
-# Run a sitting at a time, seed 0 of every Table 4 configuration first:
-#   harness grid ablations/schedule5000.yaml --where seed=0 --max-hours 2 --export exports/schedule5000
+# The arm: the kinematic one (joints set to q + v dt, ~4x cheaper a step): the
+# arm-validation study (docs/environment.md, *The kinematic arm validated*) found both
+# arms agree on all 6 rows of Table 4's dynamic configurations; a kinematic-arm run is
+# another configuration (env.arm enters the hash), its numbers are not the dynamic arm's.
+# Run a sitting at a time, seed 0 of every Table 4 configuration first, one algorithm a
+# population (random/dynamic x paper's method/remedy = 4 runs):
+#   harness grid ablations/schedule5000.yaml --study table4 --study table4_remedy \
+#     --where algo=td3 --where seed=0 --population 4 --export exports/schedule5000
 # then seeds 1-4, then --study table5. `--dry-run --max-hours 2` says what fits.
 name: schedule5000
 profile: standard
@@ -39,3 +42,5 @@ overrides:
   schedule_episodes: 5000
   eval_every: 100
   checkpoint_every: 50
+  env_options:
+    arm: kinematic

@@ -15,8 +15,8 @@ import yaml
 from mlflow.tracking import MlflowClient
 from test_launch import REPO, _finished_by_hash, _runs, tiny_grid
 
+from harness import ownership
 from harness.contract import harness_home
-from harness.grids import ownership
 from harness.grids.grid import expand, parse_grid
 from harness.grids.launch import run_grid
 from harness.store import tracking

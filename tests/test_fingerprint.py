@@ -53,7 +53,7 @@ def test_every_module_a_run_imports_is_fingerprinted() -> None:
     covered = {p.resolve() for part in TRAINING_CODE for p in
                ((ROOT / part).rglob("*.py") if (ROOT / part).is_dir() else [ROOT / part])}
     records = ("harness.store.", "harness.contract", "harness.strict_yaml", "harness.interrupts",
-               "harness.grids.ownership")
+               "harness.ownership")
     missing = sorted(n for n in seen if modules[n].resolve() not in covered
                      and not n.startswith(records) and modules[n].name != "__init__.py")
     assert missing == []

@@ -2,7 +2,7 @@
 
 The driver validates the grid fully, then creates the MLflow store and experiment (sqlite
 races when workers open a fresh database at once), marks orphans (runs left RUNNING by a
-dead process) KILLED, claims what it will train (``harness.grids.ownership``: one owner per
+dead process) KILLED, claims what it will train (``harness.ownership``: one owner per
 configuration; on a Ray cluster also in the cluster's registry, ``harness.grids.ray_claims``;
 what another driver holds is "running elsewhere"), skips every
 configuration that already has a FINISHED run, packs the rest into populations
@@ -51,10 +51,10 @@ from harness.contract import (
     stop_signals,
 )
 from harness.grids.grid import Grid, GridError, RunSpec, check_stale_after, load
-from harness.grids.ownership import Claims
 from harness.grids.planning import Planned, Population, pack, plan
 from harness.grids.pools import Job, JobResult, LocalPool, Pool, RayPool
 from harness.grids.selection import Selection, parse_selection
+from harness.ownership import Claims
 from harness.store.state_uri import STATE_URI_ENV, resolved_state_uri
 
 Backend = Literal["local", "ray"]

@@ -1,7 +1,7 @@
 """What a grid needs done (against the store), and how it is packed into populations.
 
 :func:`plan` reads the store: each run of the grid is done (a FINISHED run exists), busy
-(a live process runs it, or another driver holds its claim, ``harness.grids.ownership``), resume
+(a live process runs it, or another driver holds its claim, ``harness.ownership``), resume
 (its run was left by a dead process, or ended KILLED: it is trained again in that same
 MLflow run) or start. A driver claims what it will train, then reads the store again,
 so a configuration another driver finished meanwhile is not trained twice.
@@ -22,8 +22,8 @@ from typing import Literal
 from harness.config import PEER_ALGOS, RunConfig
 from harness.contract import FINAL_EVAL_POLICIES, recorded_episodes
 from harness.grids.grid import Grid, RunSpec, expand
-from harness.grids.ownership import Claims, holder
 from harness.grids.selection import Selection
+from harness.ownership import Claims, holder
 from harness.store import tracking
 from harness.training import checkpoint
 from harness.training.algos import SHARED_FIELDS

@@ -1,7 +1,7 @@
 """One owner per configuration across the hosts of a Ray cluster: a claim registry in a
 named, detached Ray actor, leased and renewed by each driver.
 
-The flock claims of :mod:`harness.grids.ownership` hold for the drivers that share one
+The flock claims of :mod:`harness.ownership` hold for the drivers that share one
 ``HARNESS_HOME``; drivers on different hosts of one cluster do not. With
 ``--backend ray --ray-address ADDR`` the driver also claims each configuration in the
 cluster's registry: the actor ``harness-claims`` (namespace ``harness``, detached, no CPU,
@@ -26,7 +26,7 @@ import time
 import uuid
 from typing import Any
 
-from harness.grids.ownership import Claims, add_holder_lookup, holder_text, remove_holder_lookup
+from harness.ownership import Claims, add_holder_lookup, holder_text, remove_holder_lookup
 
 ACTOR_NAME = "harness-claims"
 NAMESPACE = "harness"
@@ -92,7 +92,7 @@ def registry(ray: Any) -> Any:
 
 
 class RayClaims(Claims):
-    """:class:`~harness.grids.ownership.Claims` that also hold in the cluster's registry:
+    """:class:`~harness.ownership.Claims` that also hold in the cluster's registry:
     a key is held when both the local flock and the registry's lease are this driver's."""
 
     def __init__(self, experiment: str, ray: Any, lease_s: float = LEASE_S) -> None:

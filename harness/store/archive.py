@@ -385,7 +385,7 @@ def import_runs(folder: Path, tracking_uri: str,
     """
     manifest = read_manifest(folder, warn)
     runs = _checked(folder, manifest)
-    from harness.grids.ownership import Claims
+    from harness.ownership import Claims
     from harness.store.client import client, ensure_experiment
     from harness.store.restore import restore_run
     from harness.store.runs import existing_runs

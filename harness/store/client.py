@@ -21,7 +21,7 @@ from harness.contract import (
     experiment_dir,
     resolve_tracking_uri,
 )
-from harness.grids.ownership import store_lock
+from harness.ownership import store_lock
 from harness.store.patient import patient
 from harness.store.storage import quiet_store_logs, storage_error, store_place
 
@@ -44,7 +44,7 @@ class StoreError(ValueError):
 def client(tracking_uri: str | None = None) -> MlflowClient:
     """An MLflow client whose calls wait out a locked sqlite store
     (:func:`harness.store.patient.retry_locked`); the first open of a local sqlite store
-    in this process is made under ``ownership.store_lock``, so two processes never race
+    in this process is made under ``harness.ownership.store_lock``, so two processes never race
     in MLflow's schema migration of a fresh database (``duplicate column name``), and a
     fresh one is built whole beside its place first (:func:`_create_store`).
 

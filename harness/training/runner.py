@@ -31,8 +31,8 @@ from harness.contract import (
     check_experiment_name,
     stop_signals,
 )
-from harness.grids.ownership import Claims, holder
 from harness.interrupts import Interrupted
+from harness.ownership import Claims, holder
 from harness.store.tracking import (
     RunTracker,
     existing_runs,
@@ -104,7 +104,7 @@ def train(config: RunConfig, *, experiment: str, grid: str | None = None,
     """Train one configuration (a population of one); see :func:`train_population`.
 
     The caller is its own driver (``harness run``): it takes the configuration's claim as
-    a grid's driver does (``harness.grids.ownership``), and raises ``ValueError`` when another
+    a grid's driver does (``harness.ownership``), and raises ``ValueError`` when another
     process holds it, so one configuration (and its checkpoint folder) has one owner.
     """
     key = config.config_hash()

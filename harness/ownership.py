@@ -1,5 +1,11 @@
 """One owner per configuration: claims a driver holds on what it trains, and store locks.
 
+This module sits below the store, training and grids (it imports only
+``harness.contract``): the store locks its first open and an import's configurations
+here, ``harness run`` and a grid's driver claim what they train here, and a cluster's
+registry (``harness.grids.ray_claims``) plugs in through :func:`add_holder_lookup`
+rather than by an import from here.
+
 A claim is an exclusive ``fcntl.flock`` on
 ``$HARNESS_HOME/claims/<experiment>/<config_hash>.lock`` (beside the checkpoints), taken
 without blocking and held by the ``harness grid`` driver until it exits. The kernel

@@ -280,8 +280,8 @@ class RunConfig(BaseModel):
     threads: Count = Field(1, description="torch intra-op threads of this run; 1 to this "
                            "machine's core count (os.cpu_count())")
     env: str = Field(DEFAULT_ENV, description="gymnasium env id, looked up in gymnasium's "
-                     "registry (after importing harness.training.env_registry."
-                     "ENV_PACKAGES: envs/), "
+                     "registry (after importing harness.env_registry.ENV_PACKAGES: "
+                     "envs/), "
                      "never imported: 'module:Id' is refused; at most "
                      f"{ENV_ID_MAX} characters of A-Z a-z 0-9 _ . - /; docs/environment.md "
                      "says what another env than the UR5 one gives and refuses")
@@ -437,7 +437,8 @@ def check_env(config: RunConfig) -> None:
     """Raise ``ValueError`` (naming the field) when ``config`` cannot run on its env.
 
     The UR5 env is known and not built; another env is looked up in the registry
-    (``env_registry.env_spec``), then probed once (``env_registry.probe``).
+    (``harness.env_registry.env_spec``), then probed once (``harness.env_registry.probe``):
+    a module below this one, so validation imports nothing above the config.
     """
     if config.algo in PEER_ALGOS and config.strategy in GUIDED:
         raise ValueError(f"strategy: {config.algo} has no guided action selection "
@@ -445,7 +446,7 @@ def check_env(config: RunConfig) -> None:
     if config.env == DEFAULT_ENV:
         return
     # imports gymnasium, not PyBullet; the registry module does not import this one
-    from harness.training.env_registry import GUIDE, env_spec, probe
+    from harness.env_registry import GUIDE, env_spec, probe
 
     env_spec(config.env)
     for name in UR5_ONLY:

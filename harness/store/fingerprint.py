@@ -15,10 +15,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 # What a run's curve depends on: the env, the whole training room (learners, rollout,
-# update, exploration, replay, evaluation, env adapter and registry, the peers), the health
-# rules (they end a run) and the config (defaults and profiles). A whole folder, so that
+# update, exploration, replay, evaluation, env adapter, the peers), the health rules (they
+# end a run), the config (defaults and profiles) and the env registry below it (the
+# wrappers another env gets). A whole folder, so that
 # a module split out of the loop is fingerprinted too (tests/test_fingerprint.py).
-TRAINING_CODE = ("envs", "harness/training", "harness/health", "harness/config.py")
+TRAINING_CODE = ("envs", "harness/training", "harness/health", "harness/config.py",
+                 "harness/env_registry.py")
 
 
 def _without_docstrings(tree: ast.AST) -> ast.AST:

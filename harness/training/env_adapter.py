@@ -3,7 +3,7 @@
 The default env is the paper's UR5 task (``envs/``): its IK guide and task-level
 outcome travel in gymnasium's ``info``; ``harness.training.population_env`` reads them
 into the members' tensordicts. Any other registered gymnasium id (``RunConfig.env``,
-looked up in the registry by ``harness.training.env_registry``, never imported from) is
+looked up in the registry by ``harness.env_registry``, never imported from) is
 built with ``max_steps`` as its time limit and ``env_options`` as its keyword arguments, then
 adapted: a Dict (or any non-flat) observation space is flattened, the actions are
 rescaled to [-1, 1] from the Box bounds, and only what it provides is read — the guide
@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from harness.config import DEFAULT_ENV, RunConfig
-from harness.training.env_registry import GUIDE, adapted
+from harness.env_registry import GUIDE, adapted
 
 ENV_ID = DEFAULT_ENV
 EVAL_SEED_OFFSET = 1_000_003  # evaluation scenarios never coincide with training ones

@@ -2,9 +2,16 @@
 
 :func:`env_spec` finds an id in gymnasium's registry after importing :data:`ENV_PACKAGES`
 (never importing from the id), :func:`adapted` builds another env than the UR5 one to the
-harness's conventions, and :func:`probe` resets it once. ``harness.config`` (its env
-check) and ``harness.training.env_adapter`` both import this module; it imports
-neither, so the two do not import each other.
+harness's conventions, and :func:`probe` resets it once.
+
+The module sits below both of its users and imports neither: ``harness.config`` (its
+``check_env``, run by every ``RunConfig`` validation) and ``harness.training.env_adapter``
+(which builds a run's env with :func:`adapted`). The lookup lives here, under the config,
+rather than in training behind a checker training would register at import: a config is
+then checked the same in every process, ``harness run``'s and a grid's validation
+included, which happen before training is imported. It is training code all the same
+(``TRAINING_CODE`` in ``harness.store.fingerprint``: the wrappers decide what a learner
+sees).
 """
 
 from __future__ import annotations

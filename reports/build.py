@@ -24,6 +24,7 @@ from reports import (
     validation,
 )
 from reports.completeness import Completeness
+from reports.exit_codes import EXIT_COMPLETE
 from reports.expected import Expected
 from reports.fetch import GridData, fetch_grid
 from reports.figures import (
@@ -175,8 +176,9 @@ class Report:
 
     @property
     def exit_code(self) -> int:
-        """0, or :data:`reports.completeness.EXIT_INCOMPLETE` when something is missing."""
-        return self.completeness.exit_code if self.completeness else 0
+        """:data:`~reports.exit_codes.EXIT_COMPLETE`, or
+        :data:`~reports.exit_codes.EXIT_INCOMPLETE` when something is missing."""
+        return self.completeness.exit_code if self.completeness else EXIT_COMPLETE
 
 
 def build_report(grid_name: str, tracking_uri: str, out_dir: Path, **kw) -> Path:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import pandas as pd
 
-from reports import EXIT_INCOMPLETE
+from reports.exit_codes import EXIT_INCOMPLETE
 from reports.expected import Expected, expected_runs
 from reports.tables import Table
 

@@ -1,6 +1,6 @@
 """The layout of ``harness/`` and ``harness_cli/``: no import circle (there, in
-``reports/`` and across them), no arrow from ``harness`` back up to ``reports``, short
-modules (or a reason), light package files."""
+``reports/`` and across them), layers that import only downwards (:data:`LAYERS`, lazy
+imports counted), short modules (or a reason), light package files."""
 
 from __future__ import annotations
 
@@ -14,6 +14,29 @@ PACKAGES = ("harness", "harness_cli")
 CIRCLE_FREE = (*PACKAGES, "reports")  # no import circle within or across these
 LONG = 300
 REASON = "Longer than 300 lines because"
+# The layers, lowest first: a module imports from its own layer or a lower one, never a
+# higher one (an import inside a function counts). A name stands for its module and every
+# module under it; every module of LAYERED belongs to one layer (the package roots, which
+# import nothing, excepted). Read from the code: the UR5 env knows nothing of the harness;
+# the contract (tag names, paths) is under everything; ownership (claims, store locks) and
+# the env registry (a gymnasium id's lookup and probe) need only the contract; the
+# config's validation probes an env through the registry; the store records configs; the
+# health rules judge a run's numbers; training records into the store and ends runs by
+# the rules; a grid trains populations and claims what it trains; the reports read the
+# store (and the grids' expansion); the command line is above them all.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("envs",),
+    ("harness.contract",),
+    ("harness.strict_yaml", "harness.interrupts", "harness.ownership", "harness.env_registry"),
+    ("harness.config",),
+    ("harness.store",),
+    ("harness.health",),
+    ("harness.training",),
+    ("harness.grids",),
+    ("reports",),
+    ("harness_cli",),
+)
+LAYERED = ("envs", *CIRCLE_FREE)
 # Subpackages whose __init__ must import nothing (a refusal stays fast).
 EMPTY_INITS = ("harness", "harness.training", "harness.grids", "harness.store",
                "harness.health", "harness_cli")
@@ -32,7 +55,8 @@ def _modules(root: Path = REPO, packages: tuple[str, ...] = PACKAGES) -> dict[st
 
 
 def _imported(name: str, path: Path) -> set[str]:
-    """Every name ``path`` imports, at any depth (a lazy import in a function counts)."""
+    """Every name ``path`` imports, at any depth (a lazy import in a function counts, and
+    so does ``importlib.import_module`` of a literal name)."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -46,6 +70,10 @@ def _imported(name: str, path: Path) -> set[str]:
                 base = ".".join([*parts, base] if base else parts)
             out.add(base)
             out.update(f"{base}.{alias.name}" for alias in node.names)
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+              and node.func.attr == "import_module" and node.args
+              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            out.add(node.args[0].value)
     return out
 
 
@@ -96,6 +124,43 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
+def layer_of(name: str, layers: tuple[tuple[str, ...], ...] = LAYERS) -> int | None:
+    """The index of the layer ``name`` is in (its longest declared prefix), None if none."""
+    best: tuple[int, int] | None = None  # (length of the prefix, layer)
+    for level, members in enumerate(layers):
+        for member in members:
+            if (name == member or name.startswith(member + ".")) and (
+                    best is None or len(member) > best[0]):
+                best = (len(member), level)
+    return None if best is None else best[1]
+
+
+def layer_problems(modules: dict[str, Path],
+                   layers: tuple[tuple[str, ...], ...] = LAYERS) -> list[str]:
+    """Each import of ``modules`` from a lower layer to a higher one, and each module no
+    layer holds (a package root that imports nothing excepted), as a line."""
+    graph = import_graph(modules)
+    out: list[str] = []
+    for name in sorted(graph):
+        level = layer_of(name, layers)
+        if level is None:
+            if graph[name] or modules[name].name != "__init__.py":
+                out.append(f"{name} is in no layer (add it to LAYERS)")
+            continue
+        for target in sorted(graph[name]):
+            up = layer_of(target, layers)
+            if up is not None and up > level:
+                out.append(f"{name} (layer {level}) imports {target} (layer {up}): upwards")
+    return out
+
+
+def check_layers(modules: dict[str, Path],
+                 layers: tuple[tuple[str, ...], ...] = LAYERS) -> None:
+    """Raise ``AssertionError`` naming every :func:`layer_problems` line."""
+    problems = layer_problems(modules, layers)
+    assert not problems, "imports against the layers:\n" + "\n".join(problems)
+
+
 def test_the_cycle_finder_finds_a_circle_through_a_lazy_import(tmp_path: Path) -> None:
     pkg = tmp_path / "pkg"
     pkg.mkdir()
@@ -106,6 +171,36 @@ def test_the_cycle_finder_finds_a_circle_through_a_lazy_import(tmp_path: Path) -
     graph = import_graph(_modules(tmp_path, ("pkg",)))
     assert graph["pkg.c"] == {"pkg.a"}
     assert cycles(graph) == [["pkg.a", "pkg.b"]]
+
+
+def test_the_layer_rule_reports_an_upward_lazy_import(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    (pkg / "low").mkdir(parents=True)
+    for path in (pkg / "__init__.py", pkg / "low" / "__init__.py"):
+        path.write_text("")
+    (pkg / "base.py").write_text("X = 1\n")
+    (pkg / "low" / "a.py").write_text("from pkg.base import X\n\n\ndef f():\n"
+                                      "    from pkg.high import y\n")
+    (pkg / "low" / "b.py").write_text("import importlib\n\n\ndef g():\n"
+                                      "    return importlib.import_module('pkg.high')\n")
+    (pkg / "high.py").write_text("from pkg.low.a import f\ny = f\n")
+    layers = (("pkg.base",), ("pkg.low",), ("pkg.high",))
+    modules = _modules(tmp_path, ("pkg",))
+    assert layer_problems(modules, layers) == [
+        "pkg.low.a (layer 1) imports pkg.high (layer 2): upwards",
+        "pkg.low.b (layer 1) imports pkg.high (layer 2): upwards"]
+    with pytest.raises(AssertionError, match=r"pkg\.low\.a \(layer 1\) imports pkg\.high"):
+        check_layers(modules, layers)
+    (pkg / "low" / "a.py").write_text("from pkg.base import X\n")
+    (pkg / "low" / "b.py").write_text("")
+    check_layers(_modules(tmp_path, ("pkg",)), layers)  # downwards only: nothing to say
+    (pkg / "stray.py").write_text("")
+    with pytest.raises(AssertionError, match=r"pkg\.stray is in no layer"):
+        check_layers(_modules(tmp_path, ("pkg",)), layers)
+
+
+def test_layers_import_only_downwards() -> None:
+    check_layers(_modules(packages=LAYERED))
 
 
 def test_no_import_circle_in_harness_its_cli_or_reports() -> None:

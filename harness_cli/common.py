@@ -7,10 +7,14 @@ from __future__ import annotations
 import argparse
 import sys
 import textwrap
+import time
+from pathlib import Path
 from typing import Any
 
 from harness.config import PROFILES
 
+#: the profile of ``harness run`` and ``harness fields`` without ``--profile``
+DEFAULT_PROFILE = "quick"
 _MESSAGE_MAX = 300  # an error line is never longer (hostile input is quoted short)
 
 ENVIRONMENT = """environment:
@@ -20,11 +24,13 @@ ENVIRONMENT = """environment:
 EXIT_ARGS = "  2  invalid arguments, grid or store (nothing was changed)"
 
 
-def fail(message: str, status: int = 2) -> int:
-    """Print ``error: <message>`` as one line of at most 300 characters; return ``status``
-    (2: refused before anything was done)."""
+def fail(message: str, status: int = 2, whole: bool = False) -> int:
+    """Print ``error: <message>`` as one line of at most 300 characters (``whole``: all
+    of it, for a message whose every echo of the input is already cut short, such as a
+    list of the values one may give); return ``status`` (2: refused before anything was
+    done)."""
     line = " ".join(message.split())
-    if len(line) > _MESSAGE_MAX:
+    if len(line) > _MESSAGE_MAX and not whole:
         line = line[:_MESSAGE_MAX - 1] + "…"
     print(f"error: {line}", file=sys.stderr)
     return status
@@ -46,16 +52,31 @@ class Refused(Exception):
     :func:`fail` (exit status 2)."""
 
 
+def sqlite_file(uri: str) -> Path | None:
+    """The file of a local sqlite store's URI, None for any other store (as
+    ``harness.store.client.sqlite_path``, whose module imports MLflow: seconds)."""
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
 def existing_store(then: str) -> str:
     """The tracking URI when its store exists, else :class:`Refused` with ``no MLflow
-    store at <uri>: <then>``: a command that only reads must not create an empty store."""
+    store at <uri>: <then>``: a command that only reads must not create an empty store.
+    MLflow is not imported (a refusal stays under a second)."""
     from harness.contract import resolve_tracking_uri
-    from harness.store.client import store_exists
 
     uri = resolve_tracking_uri()
-    if not store_exists(uri):
+    db = sqlite_file(uri)
+    if db is not None and not db.exists():
         raise Refused(f"no MLflow store at {uri}: {then}")
     return uri
+
+
+def quiet_pybullet() -> None:
+    """Import PyBullet (through ``envs.env``) with the banner it prints on stderr at import
+    (``pybullet build time: …``) silenced: a command's output is its own."""
+    from harness.config import env_module
+
+    env_module()
 
 
 def epilog(*statuses: str) -> str:
@@ -107,22 +128,67 @@ def add_command(sub: Any, name: str, text: str, description: str, epilog_text: s
                           epilog=epilog_text, formatter_class=Help)
 
 
-class RunBar:
-    """A progress bar of runs that appears with the first run (an error prints alone)."""
+PLAIN_EVERY_S = 15.0  # a plain progress line this often (as harness grid's)
 
-    def __init__(self, desc: str, disabled: bool) -> None:
-        self.desc, self.disabled, self.bar = desc, disabled, None
+
+def duration(seconds: float) -> str:
+    """``42s``, ``3m05s``, ``2h07m``, ``3d04h`` (as harness grid prints them)."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    if s < 86400:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
+
+
+class RunBar:
+    """The runs done, on stderr, from the first (an error before it prints alone): a tqdm
+    bar on a terminal; else (a pipe, a log file) a plain line at the first run, then at
+    most every :data:`PLAIN_EVERY_S` seconds (runs done of ``total``, elapsed, ETA) and a
+    last one at :meth:`close`, without carriage returns, as ``harness grid`` prints.
+
+    ``total``: at most this many runs (an export's or a grid's; those already there are
+    skipped without a tick, so the ETA errs long)."""
+
+    def __init__(self, desc: str, disabled: bool, total: int | None = None,
+                 every_s: float = PLAIN_EVERY_S) -> None:
+        self.desc, self.disabled, self.total, self.every_s = desc, disabled, total, every_s
+        self.bar: Any = None
+        self.done, self.t0, self._printed = 0, time.time(), 0.0
 
     def tick(self, _name: str) -> None:
         """One more run done (the bar appears at the first)."""
-        if self.bar is None:
+        self.done += 1
+        if self.disabled:
+            return
+        if self.bar is None and sys.stderr.isatty():
             from tqdm import tqdm
 
-            self.bar = tqdm(desc=self.desc, unit="run", file=sys.stderr,
-                            disable=self.disabled)
-        self.bar.update()
+            self.bar = tqdm(desc=self.desc, unit="run", total=self.total, file=sys.stderr)
+        if self.bar is not None:
+            self.bar.update()
+        elif time.time() - self._printed >= self.every_s:
+            self._line()
+
+    def _line(self) -> None:
+        self._printed = time.time()
+        elapsed = self._printed - self.t0
+        if self.total:
+            left = max(0, self.total - self.done)
+            eta = elapsed / self.done * left if self.done else 0.0
+            text = (f"{self.done}/{self.total} runs ({100 * self.done / self.total:.0f}%), "
+                    f"elapsed {duration(elapsed)}, ETA {duration(eta)}")
+        else:
+            text = f"{self.done} runs, elapsed {duration(elapsed)}"
+        print(f"{self.desc}: {text}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
-        """Close the bar, if it appeared."""
+        """Close the bar, or print the last plain line (the runs done in all and the time
+        they took), if any run was done."""
         if self.bar is not None:
             self.bar.close()
+        elif self.done and not self.disabled:
+            print(f"{self.desc}: {self.done} runs in all, in "
+                  f"{duration(time.time() - self.t0)}", file=sys.stderr, flush=True)

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from harness_cli.common import add_command, epilog, existing_store, fail
+from harness_cli.common import add_command, epilog, existing_store, fail, quiet_pybullet
 from harness_cli.replay import _positive, _seed
 
 _SHOWN = ("reached_rate", "success_rate", "return", "closest_cm")
@@ -36,7 +36,8 @@ def register(sub: Any) -> None:
                "were re-scored)"))
     cmd.add_argument("target", metavar="GRID|RUN",
                      help="a grid file (every FINISHED run of its experiment), or an MLflow "
-                     "run id, run name or config-hash prefix")
+                     "run id or a prefix of it of 8 characters or more, a run name or a "
+                     "config-hash prefix")
     cmd.add_argument("--policy", choices=("final", "best"), default="final",
                      help="the actor at the run's last episode, or at its best periodic "
                      "evaluation")
@@ -64,6 +65,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         except (GridError, OSError) as exc:
             return fail(str(exc))
     uri = existing_store("nothing to evaluate")
+    # The store asked before MLflow and torch are imported: a refusal takes no seconds.
+    from harness_cli.lookup import finished_runs, resolve_run
+
+    ref = args.target
+    if grid is not None:
+        if finished_runs(uri, grid.name) == 0:
+            return fail(f"grid {grid.name}: no FINISHED run to evaluate")
+    else:
+        ref = resolve_run(uri, args.target, args.experiment) or args.target
+    quiet_pybullet()
     from harness.store.tracking import client
     from harness.training.policy_io import PolicyError
     from harness.training.policy_replay import find_run
@@ -72,7 +83,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     mlflow_client = client(uri)
     try:
         runs = (_finished_runs(mlflow_client, grid.name) if grid is not None
-                else [find_run(mlflow_client, args.target, args.experiment)])
+                else [find_run(mlflow_client, ref, args.experiment)])
     except PolicyError as exc:
         return fail(str(exc))
     if not runs:

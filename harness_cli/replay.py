@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from harness_cli.common import add_command, epilog, existing_store, fail
+from harness_cli.common import add_command, epilog, existing_store, fail, quiet_pybullet
 
 _COLUMNS = ("return", "reached", "collided", "steps", "success")
 _MEANS = ("return", "reached_rate", "collided_rate", "steps", "success_rate")  # of replay()
@@ -36,7 +36,8 @@ def register(sub: Any) -> None:
         "came to the target, in cm.",
         epilog("  0  played"))
     cmd.add_argument("run", metavar="RUN",
-                     help="an MLflow run id, a run name or a config-hash prefix (unique "
+                     help="an MLflow run id or a prefix of it of 8 characters or more (the "
+                     "id the report prints), a run name or a config-hash prefix (unique "
                      "in the store, or in --experiment)")
     cmd.add_argument("--policy", choices=("final", "best"), default="final",
                      help="the actor at the run's last episode, or at its best evaluation")
@@ -78,20 +79,24 @@ def _seed(text: str) -> int:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from harness.config import check_device
-    from harness.store.tracking import client
+    from harness_cli.lookup import resolve_run
 
     try:
         device = check_device(args.device)
     except ValueError as exc:
         return fail(str(exc))
     uri = existing_store("nothing to replay")
+    # The run looked up before MLflow and torch are imported: a refusal takes no seconds.
+    ref = resolve_run(uri, args.run, args.experiment) or args.run
+    quiet_pybullet()
+    from harness.store.tracking import client
     from harness.training.evaluation import greedy_gif
     from harness.training.policy_io import PolicyError
     from harness.training.policy_replay import find_run, load_policy, replay
 
     try:
         mlflow_client = client(uri)
-        saved = load_policy(mlflow_client, find_run(mlflow_client, args.run, args.experiment),
+        saved = load_policy(mlflow_client, find_run(mlflow_client, ref, args.experiment),
                             args.policy, device=device)
         rows, means = replay(saved, args.episodes, args.seed)
     except PolicyError as exc:

@@ -62,7 +62,10 @@ _RUN_ID_PREFIX = re.compile(r"[0-9a-f]{8,31}")
 def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> Run:
     """The one training run that ``ref`` names: its run id or a prefix of it of 8
     characters or more (the form reports and summaries print), its name or a prefix of
-    its config hash (in ``experiment`` only, when given); else :class:`PolicyError`."""
+    its config hash (in ``experiment`` only, when given); else :class:`PolicyError`.
+
+    ``harness_cli.lookup.resolve_run`` answers the same from a local sqlite store without
+    MLflow (the CLI's fast refusals): a change of these rules is a change of both."""
     from mlflow.exceptions import MlflowException
 
     if not _REF.fullmatch(ref):
@@ -99,9 +102,10 @@ def find_run(client: MlflowClient, ref: str, experiment: str | None = None) -> R
     if not found:
         raise PolicyError(f"run {short(ref)}: no training run has this id (or id prefix), "
                           "name or config-hash prefix")
-    if len(found) > 1:
-        which = ", ".join(f"{r.info.run_id[:8]} ({r.info.run_name} in "
-                          f"{names.get(r.info.experiment_id, '?')})" for r in found.values())
+    if len(found) > 1:  # sorted: the words of harness_cli.lookup's refusal, run for run
+        named = sorted((names.get(r.info.experiment_id, "?"), r.info.run_name or "",
+                        r.info.run_id) for r in found.values())
+        which = ", ".join(f"{i[:8]} ({n} in {e})" for e, n, i in named)
         raise PolicyError(f"run {short(ref)}: ambiguous, {len(found)} runs match ({which}); "
                           "give a run id, a longer prefix or --experiment")
     return next(iter(found.values()))

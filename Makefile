@@ -13,6 +13,9 @@ EXPORT ?= exports/$(basename $(notdir $(GRID)))
 export HARNESS_HOME ?= $(CURDIR)/runs
 
 .PHONY: install test test-fast lint ablations report ui bench clean
+# Recipes are not echoed (the harness's own lines are the output); `make -n TARGET` still
+# prints what TARGET would run.
+.SILENT:
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,15 +38,17 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 # The report is written even when some run failed (it lists them); the exit code is the
-# grid's.
+# grid's. A grid refused before it ran (exit 2: a missing or bad GRID, bad ARGS) builds no
+# report: its error is the one line printed.
 ablations: $(STAMP)
-	@if [ -f "$(EXPORT)/manifest.json" ]; then $(VENV)/bin/harness import "$(EXPORT)" || exit $$?; fi
+	if [ -f "$(EXPORT)/manifest.json" ]; then $(VENV)/bin/harness import "$(EXPORT)" || exit $$?; fi
 	$(VENV)/bin/harness grid $(GRID) $(ARGS); status=$$?; \
+	if [ $$status -eq 2 ]; then exit 2; fi; \
 	$(VENV)/bin/harness report $(GRID); report=$$?; \
 	if [ $$status -ne 0 ]; then exit $$status; fi; exit $$report
 
 report: $(STAMP)
-	@if [ -f "$(EXPORT)/manifest.json" ]; then $(VENV)/bin/harness import "$(EXPORT)" || exit $$?; fi
+	if [ -f "$(EXPORT)/manifest.json" ]; then $(VENV)/bin/harness import "$(EXPORT)" || exit $$?; fi
 	$(VENV)/bin/harness report $(GRID)
 
 ui: $(STAMP)

@@ -11,6 +11,8 @@ from typing import Any
 from harness.contract import GREEDY_GIF
 from harness_cli.common import RunBar, add_command, epilog, existing_store, fail
 
+PROGRESS_HELP = "no progress (a bar on a terminal, else a line every 15 s)"
+
 
 def cmd_export(args: argparse.Namespace) -> int:
     """Write the FINISHED run of each of the grid's configurations to ``--out``."""
@@ -24,7 +26,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     uri = existing_store("nothing to export")
     specs = expand(grid)
-    bar = RunBar(f"export {grid.name}", args.no_progress)
+    bar = RunBar(f"export {grid.name}", args.no_progress,
+                 total=len({s.config_hash for s in specs}))
     try:
         outcome = export_runs(grid.name, Path(args.out), [s.config_hash for s in specs], uri,
                               source=source_line(uri),
@@ -46,13 +49,14 @@ def cmd_import(args: argparse.Namespace) -> int:
     from harness.store.manifest import ArchiveError, read_manifest
 
     try:
-        read_manifest(Path(args.folder), warn=lambda line: print(line, file=sys.stderr))
+        manifest = read_manifest(Path(args.folder),
+                                 warn=lambda line: print(line, file=sys.stderr))
     except ArchiveError as exc:
         return fail(str(exc))
     from harness.contract import resolve_tracking_uri
     from harness.store.archive import import_runs
 
-    bar = RunBar(f"import {args.folder}", args.no_progress)
+    bar = RunBar(f"import {args.folder}", args.no_progress, total=len(manifest.runs))
     try:
         outcome = import_runs(Path(args.folder), resolve_tracking_uri(), on_run=bar.tick)
     except ArchiveError as exc:
@@ -75,7 +79,7 @@ def register(sub: Any) -> None:
     export.add_argument("--out", required=True, metavar="FOLDER", help="export folder")
     export.add_argument("--no-gif", action="store_true",
                         help=f"leave each run's {GREEDY_GIF} out (the report does not read it)")
-    export.add_argument("--no-progress", action="store_true", help="no progress bar")
+    export.add_argument("--no-progress", action="store_true", help=PROGRESS_HELP)
     export.set_defaults(func=cmd_export)
 
     imp = add_command(sub, "import", "add an export's runs to the store",
@@ -84,5 +88,5 @@ def register(sub: Any) -> None:
                       "claimed by a grid (docs/sharing.md).", epilog("  0  imported"),
                       fill=False)
     imp.add_argument("folder", metavar="FOLDER", help="a folder written by harness export")
-    imp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    imp.add_argument("--no-progress", action="store_true", help=PROGRESS_HELP)
     imp.set_defaults(func=cmd_import)

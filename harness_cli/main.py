@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from harness_cli import archive, evaluate, fields, grid, plot, replay, report, run, ui
@@ -38,6 +39,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except Refused as exc:
         return fail(str(exc))
+    except BrokenPipeError:  # the reader left (harness fields | head): no traceback
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # nor at the interpreter's last flush
+        return 1
 
 
 if __name__ == "__main__":

@@ -20,7 +20,15 @@ from harness.config import (
     make_config,
 )
 from harness.contract import ECHO_MAX, check_experiment_name, short
-from harness_cli.common import add_command, epilog, fail, profiles_text, storage_failure
+from harness_cli.common import (
+    DEFAULT_PROFILE,
+    add_command,
+    epilog,
+    fail,
+    profiles_text,
+    quiet_pybullet,
+    storage_failure,
+)
 
 
 def _overrides(pairs: list[str]) -> dict[str, Any]:
@@ -56,6 +64,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return fail(error_line(exc))
     except ValueError as exc:
         return fail(str(exc))
+    quiet_pybullet()
     from tqdm import tqdm
 
     from harness.training.runner import train
@@ -117,7 +126,7 @@ def register(sub: Any) -> None:
                      help="reward subset of Eq. 6 (Table 5)")
     run.add_argument("--seed", type=int, default=0,
                      help="fixes env, networks and exploration; 0 to 2**32 - 1")
-    run.add_argument("--profile", default="quick", choices=sorted(PROFILES),
+    run.add_argument("--profile", default=DEFAULT_PROFILE, choices=sorted(PROFILES),
                      help="budget profile (listed below)")
     run.add_argument("--episodes", type=int,
                      help="episodes of training (default: the profile's)")

@@ -34,7 +34,11 @@ def cmd_ui(args: argparse.Namespace) -> int:
             print(f"  {name}: {url}", file=sys.stderr)
     # The server (and its workers) in a process group of their own, stopped as a group on
     # SIGTERM/SIGINT: nothing is left listening when `harness ui` ends.
-    server = subprocess.Popen(cmd, start_new_session=True)
+    # One request worker (--workers 1) and no job runner: MLflow 3's runs GenAI jobs
+    # (scorers, trace roll-ups) in a pool of processes of ~280 MB each, which the
+    # harness's training runs never use.
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    server = subprocess.Popen(cmd, start_new_session=True, env=env)
 
     def stop(signum: int, _frame: Any) -> None:
         raise KeyboardInterrupt(signum)

@@ -22,14 +22,19 @@ def cmd_export(args: argparse.Namespace) -> int:
         grid = load_grid(args.file)
     except GridError as exc:
         return fail(str(exc))
+    uri = existing_store("nothing to export")
+    from harness_cli.lookup import finished_runs
+
+    out = Path(args.out)
+    if not out.exists() and finished_runs(uri, grid.name) == 0:  # before MLflow loads
+        return fail(f"experiment {grid.name!r}: no FINISHED run of the grid in {uri}")
     from harness.store.archive import ArchiveError, export_runs, source_line
 
-    uri = existing_store("nothing to export")
     specs = expand(grid)
     bar = RunBar(f"export {grid.name}", args.no_progress,
                  total=len({s.config_hash for s in specs}))
     try:
-        outcome = export_runs(grid.name, Path(args.out), [s.config_hash for s in specs], uri,
+        outcome = export_runs(grid.name, out, [s.config_hash for s in specs], uri,
                               source=source_line(uri),
                               on_run=bar.tick,
                               left_out=[GREEDY_GIF] if args.no_gif else [])

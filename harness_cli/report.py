@@ -27,6 +27,14 @@ def cmd_report(args: argparse.Namespace) -> int:
             grid = load_grid(args.file)
         except GridError as exc:
             return fail(str(exc))
+    name = grid.name if grid is not None else args.experiment
+    out = Path(args.out) if args.out else Path("reports") / name
+    uri = existing_store(f"run the grid first (harness grid {args.file})" if grid is not None
+                         else "train the experiment's runs first (harness run, harness grid)")
+    from harness_cli.lookup import experiment_exists
+
+    if experiment_exists(uri, name) is False:  # make_report's refusal, before it loads
+        return fail(f"no MLflow experiment named {name!r}")
     from harness.contract import REPORT_DIR
     from harness.store.commit import git_commit
     from harness.store.grid_run import attach_report
@@ -34,10 +42,6 @@ def cmd_report(args: argparse.Namespace) -> int:
     from reports.completeness import stderr_lines
     from reports.expected import expected_runs
 
-    name = grid.name if grid is not None else args.experiment
-    out = Path(args.out) if args.out else Path("reports") / name
-    uri = existing_store(f"run the grid first (harness grid {args.file})" if grid is not None
-                         else "train the experiment's runs first (harness run, harness grid)")
     try:
         report = make_report(name, uri, out, commit=git_commit(),
                              profile=grid.profile if grid is not None else None,

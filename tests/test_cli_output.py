@@ -217,3 +217,28 @@ def test_make_echoes_no_recipe_and_a_missing_grid_errs_once(target: str,
     assert not (tmp_path / "h").exists()
     dry = _make("-n", target, "GRID=nonexistent.yaml", home=tmp_path / "h")
     assert "harness report nonexistent.yaml" in dry.stdout  # make -n still tells
+
+
+@pytest.mark.slow
+def test_report_and_export_refuse_a_grid_that_never_ran_as_their_cores_do(
+        trained: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture) -> None:
+    from harness.store.archive import ArchiveError, export_runs
+    from reports.build import make_report
+
+    monkeypatch.setenv("HARNESS_HOME", str(trained["home"]))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    uri = f"sqlite:///{trained['home'] / 'mlflow.db'}"
+    never = tmp_path / "never.yaml"
+    never.write_text(yaml.safe_dump({**GRID, "name": "never"}))
+    with pytest.raises(ValueError) as core:
+        make_report("never", uri, tmp_path / "r")
+    for argv in (["report", str(never)], ["report", "--experiment", "never"]):
+        capsys.readouterr()
+        assert main(argv) == 2
+        assert capsys.readouterr().err == f"error: {core.value}\n"
+    with pytest.raises(ArchiveError) as core:
+        export_runs("never", tmp_path / "e", ["0" * 12], uri, source="test")
+    assert main(["export", str(never), "--out", str(tmp_path / "e")]) == 2
+    assert capsys.readouterr().err == f"error: {core.value}\n"
+    assert not (tmp_path / "r").exists() and not (tmp_path / "e").exists()

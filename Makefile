@@ -18,6 +18,7 @@ export HARNESS_HOME ?= $(CURDIR)/runs
 .SILENT:
 
 $(STAMP): pyproject.toml
+	echo "installing into $(VENV): torch, then the harness with its dev tools (1-2 min)"
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# torch first and exactly: it resolves to the local CPU wheel where there is one.

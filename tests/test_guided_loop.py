@@ -83,13 +83,13 @@ def _trainer(**overrides: object) -> Trainer:
 
 def test_handover_gives_the_guide_the_first_steps_of_each_episode() -> None:
     t = _trainer(strategy="handover", episodes=4)
-    assert float(t.rates[0]) == 0.25  # episode 1 of 4: h = round(0.75 × 12) = 9
+    assert float(t.schedule.rates[0]) == 0.25  # episode 1 of 4: h = round(0.75 × 12) = 9
     for step, expected in ((0, 0.0), (8, 0.0), (9, 1.0), (11, 1.0)):
-        t.episode_steps[0] = step
-        assert float(t.step_rates()[0]) == expected, step
+        t.schedule.episode_steps[0] = step
+        assert float(t.schedule.step_rates()[0]) == expected, step
     dynamic = _trainer(strategy="dynamic", episodes=4)
-    dynamic.episode_steps[0] = 3
-    assert float(dynamic.step_rates()[0]) == 0.25
+    dynamic.schedule.episode_steps[0] = 3
+    assert float(dynamic.schedule.step_rates()[0]) == 0.25
 
 
 def test_handover_executes_the_guide_then_the_policy(store: str) -> None:
@@ -111,7 +111,8 @@ def test_no_update_before_the_warm_up_ends() -> None:
         t.run()
     # 36 steps; an update once the buffer holds more than a batch (8), and with the
     # warm-up once 20 steps are done: 28 updates against 17.
-    assert int(plain.updates[0]) == 36 - 8 and int(warm.updates[0]) == 36 - 20 + 1
+    assert int(plain.update.updates[0]) == 36 - 8
+    assert int(warm.update.updates[0]) == 36 - 20 + 1
 
 
 @pytest.mark.parametrize("after", [False, True])

@@ -25,14 +25,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig
+from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig, check_device
 from harness.training.algos.base import gaussian_noise_schedule
 from harness.training.algos.td3 import NOISE_CLIP, POLICY_NOISE
 from harness.training.env_adapter import make_gym_env, outcome_stats, reset_episode
 from harness.training.policy_io import PEER_KEY, PolicyError, peer_snapshots
 from harness.training.population_env import STATS
 from harness.training.recorder import DIAGNOSTICS, EpisodeSums, Member, MemberSink, Recorder
-from harness.training.trainer import resolve_device
 
 INSTALL = "pip install -e '.[peers]'"
 
@@ -114,7 +113,7 @@ def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
         learning_starts=config.batch_size, batch_size=config.batch_size, tau=config.tau,
         gamma=config.gamma, train_freq=1, gradient_steps=config.updates_per_step,
         policy_kwargs=dict(net_arch=[config.hidden, config.hidden]),
-        device=resolve_device(config.device), seed=config.seed, verbose=0)
+        device=check_device(config.device), seed=config.seed, verbose=0)
     if base == "sac":
         alpha = config.alpha_init
         kwargs["ent_coef"] = f"auto_{alpha}" if config.sac_alpha == "tuned" else alpha

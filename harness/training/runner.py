@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.config import RunConfig
+from harness.config import RunConfig, check_device
 from harness.contract import (
     SUMMARY_RETURN,
     SUMMARY_SUCCESS,
@@ -44,7 +44,7 @@ from harness.training import checkpoint
 from harness.training.algos import SHARED_FIELDS
 from harness.training.peers import PeerTrainer, is_peer, require_sb3
 from harness.training.resume import load_checked, restore
-from harness.training.trainer import Member, Trainer, resolve_device
+from harness.training.trainer import Member, Trainer
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     configs = list(configs)
     check_experiment_name(experiment)  # it names folders: never one outside HARNESS_HOME
     check_population(configs)
-    resolve_device(configs[0].device)
+    check_device(configs[0].device)
     uri = tracking_uri or resolve_tracking_uri()
     t0 = time.time()
     found = existing_runs(experiment, uri)

@@ -47,11 +47,6 @@ from harness.training.update import StackedUpdate, make_optimizers
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 
-def resolve_device(name: str) -> str:
-    """``auto`` → cuda when available, else cpu; anything else is checked and returned."""
-    return check_device(name)
-
-
 # -- the builders ------------------------------------------------------------------------
 def make_learner(configs: Sequence[RunConfig], device: torch.device,
                  gens: Sequence[torch.Generator]) -> Learner:
@@ -106,7 +101,7 @@ class Trainer:
     def _setup(self, save: Callable[[dict[str, Any]], None] | None) -> None:
         """The population, piece by piece (each piece's module says what it is)."""
         torch.set_num_threads(self.cfg.threads)
-        self.device = torch.device(resolve_device(self.cfg.device))
+        self.device = torch.device(check_device(self.cfg.device))
         self.members = [Member() for _ in self.configs]
         self.gens = member_generators([c.seed for c in self.configs], self.device)
         self.learner = make_learner(self.configs, self.device, self.gens)
@@ -196,36 +191,6 @@ class Trainer:
             actions = self.learner.greedy(full)[rows, 0]
         return actions.clamp(-1.0, 1.0).cpu().numpy()
 
-    # -- the schedule's numbers, as the loop's own ------------------------------------------
-    @property
-    def updates(self) -> torch.Tensor:
-        """Each member's update count ``[K]``."""
-        return self.update.updates
-
-    @property
-    def rates(self) -> torch.Tensor:
-        """Each member's blend rate this episode ``[K]`` (Eq. 4)."""
-        return self.schedule.rates
-
-    @property
-    def active(self) -> torch.Tensor:
-        """``[K]`` bool: the members that act in the next frame."""
-        return self.schedule.active
-
-    @property
-    def env_steps(self) -> torch.Tensor:
-        """Each member's env steps over the run ``[K]``."""
-        return self.schedule.env_steps
-
-    @property
-    def episode_steps(self) -> torch.Tensor:
-        """Each member's env steps in its running episode ``[K]``."""
-        return self.schedule.episode_steps
-
-    def step_rates(self) -> torch.Tensor:
-        """Each member's blend rate at this step (:meth:`MemberSchedule.step_rates`)."""
-        return self.schedule.step_rates()
-
     # -- constructors and state -------------------------------------------------------
     @classmethod
     def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
@@ -248,7 +213,7 @@ class Trainer:
             "config_hashes": [c.config_hash() for c in self.configs],
             "learner": self.learner.flat_state(),
             "optimizers": {g: o.state_dict() for g, o in self.optimizers.items()},
-            "replay": self.replay.state_dict(), "updates": self.updates.clone(),
+            "replay": self.replay.state_dict(), "updates": self.update.updates.clone(),
             "generators": [g.get_state() for g in self.gens],
             "best_actors": self.best.state_dict(),
         }
@@ -281,7 +246,7 @@ class Trainer:
         for g, opt in self.optimizers.items():
             opt.load_state_dict(state["optimizers"][g])
         self.replay.load_state_dict(state["replay"])
-        self.updates.copy_(state["updates"])
+        self.update.updates.copy_(state["updates"])
         for g, s in zip(self.gens, state["generators"], strict=True):
             g.set_state(s)
         self.best.load_state_dict(state["best_actors"])

@@ -105,8 +105,7 @@ class StackedUpdate:
         self.device = learner.device
         self.updates = torch.zeros(learner.k, dtype=torch.long)
         self.means = EpisodeMeans(learner.k, self.device)
-        phases = getattr(cfg, "update_order", "simultaneous")
-        self.critic_first = phases == "critic_first"
+        self.critic_first = cfg.update_order == "critic_first"
 
     def __call__(self, can: torch.Tensor) -> list[tuple[int, str]]:
         """Update the members in ``can`` ([K] bool, CPU); return the members whose loss was

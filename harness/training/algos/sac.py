@@ -44,7 +44,7 @@ class SAC(Learner):
                  device: torch.device | str, gens: Sequence[torch.Generator]) -> None:
         super().__init__(configs, obs_dim, act_dim, device)
         self.noise_dim = 2 * act_dim  # one sample for the V-target, one for the actor loss
-        self.tuned = getattr(configs[0], "sac_alpha", "tuned") == "tuned"
+        self.tuned = configs[0].sac_alpha == "tuned"
         self.target_entropy = -float(act_dim)
         self.actor = mlp(self, obs_dim, 2 * act_dim, gens)
         self.critic = mlp(self, obs_dim + act_dim, 1, gens, copies=2, norm=self.critic_norm)
@@ -149,7 +149,7 @@ class SAC(Learner):
             a_pi, logp = self._squash(loc, scale, eps_pi)
             if "actor" in groups:
                 q_pi = self._min_q(self.critic.flat.detach(), obs, a_pi)
-                if self.bc_alpha is None:  # as written before the remedy, bit for bit
+                if self.bc_alpha is None:  # SAC's own actor loss: E[α log π − min_i Q_i]
                     out["actor"] = (alpha * logp - q_pi).mean(-1)
                 else:  # TD3+BC on the mean action tanh(loc)
                     mean_action = memberwise(torch.tanh, loc)

@@ -27,7 +27,8 @@ from torchrl.objectives import DDPGLoss, LossModule, SACLoss, TD3Loss, ValueEsti
 from harness.config import make_config
 from harness.training.algos import LEARNERS, Learner
 from harness.training.algos.base import Batch
-from harness.training.ensemble import EnsembleMLP, MaskedAdam, member_generators
+from harness.training.ensemble import EnsembleMLP, member_generators
+from harness.training.masked_adam import MaskedAdam
 
 OBS, ACT, BATCH = 12, 6, 16
 RTOL, ATOL = 1e-5, 1e-6

@@ -49,6 +49,9 @@ def memberwise(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> t
     return fn(rows)[:, :n].reshape(x.shape)
 
 
+VIEW_CACHE_SIZE = 8
+"""Parameter tensors (targets, detached copies) whose layer views a network keeps."""
+
 LAYERNORM_EPS = 1e-5
 """``nn.LayerNorm``'s default ε."""
 
@@ -137,6 +140,7 @@ class EnsembleMLP(nn.Module):
         for k, g in enumerate(gens):  # member by member: k's weights come from k's stream
             flat[k] = self._init_member(g, flat.device)
         self.flat = nn.Parameter(flat.to(device))
+        self._view_cache: dict[tuple, list[tuple[torch.Tensor, ...]]] = {}
 
     def _init_member(self, g: torch.Generator, device: torch.device) -> torch.Tensor:
         """``nn.Linear``'s default init (uniform ±1/√fan_in) for every copy and layer."""
@@ -173,6 +177,23 @@ class EnsembleMLP(nn.Module):
         return [tuple(next(chunks).reshape(k * c, rows, o) for rows, o in layer)
                 for layer in shapes]
 
+    def _cached_views(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
+        """:meth:`_views`, kept for parameters no gradient flows into (target copies, a
+        detached critic, acting under ``no_grad``): views of the same memory stay valid as
+        the parameters change in place (Adam, the soft update, a checkpoint's restore), so
+        they are built once. Views that carry a gradient are built on every call (their
+        autograd node belongs to one graph).
+        """
+        if flat.requires_grad and torch.is_grad_enabled():
+            return self._views(flat)
+        key = (flat.data_ptr(), tuple(flat.shape), tuple(flat.stride()), flat.device)
+        views = self._view_cache.get(key)
+        if views is None:
+            if len(self._view_cache) >= VIEW_CACHE_SIZE:  # the cache keeps its memory alive
+                self._view_cache.pop(next(iter(self._view_cache)))
+            views = self._view_cache[key] = self._views(flat.detach())
+        return views
+
     def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """``(weight [K·C, in, out], bias [K·C, 1, out])`` views of ``flat`` per layer.
 
@@ -195,7 +216,7 @@ class EnsembleMLP(nn.Module):
             x = x.unsqueeze(1).expand(k, c, *x.shape[1:])
         batch = x.shape[-2]
         h = x.reshape(k * c, batch, x.shape[-1])
-        layers = self._views(flat)
+        layers = self._cached_views(flat)
         for n, (w, b, *norm) in enumerate(layers):
             if w.shape[-1] == 1:
                 # A one-unit output (a critic's Q or V): a row-wise dot product is 2-4×
@@ -217,71 +238,3 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
         return self.apply_flat(self.flat.detach() if detach else self.flat, x)
-
-
-class MaskedAdam:
-    """Adam over member-first tensors ``[K, ...]`` that steps only the members in a mask.
-
-    Element-wise the same update as ``torch.optim.Adam`` (no weight decay, no amsgrad);
-    the step count is per member, so a member left out of a step (paused, finished,
-    failed, or not due, like TD3's delayed actor) keeps its parameters, moments and
-    bias correction exactly as they were.
-    """
-
-    def __init__(self, params: Sequence[torch.Tensor], lr: float,
-                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
-        self.params = list(params)
-        self.lr, self.betas, self.eps = lr, betas, eps
-        k = self.params[0].shape[0]
-        device = self.params[0].device
-        self.step_count = torch.zeros(k, device=device)
-        self.exp_avg = [torch.zeros_like(p) for p in self.params]
-        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
-
-    def zero_grad(self) -> None:
-        """Drop the gradients (``set_to_none``)."""
-        for p in self.params:
-            p.grad = None
-
-    @torch.no_grad()
-    def step(self, mask: torch.Tensor) -> None:
-        """One Adam step for the members where ``mask`` ([K] bool) is set."""
-        b1, b2 = self.betas
-        on = mask.to(self.step_count.dtype)
-        self.step_count += on
-        steps = self.step_count.clamp_min(1.0)
-        # Per member: the step size (0 for a member left out) and √(bias correction 2).
-        step_size = on * self.lr / (1 - memberwise(lambda s: b1 ** s, steps))
-        corr2_sqrt = (1 - memberwise(lambda s: b2 ** s, steps)).sqrt()
-        partial = not bool(mask.all())
-        for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
-            if p.grad is None:
-                continue
-            shape = (p.shape[0],) + (1,) * (p.dim() - 1)
-            g = p.grad
-            if partial:  # a member left out may hold a non-finite gradient: never read it
-                g = torch.where(mask.view(shape), g, 0.0)
-            # The same ops whoever is in the mask (a member's numbers must not depend on
-            # the others'); members left out then keep their old moments.
-            if partial:
-                on_view = mask.view(shape)
-                m.copy_(torch.where(on_view, m.lerp(g, 1 - b1), m))
-                v.copy_(torch.where(on_view, v.mul(b2).addcmul_(g, g, value=1 - b2), v))
-            else:
-                m.lerp_(g, 1 - b1)
-                v.mul_(b2).addcmul_(g, g, value=1 - b2)
-            denom = v.sqrt().div_(corr2_sqrt.view(shape)).add_(self.eps)
-            p.sub_(m.div(denom).mul_(step_size.view(shape)))
-
-    def state_dict(self) -> dict[str, object]:
-        """Moments and per-member step counts."""
-        return {"step": self.step_count.clone(), "exp_avg": [t.clone() for t in self.exp_avg],
-                "exp_avg_sq": [t.clone() for t in self.exp_avg_sq]}
-
-    def load_state_dict(self, state: dict[str, object]) -> None:
-        """Restore :meth:`state_dict` (tensors copied in place, onto this optimiser's device)."""
-        self.step_count.copy_(state["step"])  # type: ignore[arg-type]
-        for mine, theirs in ((self.exp_avg, state["exp_avg"]),
-                             (self.exp_avg_sq, state["exp_avg_sq"])):
-            for a, b in zip(mine, theirs, strict=True):  # type: ignore[call-overload]
-                a.copy_(b)

@@ -32,6 +32,7 @@ class MemberReplay:
         self.data = {name: torch.zeros((members, capacity, dims[d]) if d else (members, capacity),
                                        device=self.device)
                      for name, d in fields.items()}
+        self._offsets = (torch.arange(members, device=self.device) * capacity).unsqueeze(1)
         self.size = torch.zeros(members, dtype=torch.long)  # on the CPU: read every update
         self.cursor = torch.zeros(members, dtype=torch.long)
 
@@ -52,8 +53,13 @@ class MemberReplay:
         """``batch`` transitions per member, ``[K, batch, ...]`` (inactive members: row 0)."""
         idx = per_member(gens, active, (batch,), self.device, kind="index",
                          high=self.size.tolist())
-        members = torch.arange(self.k, device=self.device).unsqueeze(1)
-        return {name: store[members, idx] for name, store in self.data.items()}
+        # Member k's row i is row k·capacity + i of the buffer seen as one table: a single
+        # index_select per field copies the same values as store[members, idx] at about
+        # half the cost of advanced indexing.
+        rows = (idx + self._offsets).flatten()
+        return {name: store.view(self.k * self.capacity, -1).index_select(0, rows)
+                .view(store.shape[0], batch, *store.shape[2:])
+                for name, store in self.data.items()}
 
     def state_dict(self) -> dict[str, object]:
         """The filled part of every buffer, with fills and cursors."""

@@ -19,7 +19,8 @@ import torch
 
 from harness.config import RunConfig
 from harness.training.algos import Learner
-from harness.training.ensemble import MaskedAdam, per_member
+from harness.training.ensemble import per_member
+from harness.training.masked_adam import MaskedAdam
 from harness.training.recorder import LOSS_GROUPS
 from harness.training.replay_buffer import MemberReplay
 
@@ -34,17 +35,24 @@ class EpisodeMeans:
     def __init__(self, k: int, device: torch.device) -> None:
         self.k, self.device = k, device
         self.rows: dict[str, int] = {}
+        self._indices: dict[tuple[str, ...], torch.Tensor] = {}
         self.sums = torch.zeros(0, k, device=device)
         self.counts = torch.zeros(0, k, device=device)
 
     def _index(self, names: Sequence[str]) -> torch.Tensor:
+        key = tuple(names)
+        index = self._indices.get(key)  # the same names come at every update
+        if index is not None:
+            return index
         new = [n for n in names if n not in self.rows]
         if new:
             for n in new:
                 self.rows[n] = len(self.rows)
             pad = torch.zeros(len(new), self.k, device=self.device)
             self.sums, self.counts = torch.cat([self.sums, pad]), torch.cat([self.counts, pad])
-        return torch.tensor([self.rows[n] for n in names], device=self.device)
+        index = self._indices[key] = torch.tensor([self.rows[n] for n in names],
+                                                  device=self.device)
+        return index
 
     def add_rows(self, names: Sequence[str], values: Sequence[torch.Tensor],
                  masks: Sequence[torch.Tensor]) -> None:

@@ -26,6 +26,8 @@ from harness.store.archive import (
 from harness.store.manifest import CHECKSUM_FIELD, manifest_digest
 from harness_cli.main import main as cli_main
 
+pytestmark = pytest.mark.slow  # trains grids through the CLI, spawns processes
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

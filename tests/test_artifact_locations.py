@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+pytestmark = pytest.mark.slow  # spawns the CLI to train runs
+
 ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, "-m", "harness_cli", "run", "--algo", "ddpg", "--profile", "smoke",
        "--quiet", "--experiment", "Default", "--set", "episodes=2"]

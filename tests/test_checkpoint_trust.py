@@ -27,6 +27,8 @@ from harness.store.tracking import existing_runs
 from harness.training import checkpoint
 from harness.training.runner import train
 
+pytestmark = pytest.mark.slow  # trains runs, kills and resumes them
+
 CONFIG = dict(episodes=4, checkpoint_every=2)
 
 

@@ -13,6 +13,8 @@ from pypdf import PdfReader
 from harness.store.fingerprint import training_code_hash
 from harness_cli.main import main as cli_main
 
+pytestmark = pytest.mark.slow  # trains a grid, builds its PDF
+
 
 def _grid(path: Path, name: str) -> Path:
     path.write_text(yaml.safe_dump({

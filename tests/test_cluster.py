@@ -35,9 +35,12 @@ import pytest
 import yaml
 
 ray = pytest.importorskip("ray")
-pytestmark = pytest.mark.skipif(
-    not os.environ.get("HARNESS_CLUSTER_TEST"),
-    reason="minutes of wall time: set HARNESS_CLUSTER_TEST=1 to run the two-node cluster test")
+pytestmark = [
+    pytest.mark.slow,  # starts a two-node Ray cluster and an MLflow server
+    pytest.mark.skipif(
+        not os.environ.get("HARNESS_CLUSTER_TEST"),
+        reason="minutes of wall time: set HARNESS_CLUSTER_TEST=1 to run the two-node cluster test"),
+]
 
 from mlflow.tracking import MlflowClient  # noqa: E402
 

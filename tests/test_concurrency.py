@@ -21,6 +21,8 @@ from harness.grids.grid import expand, parse_grid
 from harness.grids.launch import run_grid
 from harness.store import tracking
 
+pytestmark = pytest.mark.slow  # spawns launchers and kills them
+
 HOLD = ("import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
         "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, b'9@elsewhere since 0'); "
         "print('held', flush=True); time.sleep(60)")
@@ -147,7 +149,6 @@ def _wait_running(uri: str, experiment: str, proc: subprocess.Popen, timeout: fl
     raise AssertionError("no run started")
 
 
-@pytest.mark.slow
 def test_two_grids_at_once_on_a_fresh_store_train_each_configuration_once(
         store: str, tmp_path: Path) -> None:
     path = tiny_grid(tmp_path / "g.yaml", name="twice", algos=("ddpg", "td3", "sac"))
@@ -183,7 +184,6 @@ def test_two_grids_at_once_on_a_fresh_store_train_each_configuration_once(
             path.read_text()
 
 
-@pytest.mark.slow
 def test_kill9_of_the_driver_leaves_no_worker_and_a_rerun_reuses_its_killed_run(
         store: str, tmp_path: Path) -> None:
     # No checkpoint before the end: the killed run has nothing to resume from.
@@ -209,7 +209,6 @@ def test_kill9_of_the_driver_leaves_no_worker_and_a_rerun_reuses_its_killed_run(
     assert runs[0].tags["resumed"] == "true"
 
 
-@pytest.mark.slow
 def test_sigterm_of_the_driver_ends_runs_killed_prints_the_summary_and_a_rerun_finishes(
         store: str, tmp_path: Path) -> None:
     path = tiny_grid(tmp_path / "g.yaml", name="term", episodes=60, max_steps=20)
@@ -260,7 +259,6 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-@pytest.mark.slow
 def test_ui_stops_its_mlflow_server_on_sigterm(store: str) -> None:
     tracking.ensure_experiment("ui", store)
     port = _free_port()

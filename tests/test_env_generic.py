@@ -68,6 +68,7 @@ def test_ur5_hash_and_params_keep_their_identity() -> None:
     assert other.run_name == "td3-random-all-s1-env=Pendulum-v1"
 
 
+@pytest.mark.slow
 def test_pendulum_run_records_what_the_env_gives(store: str) -> None:
     config = make_config("td3", "smoke", env="Pendulum-v1", strategy="random", max_steps=15)
     result = train(config, experiment="pend")
@@ -147,6 +148,7 @@ def test_grid_env_axis_and_its_refusal() -> None:
         parse_grid(dynamic)
 
 
+@pytest.mark.slow
 def test_cli_refuses_dynamic_on_a_guideless_env_and_records_nothing(tmp_path: Path) -> None:
     env = {"HARNESS_HOME": str(tmp_path / "home"), "PATH": "/usr/bin:/bin"}
     proc = subprocess.run(

@@ -208,6 +208,7 @@ def test_a_bad_arm_is_refused_in_one_line(options: dict, match: str) -> None:
         make_config("ddpg", "smoke", env_options=options)
 
 
+@pytest.mark.slow
 def test_harness_run_trains_with_the_kinematic_arm(store: str,
                                                    capsys: pytest.CaptureFixture) -> None:
     argv = ["run", "--algo", "td3", "--profile", "smoke", "--quiet", "--experiment", "kin"]

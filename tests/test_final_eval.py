@@ -33,6 +33,8 @@ from harness.training.policy_replay import find_run
 from harness.training.rescore import rescore
 from harness.training.runner import train
 
+pytestmark = pytest.mark.slow  # trains runs, spawns the CLI
+
 ALGOS = ["ddpg", "td3", "sac"]
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -27,6 +27,8 @@ from harness.training.onsets import onsets
 from harness.training.runner import train
 from harness.training.trainer import Trainer
 
+pytestmark = pytest.mark.slow  # trains runs
+
 REPO = Path(__file__).resolve().parents[1]
 ALGOS = ["ddpg", "td3", "sac"]
 

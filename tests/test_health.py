@@ -284,6 +284,7 @@ def episodes(uri: str, run_id: str, tmp: Path) -> pd.DataFrame:
     return pd.read_parquet(path)
 
 
+@pytest.mark.slow
 def test_healthy_smoke_run_is_not_flagged(store: str, tmp_path: Path) -> None:
     cfg = make_config("td3", "smoke")
     result = train(cfg, experiment="health-ok")
@@ -296,6 +297,7 @@ def test_healthy_smoke_run_is_not_flagged(store: str, tmp_path: Path) -> None:
     assert monitor.stop_reason is None
 
 
+@pytest.mark.slow
 def test_diverging_run_is_flagged_and_the_report_lists_it(
         store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     ok_cfg = make_config("ddpg", "smoke", strategy="random")

@@ -20,6 +20,8 @@ from harness.config import RunConfig, make_config
 from harness.training import checkpoint
 from harness.training.runner import train
 
+pytestmark = pytest.mark.slow  # spawns processes, trains runs
+
 REPO = Path(__file__).resolve().parent.parent
 
 

@@ -20,6 +20,8 @@ from harness.grids.planning import plan
 from harness.store import tracking
 from harness_cli.main import main as _cli_main
 
+pytestmark = pytest.mark.slow  # launches grids, spawns and kills launchers
+
 
 def main_grid(argv: list[str]) -> int:
     """``harness grid ARGV`` through the console entry point."""
@@ -142,7 +144,6 @@ def _finished_by_hash(uri: str, experiment: str) -> dict[str, list[str]]:
     return out
 
 
-@pytest.mark.slow
 def test_local_pool_failure_does_not_stop_the_grid_and_rerun_completes_it(
         store: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tiny_grid(tmp_path / "g.yaml")
@@ -191,7 +192,6 @@ def _ppid(pid: int) -> int:
     return int(stat.rsplit(")", 1)[1].split()[1])
 
 
-@pytest.mark.slow
 def test_kill9_of_a_worker_then_rerun_resumes_without_duplicates(
         store: str, tmp_path: Path) -> None:
     path = tiny_grid(tmp_path / "g.yaml", name="killed", episodes=10, max_steps=20)

@@ -12,10 +12,11 @@ from harness.grids.grid import expand, parse_grid
 from harness.grids.launch import run_grid
 from harness.store import tracking
 
+pytestmark = pytest.mark.slow  # starts Ray
+
 ray = pytest.importorskip("ray")
 
 
-@pytest.mark.slow
 def test_ray_backend_runs_the_grid_to_completion(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
     # No MLFLOW_TRACKING_URI and a relative HARNESS_HOME: the driver resolves the sqlite

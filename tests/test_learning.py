@@ -11,6 +11,8 @@ from harness.config import RunConfig
 from harness.grids.grid import expand, load_grid
 from harness.training.runner import train
 
+pytestmark = pytest.mark.slow  # trains until a learning threshold
+
 GRID = Path(__file__).resolve().parent.parent / "ablations" / "validation.yaml"
 RANDOM_POLICY_RETURN = -1200.0  # about what a uniform random policy scores on Pendulum-v1
 THRESHOLD = -400.0
@@ -26,7 +28,6 @@ def pendulum_td3(seed: int = 0, episodes: int = 50) -> RunConfig:
                                      "checkpoint_every": episodes})
 
 
-@pytest.mark.slow
 def test_td3_learns_pendulum_in_10k_steps(store: str) -> None:
     config = pendulum_td3()
     assert (config.env, config.lr, config.gamma, config.noise_mu) == ("Pendulum-v1", 1e-3,

@@ -15,6 +15,7 @@ from harness.store.patient import is_locked, retry_locked
 from harness.store.tracking import RunTracker, client
 
 
+@pytest.mark.slow
 def test_a_runs_writes_wait_out_a_store_locked_past_the_busy_timeout(store: str) -> None:
     tracker = RunTracker.start(make_config("td3", "smoke"), "patient")
     db = Path(store.removeprefix("sqlite:///"))

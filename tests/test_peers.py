@@ -26,6 +26,7 @@ from harness.training.runner import check_population, train
 PENDULUM = dict(env="Pendulum-v1", strategy="random", max_steps=15)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sb3-ddpg", "sb3-td3", "sb3-sac"])
 def test_peer_run_leaves_the_same_record_as_ours(store: str, algo: str) -> None:
     config = make_config(algo, "smoke", seed=2, **PENDULUM)

@@ -20,6 +20,8 @@ from scipy.stats import trim_mean
 from harness.grids.grid import load_grid
 from reports.plot import PlotError, plot
 
+pytestmark = pytest.mark.slow  # trains a grid, spawns the CLI
+
 ROOT = Path(__file__).resolve().parents[1]
 GRID = {"name": "plotgrid", "profile": "smoke",
         "axes": {"algo": ["ddpg"], "strategy": ["random", "dynamic"], "reward": ["all"],

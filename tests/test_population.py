@@ -26,6 +26,8 @@ from harness.training.runner import check_population, train, train_population
 from reports.build import resumes
 from reports.fetch import list_runs
 
+pytestmark = pytest.mark.slow  # trains populations, spawns processes
+
 ALGOS = ["ddpg", "td3", "sac"]
 
 

@@ -381,6 +381,7 @@ def _curve(uri: str, run_id: str, key: str) -> list[tuple[int, float]]:
 
 
 # bc_fade runs bc_alpha's path and reads the per-member rate: bc alone adds nothing here.
+@pytest.mark.slow
 @pytest.mark.parametrize("remedy", [r for r in REMEDIES if r != "bc"])
 @pytest.mark.parametrize("algo", ALGOS)
 def test_a_member_learns_exactly_what_it_learns_alone_with_the_remedy(

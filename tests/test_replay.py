@@ -35,6 +35,8 @@ from harness.training.runner import train, train_population
 from harness.training.trainer import Trainer
 from harness_cli.main import main
 
+pytestmark = pytest.mark.slow  # trains runs
+
 ALGOS = ["ddpg", "td3", "sac"]
 EVAL_KEYS = {"return": "eval/return", "reached_rate": "eval/reached_rate",
              "success_rate": "eval/success_rate"}

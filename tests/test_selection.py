@@ -84,6 +84,7 @@ def test_where_with_a_checkpointed_population_takes_its_mates(
     assert mate.run_name in out
 
 
+@pytest.mark.slow
 def test_the_cli_refuses_a_bad_where_in_a_fresh_process_and_creates_nothing(
         fresh_home: Path) -> None:
     proc = subprocess.run(

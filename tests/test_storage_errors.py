@@ -25,6 +25,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+pytestmark = pytest.mark.slow  # spawns processes against a full or read-only store
+
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
 GRID = "fulldisk"

@@ -16,6 +16,8 @@ from harness.config import make_config
 from harness.store.tracking import StoreError, client, ensure_experiment
 from harness.training.runner import train
 
+pytestmark = pytest.mark.slow  # trains a run, kills processes creating a store
+
 DIE_WHILE_CREATING = textwrap.dedent("""
     import os, signal
     import mlflow.store.db.utils as utils

@@ -18,6 +18,8 @@ from harness.training.exploration import blend, blend_rate
 from harness.training.runner import train
 from harness_cli.main import main as cli_main
 
+pytestmark = pytest.mark.slow  # trains runs
+
 
 def _history(uri: str, run_id: str, key: str) -> list[tuple[int, float]]:
     return [(m.step, m.value) for m in MlflowClient(uri).get_metric_history(run_id, key)]

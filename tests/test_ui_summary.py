@@ -10,6 +10,7 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import pandas as pd
+import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
@@ -27,6 +28,8 @@ from harness.grids.launch import run_grid
 from harness.store import tracking
 from harness.store.ui_summary import grid_summary, log_grid_summary
 from harness.training.runner import train, train_population
+
+pytestmark = pytest.mark.slow  # trains a grid
 
 
 def _download(client: MlflowClient, run_id: str, name: str, tmp: Path) -> Path:

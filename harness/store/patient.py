@@ -36,18 +36,21 @@ def is_locked(exc: BaseException) -> bool:
     return any(m in text for m in _LOCKED)
 
 
-def retry_locked(fn: Callable[[], T], budget_s: float = LOCKED_BUDGET_S) -> T:
+def retry_locked(fn: Callable[[], T], budget_s: float = LOCKED_BUDGET_S, *,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> T:
     """``fn()``, called again with backoff (0.25 s doubling to 5 s) while it raises a
-    locked-store error, for up to ``budget_s`` seconds; then that error. Other errors
-    are raised at once."""
-    delay, deadline = _FIRST_DELAY_S, time.monotonic() + budget_s
+    locked-store error, for up to ``budget_s`` seconds of ``clock``; then that error.
+    Other errors are raised at once. ``clock`` and ``sleep`` are the real ones unless a
+    test drives time itself."""
+    delay, deadline = _FIRST_DELAY_S, clock() + budget_s
     while True:
         try:
             return fn()
         except Exception as exc:
-            if not is_locked(exc) or time.monotonic() + delay > deadline:
+            if not is_locked(exc) or clock() + delay > deadline:
                 raise
-        time.sleep(delay)
+        sleep(delay)
         delay = min(delay * 2, _MAX_DELAY_S)
 
 
@@ -62,9 +65,12 @@ class PatientClient:
     """An ``MlflowClient`` whose every method call goes through :func:`retry_locked`, and
     whose storage errors are :class:`~harness.store.storage.StorageError` (one line)."""
 
-    def __init__(self, client: Any, budget_s: float = LOCKED_BUDGET_S) -> None:
+    def __init__(self, client: Any, budget_s: float = LOCKED_BUDGET_S, *,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
         self._client = client
         self._budget_s = budget_s
+        self._clock, self._sleep = clock, sleep  # what retry_locked waits by
 
     def __getattr__(self, name: str) -> Any:
         attr = getattr(self._client, name)
@@ -73,7 +79,8 @@ class PatientClient:
 
         def call(*args: Any, **kwargs: Any) -> Any:
             try:
-                return retry_locked(lambda: attr(*args, **kwargs), self._budget_s)
+                return retry_locked(lambda: attr(*args, **kwargs), self._budget_s,
+                                    clock=self._clock, sleep=self._sleep)
             except Exception as exc:
                 from harness.store.storage import StorageError, storage_error
 

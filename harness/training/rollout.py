@@ -1,13 +1,14 @@
-"""The lock-step rollout: one frame of K members' envs, written out by hand.
+"""The lock-step rollout: one frame of K members' envs through TorchRL's env API.
 
-Each frame steps every active member's env once with the population's actions and
+Each frame steps every active member's env once with the population's actions
+(``EnvBase.step_and_maybe_reset`` on :class:`MemberEnvs`, the step TorchRL's
+``Collector`` takes, with its ``_reset`` mask for the members whose episode ended) and
 returns the transitions (s, a, r, terminated, s', and g(s') where the replay keeps it)
 on the learner's device; a member whose episode ended is reset at once, so the next
-frame's observation is its new episode's first. This is what TorchRL's ``Collector``
-did for the loop (``step_and_maybe_reset`` with a ``_reset`` mask, one frame per batch),
-without its per-frame tensordict plumbing: at K = 6 on the quick profile that plumbing
-cost about as much as two members' env steps (docs/profiles.md). ``MemberEnvs`` stays
-a TorchRL ``EnvBase``; the rollout drives its array-level step and reset.
+frame's observation is its new episode's first. The tensordict step costs ≈ 0.1–0.2 ms
+a frame of 10 members more than stepping the arrays (``benchmarks/rollout_api.py``),
+1–4 % of a member-step; the Collector's own per-frame plumbing on top of it cost about
+two members' env steps at K = 6, so the loop drives the env, not a Collector.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from harness.training.population_env import MemberEnvs
+from harness.training.env_adapter import GUIDE
+from harness.training.population_env import STATS_KEY, MemberEnvs
 
 
 @dataclass
@@ -31,11 +33,10 @@ class Frame:
     stats: np.ndarray  # [K, len(STATS)] float32: reward terms and outcomes of the step
 
 
-def _signed_zero_free(values: np.ndarray) -> torch.Tensor:
-    """A copy with −0.0 as +0.0: the guide as TorchRL's collector stored it (its output
-    buffers kept the guide's −0.0 components as +0.0), so replay and checkpoints stay
-    byte for byte what they were with the collector."""
-    return torch.from_numpy(values + np.float32(0.0))
+def _signed_zero_free(values: torch.Tensor) -> torch.Tensor:
+    """A copy with −0.0 as +0.0 (−0.0 + 0.0 = +0.0): the replay and the checkpoints hold
+    one value for a zero component of the guide."""
+    return values + 0.0
 
 
 class LockStepRollout:
@@ -44,31 +45,30 @@ class LockStepRollout:
 
     def __init__(self, env: MemberEnvs, device: torch.device, next_guide: bool) -> None:
         self.env, self.device, self.next_guide = env, device, next_guide
-        env.reset_members(np.ones(env.batch_size[0], dtype=bool))
-        self.obs = torch.from_numpy(env.obs.copy())
-        self.guide = _signed_zero_free(env.guide)
+        self.root = env.reset()  # the current frame: observation, guide, stats, done flags
+        self.obs = self.root["observation"]
+        self.guide = _signed_zero_free(self.root[GUIDE])
 
     def step(self, action: torch.Tensor, active: np.ndarray) -> Frame:
         """Step the ``active`` members with ``action [K, act]`` (on the device), reset the
         members whose episode ended, and return the frame."""
         env = self.env
         env.active = active
-        reward, terminated, truncated, stats = env.step_members(action.detach().cpu().numpy())
-        next_obs = torch.from_numpy(env.obs.copy())
+        self.root.set("action", action.detach().cpu())
+        stepped, self.root = env.step_and_maybe_reset(self.root)
+        nxt = stepped["next"]
+        reward = nxt["reward"].view(-1)
+        terminated = nxt["terminated"].view(-1)
         transition = {"obs": self.obs.to(self.device), "action": action,
-                      "reward": torch.from_numpy(reward).to(self.device),
-                      "terminated": torch.from_numpy(terminated).to(self.device),
-                      "next_obs": next_obs.to(self.device)}
+                      "reward": reward.to(self.device),
+                      "terminated": terminated.to(self.device),
+                      "next_obs": nxt["observation"].to(self.device)}
         if self.next_guide:
-            transition["next_guide"] = _signed_zero_free(env.guide).to(self.device)
-        done = (terminated | truncated) & active
-        if done.any():
-            env.reset_members(done)
-            self.obs = torch.from_numpy(env.obs.copy())
-        else:
-            self.obs = next_obs
-        self.guide = _signed_zero_free(env.guide)
-        return Frame(transition, active, done, reward, stats)
+            transition["next_guide"] = _signed_zero_free(nxt[GUIDE]).to(self.device)
+        done = (terminated | nxt["truncated"].view(-1)).numpy() & active
+        self.obs = self.root["observation"]
+        self.guide = _signed_zero_free(self.root[GUIDE])
+        return Frame(transition, active, done, reward.numpy(), nxt[STATS_KEY].numpy())
 
     def close(self) -> None:
         """Release the members' envs."""

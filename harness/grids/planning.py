@@ -146,7 +146,7 @@ FINAL_STEP_S = ENV_STEP_S + 0.0001  # a final-evaluation step: the env, one acto
 START_S = 1.0  # a population's start-up (its process, MLflow runs, PyBullet worlds)
 START_MEMBER_S = 0.3  # the same, per member
 GRID_START_S = 8.0  # once per grid: the MLflow store (created or opened) and the pool
-MAX_AUTO_K = 12  # K = auto tries up to 12 members a population (docs/populations.md)
+MAX_AUTO_K = 20  # K = auto tries up to 20 members a population (docs/populations.md)
 
 
 def population_cost(configs: list[RunConfig]) -> float:

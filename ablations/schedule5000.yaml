@@ -9,11 +9,11 @@
 # arm-validation study (docs/environment.md, *The kinematic arm validated*) found both
 # arms agree on all 6 rows of Table 4's dynamic configurations; a kinematic-arm run is
 # another configuration (env.arm enters the hash), its numbers are not the dynamic arm's.
-# Run a sitting at a time, seed 0 of every Table 4 configuration first, one algorithm a
-# population (random/dynamic x paper's method/remedy = 4 runs):
-#   harness grid ablations/schedule5000.yaml --study table4 --study table4_remedy \
-#     --where algo=td3 --where seed=0 --population 4 --export exports/schedule5000
-# then seeds 1-4, then --study table5. `--dry-run --max-hours 2` says what fits.
+# Run a sitting at a time, one algorithm's study at a time (its runs share a network shape
+# and train as one population, up to 20; the remedy's LayerNorm critics are another shape):
+#   harness grid ablations/schedule5000.yaml --study table4 --where algo=td3 \
+#     --max-hours 2 --export exports/schedule5000
+# `--dry-run --max-hours H` says what fits in H hours; then --study table4_remedy, table5.
 name: schedule5000
 profile: standard
 axes:

@@ -46,21 +46,14 @@ def _returns(uri: str, run_id: str) -> list[tuple[int, float]]:
 def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> dict[int, list]:
     """Each seed's curve trained in one go (the curve a refused resume must give)."""
     home = tmp_path_factory.mktemp("whole")
-    old = {k: os.environ.get(k) for k in ("HARNESS_HOME", "MLFLOW_TRACKING_URI")}
-    os.environ["HARNESS_HOME"] = str(home)
-    os.environ.pop("MLFLOW_TRACKING_URI", None)
-    try:
+    with pytest.MonkeyPatch.context() as env:  # module-scoped: restored on leaving
+        env.setenv("HARNESS_HOME", str(home))
+        env.delenv("MLFLOW_TRACKING_URI", raising=False)
         out = {}
         for seed in (0, 1):
             result = train(make_config("td3", "smoke", seed=seed, **CONFIG), experiment="whole")
             out[seed] = _returns(f"sqlite:///{home / 'mlflow.db'}", result.run_id)
         return out
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _flip(offset: Callable[[int], int]) -> Callable[[Path, dict, dict], None]:

@@ -176,11 +176,13 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
               [c.procs["mlflow"]], [root / "mlflow.log"])
         _wait("ray head", lambda: _port_open(ray_port),
               [c.procs["head"], c.procs["worker"]], ray_logs)
-        os.environ.setdefault("RAY_raylet_start_wait_time_s", "120")
-        ray.init(address=c.address, logging_level="WARNING", namespace="harness-test")
-        _wait("ray worker node", lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2,
-              [c.procs["head"], c.procs["worker"]], ray_logs)
-        yield c
+        with pytest.MonkeyPatch.context() as environ:  # restored after the module
+            if "RAY_raylet_start_wait_time_s" not in os.environ:
+                environ.setenv("RAY_raylet_start_wait_time_s", "120")
+            ray.init(address=c.address, logging_level="WARNING", namespace="harness-test")
+            _wait("ray worker node", lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2,
+                  [c.procs["head"], c.procs["worker"]], ray_logs)
+            yield c
     finally:
         if ray.is_initialized():
             ray.shutdown()
@@ -240,7 +242,12 @@ def test_a_second_driver_finds_the_cluster_registry_claims_and_a_dead_drivers_la
         env=dict(cluster.env, HARNESS_HOME=str(tmp_path / "holder")))
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
-        time.sleep(5.0)  # longer than its lease: held still, because it renews
+        # Held still after longer than its lease, because it renews. Real time in two
+        # processes (the holder's renewing thread, the actor's clock), so a real wait:
+        # past the 4 s lease on any machine; the holder renews every 4/3 s, so only one
+        # starved of three renewals in a row fails it. The lease arithmetic itself runs
+        # on an injected clock in test_state_uri's registry test.
+        time.sleep(5.0)
         assert (who() or "").endswith("(ray registry)")
     finally:
         _kill_tree(holder)
@@ -260,7 +267,7 @@ def test_a_second_driver_finds_the_cluster_registry_claims_and_a_dead_drivers_la
 HOLD = ("import sys, time, ray; ray.init(address=sys.argv[1], logging_level='ERROR'); "
         "from harness.grids.ray_claims import RayClaims; "
         "c = RayClaims('held', ray, lease_s=4.0); assert c.claim(sys.argv[2:]); "
-        "print('held', flush=True); time.sleep(300)")
+        "print('held', flush=True); time.sleep(300)")  # parked until the test kills it
 
 
 def _node_pids(cluster: Cluster, name: str) -> set[int]:

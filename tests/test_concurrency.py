@@ -25,7 +25,7 @@ pytestmark = pytest.mark.slow  # spawns launchers and kills them
 
 HOLD = ("import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
         "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, b'9@elsewhere since 0'); "
-        "print('held', flush=True); time.sleep(60)")
+        "print('held', flush=True); time.sleep(60)")  # parked until the test kills it
 
 
 def _hold(path: Path) -> subprocess.Popen:

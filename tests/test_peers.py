@@ -81,10 +81,14 @@ def test_hyper_parameters_map_onto_sb3() -> None:
     td3 = make_config("sb3-td3", "smoke", noise_mu=0.1, noise_floor=0.1, **PENDULUM)
     kw = peers.sb3_kwargs(td3, act_dim=1)
     noise = kw["action_noise"]
-    np.random.seed(3)
-    drawn = noise()
-    np.random.seed(3)
-    assert drawn.tolist() == np.random.normal(0.0, [0.1]).astype(np.float32).tolist()
+    state = np.random.get_state()  # SB3's noise draws from numpy's global generator
+    try:
+        np.random.seed(3)
+        drawn = noise()
+        np.random.seed(3)
+        assert drawn.tolist() == np.random.normal(0.0, [0.1]).astype(np.float32).tolist()
+    finally:
+        np.random.set_state(state)
     assert (kw["policy_delay"], kw["target_policy_noise"], kw["target_noise_clip"]) == (2, 0.2, 0.5)
 
 

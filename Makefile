@@ -31,7 +31,7 @@ install: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)
 
-# The pure tests only (tests/conftest.py marks the slow ones): under 2 minutes.
+# The pure tests only (each slow test file or test carries pytest.mark.slow): under 2 minutes.
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" $(ARGS)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Collection, Sequence
 
+import numpy as np
 import pybullet as pb
 
 # Distances are queried up to this far (m); anything farther reads as this value. The
@@ -109,6 +110,28 @@ class Sim:
     def move(self, body: int, position: Sequence[float]) -> None:
         """Teleport a body (kinematic motion)."""
         self._reset_pose(body, position, (0.0, 0.0, 0.0, 1.0))
+
+    def disable_contact(self, body_a: int, body_b: int, link_a: int, link_b: int) -> None:
+        """No contact between ``link_a`` of ``body_a`` and ``link_b`` of ``body_b`` (distance
+        queries still see both)."""
+        self.p.setCollisionFilterPair(body_a, body_b, link_a, link_b, 0)
+
+    def camera_image(
+        self,
+        size: tuple[int, int],
+        eye: Sequence[float],
+        target: Sequence[float],
+        fov: float,
+        near: float,
+        far: float,
+    ) -> np.ndarray:
+        """An RGB image (height, width, 3) uint8 from a camera at ``eye`` looking at
+        ``target`` (z up), drawn by the headless tiny renderer; ``size`` is (width, height)."""
+        w, h = size
+        view = self.p.computeViewMatrix(list(eye), list(target), [0.0, 0.0, 1.0])
+        proj = self.p.computeProjectionMatrixFOV(fov, w / h, near, far)
+        img = self.p.getCameraImage(w, h, view, proj, renderer=pb.ER_TINY_RENDERER)[2]
+        return np.asarray(img, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
 
     def min_distance(self, body_a: int, links_a: Collection[int], body_b: int) -> float:
         """Signed minimum distance (m) between the ``links_a`` of ``body_a`` and ``body_b``.

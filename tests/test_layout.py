@@ -1,6 +1,7 @@
 """The layout of ``harness/`` and ``harness_cli/``: no import circle (there, in
 ``reports/`` and across them), layers that import only downwards (:data:`LAYERS`, lazy
-imports counted), short modules (or a reason), light package files."""
+imports counted), short modules (or a reason; there, in ``envs/`` and ``reports/``), light
+package files."""
 
 from __future__ import annotations
 
@@ -14,6 +15,16 @@ PACKAGES = ("harness", "harness_cli")
 CIRCLE_FREE = (*PACKAGES, "reports")  # no import circle within or across these
 LONG = 300
 REASON = "Longer than 300 lines because"
+SHORT = (*PACKAGES, "envs", "reports")  # every module here is short or says why
+# Long modules whose reason is written here rather than in their docstring, each with it.
+LONG_FOR_NOW: dict[str, str] = {
+    "reports.build": "being split; see issue 39.5",
+    "reports.fetch": "being split; see issue 39.5",
+    "reports.paper_claims": "being split; see issue 39.5",
+    "reports.pdf": "being split; see issue 39.5",
+    "reports.story": "being split; see issue 39.5",
+    "reports.tables": "being split; see issue 39.5",
+}
 # The layers, lowest first: a module imports from its own layer or a lower one, never a
 # higher one (an import inside a function counts). A name stands for its module and every
 # module under it; every module of LAYERED belongs to one layer (the package roots, which
@@ -214,15 +225,34 @@ def test_no_harness_module_imports_reports() -> None:
     assert {k: v for k, v in offenders.items() if v} == {}
 
 
-@pytest.mark.parametrize("name", sorted(_modules()))
-def test_every_module_is_short_or_says_why(name: str) -> None:
-    path = _modules()[name]
+def long_problem(name: str, path: Path, allowed: dict[str, str] = LONG_FOR_NOW,
+                 root: Path = REPO) -> str | None:
+    """Why ``path`` breaks the 300-line rule, or None: it is short, its docstring says
+    :data:`REASON` …, or ``allowed`` gives it a written reason."""
     text = path.read_text(encoding="utf-8")
-    if len(text.splitlines()) > LONG:
-        docstring = ast.get_docstring(ast.parse(text)) or ""
-        assert REASON in " ".join(docstring.split()), (
-            f"{path.relative_to(REPO)}: {len(text.splitlines())} lines and no "
-            f"'{REASON} …' in its docstring")
+    n = len(text.splitlines())
+    docstring = ast.get_docstring(ast.parse(text)) or ""
+    if n <= LONG or REASON in " ".join(docstring.split()) or allowed.get(name, "").strip():
+        return None
+    return f"{path.relative_to(root)}: {n} lines and no '{REASON} …' in its docstring"
+
+
+def test_the_length_rule_takes_a_docstring_reason_or_a_listed_one(tmp_path: Path) -> None:
+    long = "\n".join(["x = 1"] * (LONG + 1)) + "\n"
+    (tmp_path / "a.py").write_text(long)
+    (tmp_path / "b.py").write_text(f'"""{REASON} it is a table."""\n' + long)
+    (tmp_path / "c.py").write_text("x = 1\n")
+    said = {m: long_problem(m, tmp_path / f"{m}.py", {}, tmp_path) for m in ("a", "b", "c")}
+    assert said == {"a": f"a.py: {LONG + 1} lines and no '{REASON} …' in its docstring",
+                    "b": None, "c": None}
+    assert long_problem("a", tmp_path / "a.py", {"a": "being split"}, tmp_path) is None
+    assert long_problem("a", tmp_path / "a.py", {"a": " "}, tmp_path) is not None
+
+
+@pytest.mark.parametrize("name", sorted(_modules(packages=SHORT)))
+def test_every_module_is_short_or_says_why(name: str) -> None:
+    problem = long_problem(name, _modules(packages=SHORT)[name])
+    assert problem is None, problem
 
 
 @pytest.mark.parametrize("name", EMPTY_INITS)

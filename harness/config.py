@@ -112,6 +112,14 @@ _LEGACY_READINGS: dict[str, str] = {
     "update_order": "simultaneous",
 }
 READINGS: tuple[str, ...] = tuple(_LEGACY_READINGS)
+# Run identity, one rule: a field enters the config hash unless it is an execution field
+# (NOT_HASHED), belongs to another algorithm (_ALGO_ONLY) or holds its baseline value
+# here — the value at which the code computes what it computed before the field existed
+# (a reading's legacy value, an unset bound, a remedy off, the UR5 env); a
+# schedule_episodes equal to the episodes, and an env option at the env's default, are
+# left out the same way (RunConfig.config_hash).
+HASH_BASELINE: dict[str, Any] = {**_LEGACY_READINGS, **{k: None for k in _UNSET_NOT_HASHED},
+                                 **_DEFAULT_NOT_HASHED}
 # RunConfig fields that make_gym_env passes to the env as keyword arguments (field ->
 # kwarg).
 ENV_FIELDS: dict[str, str] = {
@@ -379,12 +387,24 @@ class RunConfig(BaseModel):
         """
         data = {k: v for k, v in self.model_dump().items()
                 if k not in NOT_HASHED and self.applies(k)
-                and not (k in _LEGACY_READINGS and v == _LEGACY_READINGS[k])
-                and not (k in _UNSET_NOT_HASHED and v is None)
-                and not (k in _DEFAULT_NOT_HASHED and v == _DEFAULT_NOT_HASHED[k])
+                and not (k in HASH_BASELINE and v == HASH_BASELINE[k])
                 and not (k == "schedule_episodes" and v == self.episodes)}  # = the default
+        if data.get("env_options"):
+            data["env_options"] = self._options_off_default()
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    def _options_off_default(self) -> dict[str, Any]:
+        """The UR5 env's options that differ from the env's defaults (an option set to
+        its default computes what leaving it out does, so it hashes as left out); another
+        env's options as given."""
+        if self.env != DEFAULT_ENV:
+            return dict(self.env_options)
+        from envs.options import option_defaults  # lazy: imports gymnasium (≈ 0.5 s)
+
+        defaults = option_defaults()
+        return {k: v for k, v in self.env_options.items()
+                if k not in defaults or v != defaults[k]}
 
     def value(self, key: str) -> Any:
         """A field's value, or an env option's for ``env.<name>`` (None when not set)."""

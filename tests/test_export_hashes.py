@@ -50,3 +50,15 @@ def test_a_moved_default_would_be_caught(tmp_path: Path) -> None:
     edited = tmp_path / "config.yaml"
     edited.write_text(yaml.safe_dump(fields))
     assert _rehash(edited) != entry["config_hash"]
+
+
+@pytest.mark.parametrize("options", [{"arm": "dynamic"}, {"physics_hz": 240}, {}],
+                         ids=["arm", "physics_hz", "empty"])
+def test_an_env_option_at_its_default_hashes_as_left_out(options: dict) -> None:
+    from harness.config import make_config
+
+    plain = make_config("td3", "standard", seed=0)
+    assert make_config("td3", "standard", seed=0,
+                       env_options=options).config_hash() == plain.config_hash()
+    off = make_config("td3", "standard", seed=0, env_options={"arm": "kinematic"})
+    assert off.config_hash() != plain.config_hash()

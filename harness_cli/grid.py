@@ -57,6 +57,9 @@ def cmd_grid(args: argparse.Namespace) -> int:
     if args.no_gif and not args.export:
         return fail("--no-gif: only with --export DIR (it says what the export leaves out)")
     from harness.grids.launch import run_grid
+    from harness_cli.ui import with_study_link
+
+    run_grid = with_study_link(run_grid, args.file, args.dry_run)  # the UI's link, start and end
 
     if args.state_uri:  # the launcher and its workers read it from the environment
         os.environ["HARNESS_STATE_URI"] = args.state_uri

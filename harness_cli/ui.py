@@ -3,21 +3,211 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from typing import Any
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, Any
 
+from harness.contract import (
+    AXIS_TAG_PREFIX,
+    FINAL_EVAL_PREFIX,
+    SHARED_VIEW_PREFIX,
+    SUMMARY_PREFIX,
+    SUMMARY_SUCCESS,
+    TAG_ALGO,
+    TAG_HEALTH,
+    TAG_NOTE,
+    TAG_REWARD,
+    TAG_SEED,
+    TAG_STRATEGY,
+)
 from harness_cli.common import ENVIRONMENT, add_command
+
+if TYPE_CHECKING:
+    from mlflow.entities import Experiment
+    from mlflow.tracking import MlflowClient
+
+# -- the study view: the link `harness ui` and `harness grid` print ------------------------
+#: MLflow 3's UI opens on its GenAI pages unless the URL names the model-training workflow
+#: (the experiment's ``mlflow.experimentKind`` tag only steers a click from the list).
+WORKFLOW_QUERY = "workflowType=machine_learning"
+#: the shared view the link opens (experiment tag ``mlflow.sharedViewState.study``)
+STUDY_VIEW_KEY = "study"
+#: a configuration: the tags a group of seeds shares (with the grid's extra axes)
+CONFIG_TAGS = (TAG_ALGO, TAG_STRATEGY, TAG_REWARD)
+#: after the configuration: the final greedy evaluation (the actor alone, at the last
+#: episode: reach, success, return) and the training success rate
+KEY_METRICS = (f"{FINAL_EVAL_PREFIX}final_reached_rate", f"{FINAL_EVAL_PREFIX}final_success_rate",
+               f"{FINAL_EVAL_PREFIX}final_return", SUMMARY_PREFIX + SUMMARY_SUCCESS)
+
+
+RUN_NAME_COLUMN = "attributes.`Run Name`"
+
+
+def _tag_col(name: str) -> str:
+    return f"tags.`{name}`"
+
+
+def study_columns(extra_axes: Iterable[str] = ()) -> list[str]:
+    """The runs table's columns, in order: algo, strategy, reward, seed, the grid's extra
+    axes (the remedy fields that vary: tags ``axis.<name>``), health, the final greedy
+    reach / success / return and the training success."""
+    return [*(_tag_col(t) for t in (*CONFIG_TAGS, TAG_SEED)),
+            *(_tag_col(AXIS_TAG_PREFIX + a) for a in extra_axes),
+            _tag_col(TAG_HEALTH),
+            *(f"metrics.`{m}`" for m in KEY_METRICS)]
+
+
+def study_view(extra_axes: Iterable[str] = ()) -> dict[str, Any]:
+    """MLflow's shared view state of the study: the key columns, the runs grouped by
+    configuration (the seeds of one configuration in one group, their mean shown), every
+    run in the charts, empty charts hidden."""
+    extra = list(extra_axes)
+    columns = study_columns(extra)
+    return {"selectedColumns": columns, "columnOrder": columns,
+            "columnWidths": {c: 130 for c in columns} | {RUN_NAME_COLUMN: 260},
+            "groupBy": {"aggregateFunction": "average",
+                        "groupByKeys": [{"mode": "tag", "groupByData": t} for t in
+                                        (*CONFIG_TAGS, *(AXIS_TAG_PREFIX + a for a in extra))]},
+            "runsHiddenMode": "SHOW_ALL", "hideEmptyCharts": True,
+            "orderByKey": "attributes.start_time", "orderByAsc": False}
+
+
+def varying_axes(mlflow_client: MlflowClient, experiment_id: str) -> list[str]:
+    """The extra axes (``axis.<name>`` tags) that take more than one value among the
+    experiment's runs, sorted."""
+    values: dict[str, set[str]] = {}
+    for run in mlflow_client.search_runs([experiment_id], max_results=5000):
+        for key, value in run.data.tags.items():
+            if key.startswith(AXIS_TAG_PREFIX):
+                values.setdefault(key[len(AXIS_TAG_PREFIX):], set()).add(value)
+    return sorted(k for k, v in values.items() if len(v) > 1)
+
+
+def study_link(base: str, mlflow_client: MlflowClient, experiment: Experiment,
+               extra_axes: Iterable[str] | None = None) -> str:
+    """The URL of ``experiment``'s runs in the model-training view, on the study view
+    (its shared-view tag written first when missing or stale); ``extra_axes`` default:
+    those that vary among its runs."""
+    if extra_axes is None:
+        extra_axes = varying_axes(mlflow_client, experiment.experiment_id)
+    state = json.dumps(study_view(extra_axes), separators=(",", ":"))
+    tag = SHARED_VIEW_PREFIX + STUDY_VIEW_KEY
+    if experiment.tags.get(tag) != state:
+        mlflow_client.set_experiment_tag(experiment.experiment_id, tag, state)
+    return (f"{base}/#/experiments/{experiment.experiment_id}/runs?{WORKFLOW_QUERY}"
+            f"&viewStateShareKey={STUDY_VIEW_KEY}")
+
+
+def study_links(base: str, tracking_uri: str) -> list[tuple[str, str]]:
+    """(experiment name, :func:`study_link`) for every experiment of the store with a run,
+    the most recently active first."""
+    from harness.store.client import client
+
+    mlflow_client = client(tracking_uri)
+    out = []
+    for exp in mlflow_client.search_experiments(order_by=["last_update_time DESC"]):
+        if mlflow_client.search_runs([exp.experiment_id], max_results=1):
+            out.append((exp.name, study_link(base, mlflow_client, exp)))
+    return out
+
+
+def ui_base(tracking_uri: str, port: int = 5000) -> str:
+    """The UI's address: a tracking server's own, else ``harness ui``'s on 127.0.0.1."""
+    if tracking_uri.startswith(("http://", "https://")):
+        return tracking_uri.rstrip("/")
+    return f"http://127.0.0.1:{port}"
+
+
+def _grid_description(grid: Any, grid_file: str) -> str:
+    """The experiment's description written by ``harness grid``: the grid, its axes and
+    studies, and what the study view shows."""
+    axes = grid.axes.model_dump()
+    shown = " × ".join(f"{k} {{{', '.join(map(str, v))}}}" for k, v in axes.items())
+    studies = "; ".join(f"`{n}`" + (" (" + ", ".join(
+        f"{k} {{{', '.join(map(str, v))}}}" for k, v in st.model_dump(exclude_none=True).items()
+        if isinstance(v, list)) + ")") for n, st in grid.studies.items())
+    return (f"**{grid.name}**: `harness grid {grid_file}`, profile `{grid.profile}`, axes "
+            f"{shown}; studies {studies}. Each invocation is a parent run "
+            f"`grid-{grid.name}-<time>` with its member runs (one per configuration and "
+            "seed). The study view (`harness ui` prints its link): the runs grouped by "
+            "configuration (the mean over seeds), columns algo, strategy, reward, seed, "
+            "the axes that vary, health, the final greedy reach / success / return "
+            "(`final_eval/final_*`, the actor alone at the last episode) and the training "
+            "success (`summary/success_rate`). `harness report` builds the PDF report.\n")
+
+
+def grid_link(grid_file: str, create: bool = True) -> str | None:
+    """The study link of the grid ``grid_file`` (its experiment created, described and
+    given the study view first when ``create``); None where it cannot be had (no store
+    yet and not ``create``, a store that refuses): the grid's own errors say why."""
+    try:
+        from harness.contract import resolve_tracking_uri
+        from harness.grids.checks import extras
+        from harness.grids.grid import load_grid
+        from harness.store.client import (
+            client,
+            ensure_experiment,
+            experiment_description,
+            store_exists,
+        )
+
+        grid = load_grid(grid_file)
+        uri = resolve_tracking_uri()
+        if not create and not store_exists(uri):
+            return None
+        mlflow_client = client(uri)
+        if create:
+            exp_id = ensure_experiment(grid.name, uri)
+        else:
+            found = mlflow_client.get_experiment_by_name(grid.name)
+            if found is None:
+                return None
+            exp_id = found.experiment_id
+        exp = mlflow_client.get_experiment(exp_id)
+        note = exp.tags.get(TAG_NOTE, "")
+        ours = (experiment_description(grid.name), _grid_description(grid, grid_file))
+        if note != ours[1] and (not note or note in ours[:1] or note.startswith(
+                f"**{grid.name}**: `harness grid ")):  # not a description of the user's
+            mlflow_client.set_experiment_tag(exp_id, TAG_NOTE, ours[1])
+        varying = [k for k, v in extras(grid.axes).items() if len(v) > 1]
+        return study_link(ui_base(uri), mlflow_client, exp, varying)
+    except Exception:  # noqa: BLE001 - the link is a courtesy; the launcher reports errors
+        return None
+
+
+def with_study_link(launch: Callable[..., int], grid_file: str,
+                    dry_run: bool) -> Callable[..., int]:
+    """``launch`` (``harness grid``'s launcher) printing the study's link in the MLflow
+    UI before it starts and after it ends; ``launch`` itself for a dry run."""
+    if dry_run:
+        return launch
+
+    def run(*args: Any, **kwargs: Any) -> int:
+        _print_grid_link(grid_file, create=True)
+        try:
+            return launch(*args, **kwargs)
+        finally:
+            _print_grid_link(grid_file, create=False)
+
+    return run
+
+
+def _print_grid_link(grid_file: str, create: bool) -> None:
+    link = grid_link(grid_file, create)
+    if link is not None:
+        where = "" if "//127.0.0.1:" not in link else " (start it with `harness ui`)"
+        print(f"the study in the MLflow UI{where}: {link}", file=sys.stderr, flush=True)
 
 
 def cmd_ui(args: argparse.Namespace) -> int:
     """Serve the MLflow UI until Ctrl-C or SIGTERM; the server's exit status."""
     from harness.contract import resolve_tracking_uri
     from harness.store.client import client, sqlite_path, store_exists
-    from harness.store.ui_links import ui_links
 
     uri = resolve_tracking_uri()
     db = sqlite_path(uri)
@@ -29,8 +219,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
         cmd += ["--default-artifact-root", (db.parent / "artifacts").as_uri()]
     base = f"http://127.0.0.1:{args.port}"
     print(f"MLflow UI on {base} for {uri}", file=sys.stderr)
-    if store_exists(uri):  # each experiment's runs table (not MLflow 3's GenAI overview)
-        for name, url in ui_links(base, uri):
+    if store_exists(uri):  # each experiment's runs (not MLflow 3's GenAI overview)
+        for name, url in study_links(base, uri):
             print(f"  {name}: {url}", file=sys.stderr)
     # The server (and its workers) in a process group of their own, stopped as a group on
     # SIGTERM/SIGINT: nothing is left listening when `harness ui` ends.

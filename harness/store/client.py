@@ -18,6 +18,7 @@ from mlflow.tracking import MlflowClient
 from harness.contract import (
     EXPERIMENT_KIND,
     TAG_EXPERIMENT_KIND,
+    TAG_NOTE,
     experiment_dir,
     resolve_tracking_uri,
 )
@@ -150,7 +151,9 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
     migration when several processes open a fresh database at once (the first open is
     made under a file lock, see :func:`client`).
     The experiment is tagged as a model-training one (``mlflow.experimentKind``), so
-    MLflow 3's UI opens it on the runs table rather than its GenAI (traces) page.
+    MLflow 3's UI opens it on the runs table rather than its GenAI (traces) page, and
+    described (``mlflow.note.content``: :func:`experiment_description`, the experiment
+    page's and list's *Description*) where it has no description yet.
     """
     uri = tracking_uri or resolve_tracking_uri()
     db = sqlite_path(uri)
@@ -158,21 +161,37 @@ def ensure_experiment(name: str, tracking_uri: str | None = None) -> str:
     exp = mlflow_client.get_experiment_by_name(name)
     if exp is not None:
         _check_artifacts_inside(exp.name, exp.artifact_location, db)
-        if TAG_EXPERIMENT_KIND not in exp.tags:  # created before the tag was set
-            mlflow_client.set_experiment_tag(exp.experiment_id, TAG_EXPERIMENT_KIND,
-                                             EXPERIMENT_KIND)
+        for key, value in _experiment_tags(name).items():  # created before they were set
+            if key not in exp.tags:
+                mlflow_client.set_experiment_tag(exp.experiment_id, key, value)
         return exp.experiment_id
     location = None
     if db is not None:
         location = experiment_dir(db.parent / "artifacts", name).as_uri()
     try:
         return mlflow_client.create_experiment(
-            name, artifact_location=location, tags={TAG_EXPERIMENT_KIND: EXPERIMENT_KIND})
+            name, artifact_location=location, tags=_experiment_tags(name))
     except MlflowException:  # created meanwhile by another process
         exp = mlflow_client.get_experiment_by_name(name)
         if exp is None:
             raise
         return exp.experiment_id
+
+
+def experiment_description(name: str) -> str:
+    """The Markdown description of a harness experiment ``name`` (``harness grid``
+    replaces it by the grid's own, harness_cli/ui.py)."""
+    return (f"**{name}**: runs of the harness (a DRL paper's ablation re-run). Each "
+            f"`harness grid` invocation is a parent run `grid-{name}-<time>`, its member "
+            "runs (one per configuration and seed) under it; tags `algo`, `strategy`, "
+            "`reward`, `seed`, `axis.<name>` and `health` say what each is, "
+            "`final_eval/final_*` how its greedy actor ends. `harness ui` prints the link "
+            "to the study view (the model-training runs table, the key columns first, "
+            "grouped by configuration); `harness report` builds the PDF report.\n")
+
+
+def _experiment_tags(name: str) -> dict[str, str]:
+    return {TAG_EXPERIMENT_KIND: EXPERIMENT_KIND, TAG_NOTE: experiment_description(name)}
 
 
 def _check_artifacts_inside(name: str, location: str, db: Path | None) -> None:

@@ -62,6 +62,14 @@ def study_columns(extra_axes: Iterable[str] = ()) -> list[str]:
             *(f"metrics.`{m}`" for m in KEY_METRICS)]
 
 
+def _width(column: str) -> int:
+    """A column's width in pixels: its header readable, the key columns on one screen."""
+    if column.startswith("metrics."):
+        return 130
+    return {_tag_col(TAG_SEED): 50, _tag_col(TAG_ALGO): 65, _tag_col(TAG_STRATEGY): 80,
+            _tag_col(TAG_REWARD): 105, _tag_col(TAG_HEALTH): 75}.get(column, 110)
+
+
 def study_view(extra_axes: Iterable[str] = ()) -> dict[str, Any]:
     """MLflow's shared view state of the study: the key columns, the runs grouped by
     configuration (the seeds of one configuration in one group, their mean shown), every
@@ -69,7 +77,7 @@ def study_view(extra_axes: Iterable[str] = ()) -> dict[str, Any]:
     extra = list(extra_axes)
     columns = study_columns(extra)
     return {"selectedColumns": columns, "columnOrder": columns,
-            "columnWidths": {c: 130 for c in columns} | {RUN_NAME_COLUMN: 260},
+            "columnWidths": {c: _width(c) for c in columns} | {RUN_NAME_COLUMN: 280},
             "groupBy": {"aggregateFunction": "average",
                         "groupByKeys": [{"mode": "tag", "groupByData": t} for t in
                                         (*CONFIG_TAGS, *(AXIS_TAG_PREFIX + a for a in extra))]},

@@ -89,7 +89,9 @@ def member_note(config: RunConfig, status: str, reason: str, episodes: int,
                f"{_pct(key['train_success_rate'])}, mean return {_num(key['train_return'])}.")
     health = ("Health: **unhealthy** (" + health_rules + ", see `health.md`)."
               if key["unhealthy"] else "Health: healthy.")
-    replay = ("Replay its saved actor: `harness replay <run id> [--policy best]` "
+    # the run name: a form ``harness replay`` accepts (as do an 8+ character prefix of
+    # the run id and a config-hash prefix), not a placeholder to fill in
+    replay = (f"Replay its saved actor: `harness replay {config.run_name} [--policy best]` "
               "(docs/training.md).")
     return "\n\n".join([head, end + " " + numbers, health, replay]) + "\n"
 

@@ -104,9 +104,17 @@ def _select(per_run: pd.DataFrame, algo: str, strategy: str, reward: str) -> pd.
                    & (per_run["reward"] == reward)]
 
 
-def _stats(runs: pd.DataFrame, specs: Sequence[tuple[str, str, int]], iqm_too: bool
-           ) -> tuple[dict, dict]:
-    """Numeric and display cells of one row: mean [CI] (and IQM [CI]) of each metric."""
+#: the fewest runs whose IQM is not their mean: scipy's trim_mean cuts int(n / 4) runs
+#: off each end, none for n <= 3 (docs/report.md, *Aggregates for few seeds*)
+IQM_FROM = 4
+SAME_AS_MEAN = "= mean (n < 4)"
+
+
+def _stats(runs: pd.DataFrame, specs: Sequence[tuple[str, str, int]], iqm_too: bool,
+           show_iqm: bool = True) -> tuple[dict, dict]:
+    """Numeric and display cells of one row: mean [CI] (and IQM [CI]) of each metric.
+    ``show_iqm`` False: the IQM in the numbers only (no display column); a row of fewer
+    than :data:`IQM_FROM` runs reads :data:`SAME_AS_MEAN` in its IQM cells."""
     n = len(runs)
     n_conv = int((runs["conv_status"] == "converged").sum())
     n_col = int((runs["conv_status"] == "collapsed").sum())
@@ -115,12 +123,18 @@ def _stats(runs: pd.DataFrame, specs: Sequence[tuple[str, str, int]], iqm_too: b
     for m, label, digits in specs:
         kinds = (("", "mean", metrics.mean_ci), ("_iqm", "IQM", iqm_ci))
         for suffix, name, fn in kinds if iqm_too else kinds[:1]:
-            vals = fn(runs[m].to_numpy(dtype=float))
+            values = runs[m].to_numpy(dtype=float)
+            vals = fn(values)
             data.update(dict(zip((f"{m}{suffix}", f"{m}{suffix}_lo", f"{m}{suffix}_hi"),
                                  vals, strict=True)))
-            cell = fmt_ci(*vals, digits=digits)
+            have = int(np.isfinite(values).sum())
+            cell = fmt_ci(*vals, digits=digits, n=have)
             if m == "conv_episode" and n and not suffix:
                 cell += f" ({n_conv}/{n})" + (f"; collapsed {n_col}/{n}" if n_col else "")
+            if suffix and not show_iqm:
+                continue
+            if suffix and 0 < have < IQM_FROM and cell != "n/a":
+                cell = SAME_AS_MEAN
             disp[f"{label} {name}" if iqm_too else label] = cell
     return data, disp
 
@@ -137,14 +151,19 @@ def few_seeds_table(per_run: pd.DataFrame, pooled: Sequence[str] = ()) -> Table:
     keys = [k for a in ALGOS for k in ((a, "random", "all"), (a, "dynamic", "all"),
                                        *((a, "dynamic", r) for r in REWARDS if r != "all"))]
     data_rows, disp_rows = [], []
+    most = max((len(_select(per_run, *k)) for k in keys), default=0)
+    show = most >= IQM_FROM  # else every IQM is the mean: no column for it
     for algo, strategy, reward in keys:
-        data, disp = _stats(_select(per_run, algo, strategy, reward), IQM_METRICS, True)
+        data, disp = _stats(_select(per_run, algo, strategy, reward), IQM_METRICS, True,
+                            show)
         data_rows.append({"algo": algo, "strategy": strategy, "reward": reward, **data})
         disp_rows.append({"Algorithm": LABELS[algo], "Strategy": strategy,
                           "Reward": LABELS[reward], **disp})
-    return Table("aggregates", f"{FEW_SEEDS_TITLE}: mean and interquartile mean (IQM), "
-                 f"95 % bootstrap intervals over runs{_pooled(pooled)}", pd.DataFrame(data_rows),
-                 pd.DataFrame(disp_rows))
+    what = ("mean and interquartile mean (IQM)" if show else
+            f"mean (no IQM column: with at most {most} runs a configuration the IQM is the "
+            "mean, as trimming a quarter off each end leaves every run)")
+    return Table("aggregates", f"{FEW_SEEDS_TITLE}: {what}, 95 % bootstrap intervals over "
+                 f"runs{_pooled(pooled)}", pd.DataFrame(data_rows), pd.DataFrame(disp_rows))
 
 
 def improvement_table(per_run: pd.DataFrame, pooled: Sequence[str] = ()) -> Table:

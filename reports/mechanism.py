@@ -121,7 +121,7 @@ def onset_cell(values: np.ndarray, digits: int) -> tuple[tuple[float, float, flo
     if not hit:
         return (math.nan, math.nan, math.nan), 0, f"never (0/{v.size})"
     est = metrics.mean_ci(v)
-    return est, hit, f"{fmt_ci(*est, digits=digits)} ({hit}/{v.size})"
+    return est, hit, f"{fmt_ci(*est, digits=digits, n=hit)} ({hit}/{v.size})"
 
 
 def mean_cell(values: np.ndarray, digits: int, missing: str = NA
@@ -132,7 +132,7 @@ def mean_cell(values: np.ndarray, digits: int, missing: str = NA
     if np.isnan(v).all():
         return (math.nan, math.nan, math.nan), missing
     est = metrics.mean_ci(v)
-    return est, fmt_ci(*est, digits=digits)
+    return est, fmt_ci(*est, digits=digits, n=int((~np.isnan(v)).sum()))
 
 
 def _key_cells(keys: Sequence[str], values: tuple) -> tuple[dict, dict]:

@@ -32,9 +32,17 @@ import numpy as np
 import pandas as pd
 
 from reports import metrics
-from reports.tables import ALGOS, LABELS, Table, fmt, fmt_ci, load_paper
+from reports.tables import ALGOS, LABELS, NA, Table, fmt, fmt_ci, load_paper
 
 HOLDS, FAILS, NOT_MEASURABLE = "holds", "does not hold", "not measurable"
+#: the success note's head (the CSV's note; the display says it once, in the caption)
+SPLIT_HEAD = "success guide-led / policy-led (1 - rate >= / < 0.5)"
+#: the claims table's caption: the success note's terms, said once
+SPLIT_KEY = ("a success note: training success % over the guide-led / policy-led "
+             "episodes (guide-led: guide weight 1 - rate >= 0.5), the share of guide-led "
+             "episodes, and the greedy success % at the last evaluation, dynamic then "
+             "random; a mean-reward gain is (dynamic - random) / |random|, +100 % = "
+             "twice the random level's distance from 0")
 COLLAPSED = "does not hold: collapsed"
 OTHERS = ("target_obstacle", "energy_time")
 MISSING = "configuration missing"
@@ -93,6 +101,11 @@ def _collapses(per_run: pd.DataFrame, configs: dict[str, tuple[str, str, str]]) 
     return "; ".join(parts)
 
 
+def _fewest(*samples: np.ndarray) -> int:
+    """The seeds of the smallest side (an interval needs two of each)."""
+    return min(int(np.isfinite(np.asarray(x, dtype=float)).sum()) for x in samples)
+
+
 def _ci(samples: list[np.ndarray], stat: Callable[..., np.ndarray]) -> tuple[float, ...]:
     def safe(*xs: np.ndarray) -> np.ndarray:
         v = np.asarray(stat(*[metrics.mean_stat(x) for x in xs]), dtype=float)
@@ -141,7 +154,8 @@ def _convergence(per_run: pd.DataFrame, algo: str) -> dict:
         bound = float(np.mean(np.where(np.isnan(rand), length, rand)) / np.mean(dyn))
         return _row(c, algo, math.nan, note=f"random converged in {n_r}/{rand.size} seeds;"
                     f" speed-up >= {bound:.2f}x with those censored at their run length")
-    return _row(c, algo, math.nan, *_ci([rand, dyn], lambda r, d: r / d))
+    return {**_row(c, algo, math.nan, *_ci([rand, dyn], lambda r, d: r / d)),
+            "_n": _fewest(rand, dyn)}
 
 
 def _gain(per_run: pd.DataFrame, algo: str, claim: str, paper: float) -> dict:
@@ -152,19 +166,20 @@ def _gain(per_run: pd.DataFrame, algo: str, claim: str, paper: float) -> dict:
         return _row(claim, algo, paper, note=MISSING)
     if claim == "success_gain":
         row = _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: d - r))
-        return {**row, **_split(per_run, algo, row)}
+        return {**row, **_split(per_run, algo, row), "_n": _fewest(dyn, rand)}
     _, r_lo, r_hi = metrics.mean_ci(rand)
     if r_lo <= 0 <= r_hi:
         return _row(claim, algo, paper, note=f"random mean reward interval [{r_lo:.1f}, "
                     f"{r_hi:.1f}] includes 0: the gain is undefined")
-    return _row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: (d - r) / np.abs(r)))
+    return {**_row(claim, algo, paper, *_ci([dyn, rand], lambda d, r: (d - r) / np.abs(r))),
+            "_n": _fewest(dyn, rand)}
 
 
 def _split(per_run: pd.DataFrame, algo: str, row: dict) -> dict:
     """The success row's split by who acted (CSV columns ``<strategy>_<metric>``, mean
     over seeds) and its note: ``... dynamic 98.0 / 40.1 % (guide-led 50 % of
     episodes), greedy 0.0 %; random ...``."""
-    out, words = {}, []
+    out, words, brief = {}, [], []
     for strategy in ("dynamic", "random"):
         m = {k: float(np.nanmean(v)) if np.any(~np.isnan(v)) else math.nan
              for k in ("success_guide_pct", "success_policy_pct", "guide_share_pct",
@@ -175,8 +190,13 @@ def _split(per_run: pd.DataFrame, algo: str, row: dict) -> dict:
                      f"{fmt(m['success_policy_pct'])} % (guide-led "
                      f"{fmt(m['guide_share_pct'], 0)} % of episodes), greedy "
                      f"{fmt(m['eval_success_last_pct'])} %")
-    note = "success guide-led / policy-led (1 - rate >= / < 0.5): " + "; ".join(words)
-    return {**out, "note": f"{note}; {row['note']}"}
+        brief.append(f"{strategy} {fmt(m['success_guide_pct'])} / "
+                     f"{fmt(m['success_policy_pct'])} % ({fmt(m['guide_share_pct'], 0)} % "
+                     f"guide-led), greedy {fmt(m['eval_success_last_pct'])} %")
+    note = f"{SPLIT_HEAD}: " + "; ".join(words)
+    # the PDF and Markdown say the split's definition once, in the caption
+    return {**out, "note": f"{note}; {row['note']}",
+            "_shown": "; ".join([*brief, row["note"]])}
 
 
 def _std(per_run: pd.DataFrame, algo: str, other: str, paper: float) -> dict:
@@ -194,7 +214,8 @@ def _std(per_run: pd.DataFrame, algo: str, other: str, paper: float) -> dict:
     if s_all.size == 0 or s_oth.size == 0 or np.mean(s_oth) == 0:
         return _row(c, scope, paper, note="no converged seed (std after convergence "
                     "undefined)")
-    return _row(c, scope, paper, *_ci([s_oth, s_all], lambda o, a: 100 * (o - a) / o))
+    return {**_row(c, scope, paper, *_ci([s_oth, s_all], lambda o, a: 100 * (o - a) / o)),
+            "_n": _fewest(s_oth, s_all)}
 
 
 def _overall(rows: list[dict], claim: str) -> dict:
@@ -234,6 +255,8 @@ def claims_table(per_run: pd.DataFrame, skip_missing: bool = False) -> Table:
     for claim in claims:
         mine = [r for r in rows if r["claim"] == claim]
         ordered += mine + [_overall(rows, claim)] if mine or not skip_missing else []
+    shown = [r.pop("_shown", r["note"]) for r in ordered]
+    seeds = [r.pop("_n", None) for r in ordered]
     data = pd.DataFrame(ordered)
     disp = []
     for i, r in enumerate(ordered):
@@ -243,14 +266,42 @@ def claims_table(per_run: pd.DataFrame, skip_missing: bool = False) -> Table:
         for a in ALGOS:
             scope = scope.replace(a, LABELS[a])
         if r["scope"] == "overall":
-            paper = f"{fmt(r['paper_low'], 2)} to {fmt(r['paper_high'], 2)} {unit}"
-            ours = ("n/a" if math.isnan(r["ours"]) else
-                    f"{fmt(r['ours'], 2)} to {fmt(r['ours_hi'], 2)} {unit}")
+            paper = _range(r["claim"], r["paper_low"], r["paper_high"], unit)
+            ours = _range(r["claim"], r["ours"], r["ours_hi"], unit)
         else:
-            paper = "n/a" if math.isnan(r["paper_value"]) else f"{fmt(r['paper_value'], 2)}"
-            ours = fmt_ci(r["ours"], r["ours_lo"], r["ours_hi"], 2)
+            paper = _value(r["claim"], r["paper_value"])
+            ours = _value(r["claim"], r["ours"], r["ours_lo"], r["ours_hi"], seeds[i])
         text = claims[r["claim"]]["text"] if first else ""
         disp.append({"Claim": text, "Scope": scope, "Paper": paper, "Ours [95% CI]": ours,
-                     "Verdict": r["verdict"], "Note": r["note"]})
-    return Table("claims", "Headline claims: the paper beside our measurements", data,
-                 pd.DataFrame(disp))
+                     "Verdict": r["verdict"], "Note": shown[i]})
+    return Table("claims", f"Headline claims: the paper beside our measurements ({SPLIT_KEY})",
+                 data, pd.DataFrame(disp))
+
+
+def _pct(x: float) -> str:
+    """A gain ratio as a signed whole percentage (0.07 → ``+7``)."""
+    return f"{100 * x:+.0f}"
+
+
+def _value(claim: str, x: float, lo: float = math.nan, hi: float = math.nan,
+           n: int | None = None) -> str:
+    """A row's value: a mean-reward gain as ``+7 % [+2, +10]`` (a ratio read as a
+    multiplier misleads: 0.07 is +7 %, not 0.07 times), the others as ``5.17 [5.00,
+    5.50]``; no interval when a side has one seed; ``n/a`` for NaN."""
+    if x is None or math.isnan(x):
+        return NA
+    if claim != "reward_gain":
+        alone = (n is not None and n <= 1) or (math.isnan(lo) and math.isnan(hi))
+        return fmt(x, 2) if alone else fmt_ci(x, lo, hi, 2)
+    if (n is not None and n <= 1) or math.isnan(lo) or math.isnan(hi):
+        return f"{_pct(x)} %"
+    return f"{_pct(x)} % [{_pct(lo)}, {_pct(hi)}]"
+
+
+def _range(claim: str, lo: float, hi: float, unit: str) -> str:
+    """An overall row's range: ``+147 to +270 %`` for the gain, ``72.72 to 82.62 points``."""
+    if lo is None or math.isnan(lo):
+        return NA
+    if claim == "reward_gain":
+        return f"{_pct(lo)} to {_pct(hi)} %"
+    return f"{fmt(lo, 2)} to {fmt(hi, 2)} {unit}"

@@ -63,6 +63,7 @@ def claims_by_reading(data: GridData, per_run: pd.DataFrame,
     if not data_parts:
         return None
     return Table(TABLE_NAME, "Headline claims under each reading: the runs of "
-                 "each readings study, one value of its axis at a time",
+                 "each readings study, one value of its axis at a time (notes and gains as "
+                 "in the claims table)",
                  pd.concat(data_parts, ignore_index=True),
                  pd.concat(disp_parts, ignore_index=True))

@@ -142,10 +142,12 @@ def aggregate(per_run: pd.DataFrame) -> pd.DataFrame:
         row["n_final"] = int(finals.count())  # seeds with a final evaluation
         row["final_episodes"] = int(finals.min()) if len(finals) else 0
         for m in METRICS:
-            row[m], row[f"{m}_lo"], row[f"{m}_hi"] = metrics.mean_ci(grp[m].to_numpy())
+            v = grp[m].to_numpy(dtype=float)
+            row[m], row[f"{m}_lo"], row[f"{m}_hi"] = metrics.mean_ci(v)
+            row[f"{m}_n"] = int(np.isfinite(v).sum())  # seeds behind the mean
         rows.append(row)
     cols = [*CONFIG_KEYS, "n_seeds", "n_converged", "n_collapsed", "n_evals", "n_final",
-            "final_episodes", *[f"{m}{s}" for m in METRICS for s in ("", "_lo", "_hi")]]
+            "final_episodes", *[f"{m}{s}" for m in METRICS for s in ("", "_lo", "_hi", "_n")]]
     agg = pd.DataFrame(rows, columns=cols)
     if agg.empty:
         return agg.set_index(list(CONFIG_KEYS))
@@ -166,10 +168,13 @@ def fmt(x: float, digits: int = 1) -> str:
     return f"{x:.{digits}f}"
 
 
-def fmt_ci(x: float, lo: float, hi: float, digits: int = 1) -> str:
-    """``mean [lo, hi]``, or ``n/a``."""
+def fmt_ci(x: float, lo: float, hi: float, digits: int = 1, n: int | None = None) -> str:
+    """``mean [lo, hi]``, or ``n/a``; the value alone when it rests on ``n`` = 1 value
+    (a bootstrap of one seed is that seed: ``174``, not ``174 [174, 174]``)."""
     if x is None or math.isnan(x):
         return NA
+    if n is not None and n <= 1:
+        return f"{x:.{digits}f}"
     return f"{x:.{digits}f} [{fmt(lo, digits)}, {fmt(hi, digits)}]"
 
 
@@ -178,8 +183,9 @@ def conv_cell(row: pd.Series | dict, n: int) -> str:
     ``mean [lo, hi] (converged/n)``, then, when some runs collapsed,
     ``collapsed at ~E to L (collapsed/n)`` (mean collapse episode and level)."""
     n_conv, n_col = int(row["n_converged"]), int(row.get("n_collapsed", 0))
-    conv = (f"{fmt_ci(row['conv_episode'], row['conv_episode_lo'], row['conv_episode_hi'], 0)}"
-            f" ({n_conv}/{n})")
+    ci = fmt_ci(row["conv_episode"], row["conv_episode_lo"], row["conv_episode_hi"], 0,
+                n_conv)
+    conv = f"{ci} ({n_conv}/{n})"
     if not n_col:
         return conv
     col = (f"collapsed at ~{fmt(row['collapse_episode'], 0)} to "
@@ -314,7 +320,8 @@ def _config_table(name: str, caption: str, agg: pd.DataFrame, keys: list[Key],
             vals = [float(row[f"{src}{s}"]) if have else math.nan for s in ("", "_lo", "_hi")]
             data.update({f"{src}{s}": v for s, v in zip(("", "_lo", "_hi"), vals,
                                                         strict=True)})
-            disp[label] = fmt_ci(*vals, digits=digits)
+            count = int(row[f"{src}_n"]) if have and f"{src}_n" in row.index else None
+            disp[label] = fmt_ci(*vals, digits=digits, n=count)
             if src == "conv_episode":
                 data.update({f"{m}{x}": float(row[f"{m}{x}"]) if have else math.nan
                              for m in CONV_METRICS for x in ("", "_lo", "_hi")})

@@ -4,6 +4,8 @@ source: >-
   An Efficiently Convergent Deep Reinforcement Learning-Based Trajectory Planning Method
   for Manipulators in Dynamic Environments, §5.2 (Tables 4 and 5) and abstract.
 episodes: 5000
+# §5.1: "each episode having 300 steps" (MAX_STEPS, Table 2)
+max_steps: 300
 
 # Table 4: reward `all`, algorithm x action-selection strategy.
 table4:
@@ -53,7 +55,7 @@ claims:
     low: 72.72
     high: 82.62
   reward_gain:
-    text: "mean reward improved 1.47-2.70x, dynamic vs random (Table 4)"
+    text: "mean reward up +147 to +270 % (the paper's \"1.47-2.70 times\"), dynamic vs random (Table 4)"
     rule: "(average reward dynamic - average reward random) / |average reward random|"
     unit: "x"
     low: 1.47

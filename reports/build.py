@@ -21,6 +21,7 @@ from reports import (
     readings,
     remedies,
     report_figures,
+    story,
     validation,
 )
 from reports.completeness import Completeness
@@ -41,6 +42,7 @@ from reports.health_page import (
     leave_out_unhealthy,
     unhealthy_ids,
 )
+from reports.horizon import Horizon, horizon
 from reports.paper_claims import claims_table
 from reports.tables import (
     Table,
@@ -84,8 +86,11 @@ def _provenance(data: GridData, command: str | None) -> list[tuple[str, str]]:
     span = float(used["end_time"].max() - used["start_time"].min())
     total = float((used["end_time"] - used["start_time"]).clip(lower=0).sum())
     return [("report command", command or "not given"),
-            ("runs' wall time", f"{_duration(span)} from the first start to the last end; "
-             f"{_duration(total)} summed over the {len(used)} runs aggregated"),
+            ("wall time", f"{_duration(span)}: the first run's start to the last run's "
+             "end (across sessions where the runs were trained in several)"),
+            ("run time, summed", f"{_duration(total)}: each of the {len(used)} runs' own "
+             "start-to-end time, added up; runs train side by side (workers, "
+             "populations), so it exceeds the wall time: not how long the grid took"),
             ("runs' machines", machines)]
 
 
@@ -136,17 +141,31 @@ def _summary(data: GridData, grid_name: str, commit: str | None, profile: str | 
         ("", f"{n('FINISHED')} finished, {n('FAILED')} failed, "
          f"{n('RUNNING') + n('SCHEDULED')} unfinished, {n('KILLED')} killed"),
         ("left out", f"{len(data.excluded)} (listed at the end)"), *health, *extra,
-        ("success", "share of training episodes with return > 0 (paper); split by"),
-        ("", "who acted: guide-led (guide weight 1 - rate >= 0.5) / policy-led"),
-        ("convergence", "a rising curve that settles; one that settles below its start"),
-        ("", "has collapsed (no speed-up or std is taken from it; docs/report.md)"),
-        ("reached", "share of training episodes in which the end-effector came"),
-        ("", "within the target radius (4 cm) at some step"),
+        ("success", "share of training episodes with return > 0 (paper); split by "
+         "who acted: guide-led (guide weight 1 - rate >= 0.5) / policy-led"),
+        ("convergence", "a rising curve that settles; one that settles below its start "
+         "has collapsed (no speed-up or std is taken from it; docs/report.md)"),
+        ("reached", "share of training episodes in which the end-effector came "
+         "within the target radius (4 cm) at some step"),
         ("smoothing window", f"{window or 'max(5, episodes // 50)'} episodes "
          "(moving average)"),
         ("intervals", f"95 % percentile bootstrap over seeds, {metrics.N_RESAMPLES} "
          f"resamples, seed {metrics.BOOTSTRAP_SEED}"),
     ]
+
+
+def _with_horizon(tables: list[Table], h: Horizon, greedy: bool = False) -> None:
+    """Each table's caption gains what it rests on (:meth:`reports.horizon.Horizon.caption`)."""
+    for t in tables:
+        t.caption = f"{t.caption}; {h.caption(greedy)}"
+
+
+def _health_counts(data: GridData, health: dict[str, RunHealth]) -> tuple[int, ...]:
+    """(unhealthy, judged, unhealthy dynamic-strategy, unhealthy random-strategy)."""
+    bad = unhealthy_ids(health)
+    strategy = dict(zip(data.runs["run_id"], data.runs["strategy"], strict=True))
+    return (len(bad), len(health), sum(strategy.get(r) == "dynamic" for r in bad),
+            sum(strategy.get(r) == "random" for r in bad))
 
 
 def _block(pairs: list[tuple[str, str]]) -> list[str]:
@@ -155,9 +174,13 @@ def _block(pairs: list[tuple[str, str]]) -> list[str]:
 
 
 def _markdown(grid_name: str, summary: list[tuple[str, str]], tables: list[Table],
-              complete: Table, figures: list[str]) -> str:
-    parts = [f"# Report: {grid_name}", "", "```", *_block(summary), "```", "",
-             to_markdown(complete)]
+              complete: Table, figures: list[str],
+              told: list[tuple[str, str]] | None = None) -> str:
+    parts = [f"# Report: {grid_name}", ""]
+    if told:  # a keyed paragraph a bullet, its continuation lines under it
+        parts += ["## What the runs say", "", *(f"- **{k}.** {v}" if k else f"  - {v}"
+                                               for k, v in told), ""]
+    parts += ["```", *_block(summary), "```", "", to_markdown(complete)]
     for t in tables[:2]:
         parts += [to_markdown(t)]
     parts += figures  # the figures drawn, a line for each not (report_figures)
@@ -231,23 +254,38 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
               runs_table(data, per_run), excluded_table(data), htable]
     complete = completeness.table(done)
     # few-seeds aggregates (of the paper's runs), axis tables, claims under each reading
-    extra = aggregates.report_tables(data, paper, per_run)
-    extra += arm_tables.other_arms(data, per_run, health, exclude_unhealthy)
+    few = aggregates.report_tables(data, paper, per_run)
+    arms = arm_tables.other_arms(data, per_run, health, exclude_unhealthy)
     by_reading = readings.claims_by_reading(data, per_run, health, exclude_unhealthy)
-    extra += [by_reading] if by_reading is not None else []
+    extra = [*few, *arms, *([by_reading] if by_reading is not None else [])]
     # onsets and greedy vs guide vs rest of every run; the remedies page where they exist
     frame = mechanism.run_frame(data, per_run)
     mech, cures = mechanism.report_tables(frame), remedies.report_tables(data, frame, health)
+    # what each table rests on: the paper's runs (Tables 4-5, claims, few seeds), or all
+    h_paper = horizon(paper, data.params)
+    h_all = horizon(frame, data.params, mechanism.config_keys(frame))
+    _with_horizon([*tables[:3], *few[:2]], h_paper)
+    _with_horizon([*few[2:], *arms, *([by_reading] if by_reading is not None else [])],
+                  h_all)
+    _with_horizon([tables[3], *mech, *cures], h_all, greedy=True)
     for t in [*tables, complete, *extra, *mech, *cures]:
         write_table(t, out_dir)
+    told = story.story(claims, agg, frame[frame["run_id"].isin(paper["run_id"])],
+                       h_paper, len(per_run), _health_counts(data, health),
+                       exclude_unhealthy)
+    horizons = [("horizon", h_all.caption()),
+                ("greedy evaluation", "the policy alone, no guide, no noise: "
+                 + "; ".join(x for x in (h_all.greedy(), h_all.final()) if x))]
     summary = _summary(data, grid_name, commit, profile, window,
                        _health_line(health, excluded),
-                       [*completeness.summary(done), *_provenance(data, command)])
+                       [*completeness.summary(done), *_provenance(data, command),
+                        *horizons])
     with matplotlib.rc_context(RC):  # ours vs SB3, only where the grid has sb3-* runs
         val_md, val_section = validation.page(data, out_dir, window)
-    figures = report_figures.plan(data, per_run, paper, agg, health_series(data, health))
+    figures = report_figures.plan(data, per_run, paper, agg, health_series(data, health),
+                                  h_paper.caption(), h_all.caption())
     (out_dir / "report.md").write_text(_markdown(grid_name, summary, tables, complete,
-                                                 figures.markdown())
+                                                 figures.markdown(), told)
                                        + "".join("\n" + to_markdown(t)
                                                  for t in [*extra, *mech, *cures])
                                        + val_md)
@@ -263,5 +301,6 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
             grid_name, summary, tables, complete, extra,
             {title: p for title, p in figures.curves.values()}, figures.health,
             report_figures.HEALTH_TITLE, window, val_section, mech, cures,
-            figures.notes, (figures.arms_title, figures.arms) if figures.arms else None))
+            figures.notes, (figures.arms_title, figures.arms) if figures.arms else None,
+            told, h_paper.caption(), h_all.caption()))
     return Report(pdf_path, done)

@@ -5,7 +5,11 @@
 above; long tables continue on the next page with their header repeated) and figures
 (drawn into their area of the page, caption below). A page is portrait unless a block
 is too wide for it: a table that does not fit a portrait page unwrapped goes on a
-landscape page, wrapping its long text cells and, if it must, a smaller font. Each
+landscape page, wrapping its long text cells and, if it must, a smaller font; a document
+made ``landscape=True`` has every page landscape (one orientation). A table that fits
+one page is kept whole on the next page rather than split when the current page is
+already half full, a split leaves no fewer than :data:`MIN_ROWS` rows on either side,
+and a figure with a ``least`` height shrinks to fill the room left on a page. Each
 column of a table is one multi-line text object (rows padded to a common height), so a
 page of several hundred cells draws in milliseconds and its text reads back in column
 order. Byte-stable: no date in the metadata (``figures.PDF_METADATA``), fixed fonts.
@@ -30,6 +34,7 @@ LINESPACING = 1.2
 BODY, MIN_BODY, TEXT = 7.0, 4.5, 9.0  # table font, its floor, running text (pt)
 SLACK = 1.05
 WRAP_CHARS = 24  # a cell longer than this may wrap at spaces; shorter ones never do
+MIN_ROWS = 3  # a table split across pages keeps at least this many rows on each page
 #: a figure's drawing: (page, rect in figure fractions) → None
 Draw = Callable[[Figure, tuple[float, float, float, float]], None]
 
@@ -153,9 +158,11 @@ def _column(cells: list[list[str]], heights: list[int]) -> str:
 class Document:
     """Pages of blocks flowed top to bottom; :meth:`save` writes them as one PDF."""
 
-    def __init__(self, running_title: str) -> None:
+    def __init__(self, running_title: str, landscape: bool = False) -> None:
         self.title = running_title
         self.pages: list[Figure] = []
+        self.all_landscape = landscape  # every page landscape, whatever its blocks
+        self.used: list[float] = []  # per page: the points its blocks take (below the top)
         self.landscape = False
         self.y = 0.0  # points below the top margin
         self._pending: tuple[str, float] | None = None  # a heading kept with what follows
@@ -171,8 +178,23 @@ class Document:
         """Points left on the current page."""
         return self._size[1] - 2 * MARGIN - self.y if self.pages else -1.0
 
+    @property
+    def page_room(self) -> float:
+        """Points a fresh page holds (of the current orientation)."""
+        return self._size[1] - 2 * MARGIN
+
+    def fill(self) -> list[float]:
+        """Per page, the share of its text height its blocks take (0 to 1)."""
+        heights = [(LANDSCAPE if p.get_figwidth() > p.get_figheight() else PORTRAIT)[1] * 72
+                   - 2 * MARGIN for p in self.pages]
+        return [min(1.0, u / h) for u, h in zip([*self.used, self.y], heights,
+                                               strict=True)]
+
     def new_page(self, landscape: bool = False) -> None:
         """Start a page (with the running title and the page number)."""
+        if self.pages:
+            self.used.append(self.y)
+        landscape = landscape or self.all_landscape
         self.landscape = landscape
         fig = Figure(figsize=LANDSCAPE if landscape else PORTRAIT)
         self.pages.append(fig)
@@ -220,22 +242,26 @@ class Document:
 
     def title_block(self, title: str, subtitle: str) -> None:
         """The title page's title and subtitle (starts a page)."""
-        self.new_page(False)
+        self.new_page(self.all_landscape)
         self.y += 30
         self._text(0, title, 20, weight="bold")
         self.y += 30
         self._text(0, subtitle, 12)
         self.y += 24
 
-    def fields(self, pairs: list[tuple[str, str]], size: float = TEXT) -> None:
-        """Key/value lines (an empty key continues the previous value); values wrap."""
+    def fields(self, pairs: list[tuple[str, str]], size: float = TEXT,
+               gap: float = 0.0) -> None:
+        """Key/value lines (an empty key continues the previous value on a new line);
+        values wrap; ``gap`` points between one key's lines and the next key's."""
         lh = line_height(size)
         key_w = max((text_width(k, size, True) for k, _ in pairs), default=0) + size
         width = self._size[0] - 2 * MARGIN - key_w
-        lines = [(k if i == 0 else "", line) for k, v in pairs
+        lines = [(k if i == 0 else "", line, bool(k) and i == 0 and j > 0)
+                 for j, (k, v) in enumerate(pairs)
                  for i, line in enumerate(wrap(_safe(v), width, size))]
-        self._room_for(lh * len(lines), False)
-        for key, value in lines:  # one text per line: bold and regular lines differ
+        self._room_for(lh * len(lines) + gap * sum(g for *_, g in lines), False)
+        for key, value, spaced in lines:  # one text per line: bold and regular differ
+            self.y += gap if spaced else 0.0
             if key:
                 self._text(0, key, size, weight="bold")
             self._text(key_w, value, size)
@@ -256,8 +282,10 @@ class Document:
 
     def table(self, table: Table, caption: str | None = None) -> None:
         """``table`` with its caption above and booktabs rules; split across pages
-        (header repeated, caption marked continued) when long."""
-        land, size, ws, head, body = layout(table)
+        (header repeated, caption marked continued) when long: kept whole on a new page
+        when it fits one and the current page is half full, and never leaving fewer than
+        :data:`MIN_ROWS` rows on a page."""
+        land, size, ws, head, body = layout(table, True if self.all_landscape else None)
         lh, gap = line_height(size), 1.2 * size
         nh = max(len(h) for h in head)
         heights = [max(len(c) for c in r) for r in body] or [1]
@@ -265,14 +293,23 @@ class Document:
         text_w = (LANDSCAPE if land else PORTRAIT)[0] * 72 - 2 * MARGIN
         cap_h = caption_height((caption or table.caption) + " (continued)", text_w)
         fixed = cap_h + nh * lh + 3 + 2 * size
+        whole = fixed + sum(heights) * lh
+        full = (LANDSCAPE if land else PORTRAIT)[1] * 72 - 2 * MARGIN
         start, part = 0, 0
         while start < len(body):
-            first = min(3, len(body) - start)
-            self._room_for(fixed + sum(heights[start:start + first]) * lh, land)
+            first = min(MIN_ROWS, len(body) - start)
+            need = fixed + sum(heights[start:start + first]) * lh
+            if part == 0 and whole <= full - 3 * 13.0 and self.pages and \
+                    self.room < 0.5 * self.page_room:
+                need = whole  # fits a page: not split over this half-full one
+            self._room_for(need, land)
             n, used = 0, fixed
             while start + n < len(body) and used + heights[start + n] * lh <= self.room:
                 used += heights[start + n] * lh
                 n += 1
+            left = len(body) - start - n
+            if 0 < left < MIN_ROWS and n - (MIN_ROWS - left) >= MIN_ROWS:
+                n -= MIN_ROWS - left  # no widow: the next page gets MIN_ROWS rows
             n = max(n, 1)
             cap = caption or table.caption
             self._caption(cap + (" (continued)" if part else ""))
@@ -299,13 +336,19 @@ class Document:
 
     def figure(self, draw: Draw, height_in: float, caption: str,
                landscape: bool = True, pad: tuple[float, float, float, float] = (
-                   0.6, 0.45, 0.1, 0.3)) -> None:
+                   0.6, 0.45, 0.1, 0.3), least: float | None = None) -> None:
         """A figure ``height_in`` inches tall across the text width, drawn by ``draw``
         into its area less ``pad`` (left, bottom, right, top inches: room for labels);
-        caption below."""
+        caption below. ``least`` (inches): where the page has room for that but not for
+        ``height_in``, the figure takes the room left instead of a new page."""
         h = height_in * 72
         text_w = (LANDSCAPE if landscape else PORTRAIT)[0] * 72 - 2 * MARGIN
-        self._room_for(h + caption_height(caption, text_w) + TEXT, landscape)
+        below = caption_height(caption, text_w) + TEXT
+        extra = 3 * self._pending[1] if self._pending else 0.0
+        if least is not None and self.pages and (landscape <= self.landscape) and \
+                least * 72 + below + extra <= self.room < h + below + extra:
+            h = self.room - below - extra - 1.0
+        self._room_for(h + below, landscape)
         w_pt, h_pt = self._size
         x0, y1 = self._at(pad[0] * 72, self.y + pad[3] * 72)
         x1, y0 = self._at(w_pt - 2 * MARGIN - pad[2] * 72, self.y + h - pad[1] * 72)
@@ -313,6 +356,17 @@ class Document:
         self.y += h + 0.3 * TEXT
         self._caption(caption)
         self.y += TEXT
+
+    def rows_fit(self, fixed_in: float, row_in: float, caption: str,
+                 heading: bool = True) -> int:
+        """How many rows of ``row_in`` inches a figure of ``fixed_in`` inches plus its
+        rows and ``caption`` fits in the room left on this page (0: none)."""
+        if not self.pages:
+            return 0
+        text_w = self._size[0] - 2 * MARGIN
+        extra = 3 * self._pending[1] if self._pending and heading else 0.0
+        left = (self.room - extra - caption_height(caption, text_w) - TEXT) / 72 - fixed_in
+        return max(0, int(left // row_in))
 
     def save(self, path: Path, metadata: dict) -> None:
         """Write every page into ``path``."""

@@ -45,6 +45,10 @@ class FigurePlan:
     arms_title: str
     health: list[tuple[str, list[SeedSeries]]]
     notes: list[str] = field(default_factory=list)
+    #: what the curves figures and the health figure rest on, said in their titles
+    #: (:meth:`reports.horizon.Horizon.caption`; empty: not said)
+    curves_horizon: str = ""
+    health_horizon: str = ""
 
     @property
     def absent(self) -> list[str]:
@@ -54,11 +58,13 @@ class FigurePlan:
 
     def render(self, window: int | None) -> dict[str, object]:
         """The figures drawn, alone (stem → figure)."""
-        out = {stem: curves_figure(title, p, window) for stem, (title, p)
-               in self.curves.items()}
+        out = {stem: curves_figure(_titled(title, self.curves_horizon), p, window)
+               for stem, (title, p) in self.curves.items()}
         if self.arms:
-            out[ARMS] = remedies_figure(self.arms_title, self.arms, window)
-        out[HEALTH] = health_figure(HEALTH_TITLE, self.health, window)
+            out[ARMS] = remedies_figure(_titled(self.arms_title, self.health_horizon),
+                                        self.arms, window)
+        out[HEALTH] = health_figure(_titled(HEALTH_TITLE, self.health_horizon),
+                                    self.health, window)
         return out
 
     def markdown(self) -> list[str]:
@@ -69,6 +75,11 @@ class FigurePlan:
         if self.arms:
             out.append(f"![Remedy arms]({ARMS}.png)\n")
         return out
+
+
+def _titled(title: str, horizon: str) -> str:
+    """A figure's title with what it rests on, on a second line."""
+    return f"{title}\n{horizon}" if horizon else title
 
 
 def _curve(data: GridData, per_run: pd.DataFrame, agg: pd.DataFrame,
@@ -149,11 +160,14 @@ def arms_title(per_run: pd.DataFrame) -> str:
 
 
 def plan(data: GridData, per_run: pd.DataFrame, paper: pd.DataFrame, agg: pd.DataFrame,
-         series: list[tuple[str, list[SeedSeries]]]) -> FigurePlan:
+         series: list[tuple[str, list[SeedSeries]]], curves_horizon: str = "",
+         health_horizon: str = "") -> FigurePlan:
     """Every figure of the report: ``per_run`` every aggregated run, ``paper`` those of
-    Tables 4-5 (``agg`` their aggregate), ``series`` the health rows."""
+    Tables 4-5 (``agg`` their aggregate), ``series`` the health rows; the horizons are
+    said in the titles of the figures drawn alone (the PDF says them in the captions)."""
     curves, notes = paper_curves(data, paper, agg)
     labels = remedies.remedy_labels(data, per_run)
     arms = arm_panels(data.episodes, data.evals, per_run, labels) \
         if remedies.has_remedies(labels) else None
-    return FigurePlan(curves, arms, arms_title(per_run), tag_arms(data, series), notes)
+    return FigurePlan(curves, arms, arms_title(per_run), tag_arms(data, series), notes,
+                      curves_horizon, health_horizon)

@@ -172,32 +172,57 @@ def test_two_reports_are_byte_identical(grid):
         assert a == (grid["out2"] / name).read_bytes(), name
 
 
+def text_reach(page) -> float:
+    """How far down its text area (0 to 1, margins 0.7 in) a page's lowest text lies."""
+    ys: list[float] = []
+    page.extract_text(visitor_text=lambda text, cm, tm, *_: ys.append(
+        tm[5] * cm[3] + cm[5]) if text.strip() else None)
+    height = float(page.mediabox.height)
+    return (height - 50.4 - min(ys)) / (height - 100.8) if ys else 0.0
+
+
 def test_pdf_pages(grid):
     reader = PdfReader(grid["pdf1"])
     text = [p.extract_text() for p in reader.pages]
-    # title (portrait); Tables 4-5; Figures 9-10; claims; greedy eval + aggregates and
-    # the mechanism's onsets; its attribution table; health figure; appendices A-C
-    # (portrait: the run tables fit unwrapped)
+    # the story and verdicts (page 1); provenance and Table 4; Table 5 and Figure 9;
+    # Figure 10 and the claims; their rest, the mechanism's onsets and who reaches the
+    # target; the greedy evaluation and the aggregates; the health figure; appendices A-C
     assert len(reader.pages) == 8
-    wide = [p.mediabox.width > p.mediabox.height for p in reader.pages]
-    assert wide == [False, True, True, True, True, True, True, False]
-    assert "tiny" in text[0] and "c0ffee" in text[0] and "smoke" in text[0]
-    assert "1 failed" in text[0] and "1 unfinished" in text[0]
-    assert "completeness not checked (no grid given" in text[0]
-    assert "does not hold success rate +72.72-82.62 points" in text[0]  # verdicts
+    assert all(p.mediabox.width > p.mediabox.height for p in reader.pages)  # one orientation
+    assert all(text_reach(p) >= 0.3 for p in reader.pages[:-1])  # no near-empty page
+    first = " ".join(text[0].split())
+    assert first.index("What the runs say") < first.index("Claims: overall verdicts")
+    assert "Each run trained 100 episodes" in first and "the paper: 5000 × 300" in first
+    assert "2 of the paper's 4 headline claims hold" in first  # claims.csv: 2 overall holds
+    assert "SAC +55.0 points against the paper's +72.72 to +82.62" in first
+    assert "SAC +210 % against the paper's +147 % to +270 %: holds" in first
+    assert "does not hold success rate +72.72-82.62 points" in first  # verdicts
+    assert "Completeness: not checked (no grid given)" in first
+    assert "completeness not checked (no grid given" in text[1]  # provenance, page 2
+    assert "tiny" in text[1] and "c0ffee" in text[1] and "smoke" in text[1]
+    assert "1 failed" in text[1] and "1 unfinished" in text[1]
     assert "Table 4: action-selection" in text[1] and "93.22" in text[1]
-    assert "Table 5: reward subsets" in text[1]
-    assert "Figure 9: random vs dynamic" in text[2] and "Figure 10: reward" in text[2]
-    assert "Headline claims: the paper beside" in text[3] and "does not hold" in text[3]
-    # the claims' success notes (split by who acted) push the greedy table to page 5
-    assert "guide-led / policy-led" in text[3]
-    assert "Greedy evaluation" in text[4] and "Aggregates for few seeds" in text[4]
-    assert "IQM" in text[4] and "Mechanism: onsets" in text[4]
-    assert "Who reaches the target" in text[5] and "Figure H: Learner health" in text[6]
+    assert "Table 5: reward subsets" in text[2] and "Figure 9: random vs dynamic" in text[2]
+    assert "Figure 10: reward" in text[3] and "Headline claims: the paper beside" in text[3]
+    # the success notes' terms said once, in the caption; the notes are short
+    assert text[3].count("guide-led / policy-led") == 1
+    assert "Mechanism: onsets" in text[4] and "Who reaches the target" in text[4]
+    assert "Greedy evaluation" in text[5] and "Aggregates for few seeds" in text[5]
+    assert "IQM" in text[5]  # said why there is no IQM column (at most 2 runs)
+    assert "Figure H: Learner health" in text[6]
     assert "Remedies" not in "".join(text)  # no run has a remedy on
     assert "Appendix A: Runs aggregated" in text[7] and "nan_loss" in text[7]
     assert "Appendix B: Runs left out" in text[7] and "RUNNING" in text[7]
     assert "Appendix C: Learner health per run" in text[7]
+    # every table and figure says what it rests on
+    for name in ("table4", "table5", "claims", "greedy_eval", "aggregates", "mechanism",
+                 "attribution"):
+        md = (grid["out1"] / f"{name}.md").read_text()
+        assert "100 episodes (steps per episode not recorded) a run (the paper: " \
+               "5000 × 300)" in md.splitlines()[0], name
+    assert "greedy evaluation" in (grid["out1"] / "greedy_eval.md").read_text().lower()
+    assert "Figure 9:" in text[2] and "a run (the paper: 5000 × 300)" in " ".join(
+        text[2].split())
 
 
 def test_history_fallback_and_cache(store, tmp_path):

@@ -139,3 +139,56 @@ def test_a_long_caption_wraps_inside_the_text_width(tmp_path: Path) -> None:
     doc.save(tmp_path / "c.pdf", PDF_METADATA)
     text = PdfReader(tmp_path / "c.pdf").pages[0].extract_text()
     assert rule.split()[-1] in text and "Remedies:" in text
+
+
+def drawn_boxes(page) -> list[tuple[str, object]]:
+    """Every non-empty text of a PDF page (a matplotlib figure) with its box in pixels."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(page)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    return [(t.get_text(), t.get_window_extent(renderer)) for t in page.texts
+            if t.get_text().strip()]
+
+
+def test_a_landscape_document_keeps_one_orientation_whole_tables_and_no_widows() -> None:
+    rows = lambda n: [{"Run": f"run-{i:03d}", "Value": str(i)} for i in range(n)]  # noqa: E731
+    with matplotlib.rc_context(RC):
+        doc = Document("t", landscape=True)
+        doc.title_block("Title", "sub")
+        doc.fields([("key", "a long value " * 40)] * 8, gap=4.0)  # more than half a page
+        doc.table(table("short", "Table 1: short", rows(20)))  # fits a page: not split
+        assert len(doc.pages) == 2 and doc.fill()[0] > 0.5
+        doc.table(table("long", "Table 2: long", rows(200)))
+        # a figure that may shrink fills the room left instead of starting a page
+        pages, room = len(doc.pages), doc.room
+        doc.figure(lambda fig, rect: None, 6.0, "Figure 1: shrinks", least=1.0)
+        assert len(doc.pages) == pages and doc.room < room
+    assert all(p.get_figwidth() > p.get_figheight() for p in doc.pages)  # landscape only
+    text = [" ".join(t.get_text() for t in p.texts) for p in doc.pages]
+    assert sum("Table 1: short" in t for t in text) == 1  # on one page, whole
+    continued = [t for t in text if "Table 2: long" in t]
+    counts = [sum(f"run-{i:03d}" in t for i in range(200)) for t in continued]
+    assert sum(counts) == 200 and min(counts) >= 3  # no page holds fewer than 3 rows
+
+
+def test_no_text_of_a_page_overlaps_another() -> None:
+    """The title page's fields and verdicts, tables (a column a text) and captions: the
+    drawn boxes of the texts of every page are apart (matplotlib's own extents)."""
+    with matplotlib.rc_context(RC):
+        doc = Document("test report", landscape=True)
+        doc.title_block("Title", "sub")
+        doc.heading("What the runs say", 12)
+        doc.fields([("budget", "Each run trained 200 episodes × 30 steps. " * 6),
+                    ("claims", "None of the paper's 4 headline claims hold."),
+                    ("", "Success rate: " + "DDPG +5.2 points, " * 12)], gap=4.0)
+        doc.fields(verdicts(CLAIMS))
+        for t in (NARROW, WIDE, CLAIMS, LONG):
+            doc.table(t)
+    for k, page in enumerate(doc.pages):
+        found = drawn_boxes(page)
+        for i, (a, box_a) in enumerate(found):
+            for b, box_b in found[i + 1:]:
+                assert not box_a.padded(-0.5).overlaps(box_b.padded(-0.5)), (
+                    f"page {k + 1}: {a[:40]!r} overlaps {b[:40]!r}")

@@ -41,6 +41,12 @@ BAND_TEXT = "band: 95 % bootstrap interval of the IQM over seeds"
 PAPER_DASH = (0, (7, 2, 1.5, 2))  # dash-dot: the paper's level
 #: a paper level's legend entry: its mean over the whole of its 5000-episode schedule
 PAPER_MEAN = "paper {level:.0f} (mean over 5000 ep.)"
+#: ... and where it lies off the axis, marked at the panel's edge
+PAPER_OFF = "paper {level:.0f} (mean over 5000 ep.), {where} the axis"
+#: a paper level is drawn on the axis when it lies within this share of our data's span
+#: beyond the data; farther out it is marked at the edge (the axis is scaled to our data)
+REACH = 1 / 3
+EDGE_MARKERS = {"top": "^", "bottom": "v"}
 
 
 @dataclass
@@ -128,14 +134,38 @@ def _marks(ax: object, color: str, x: np.ndarray, m: np.ndarray, c: Curve) -> No
                     mec="black", mew=0.6)
 
 
-def _paper(ax: object, color: str, level: float, conv: float, x_max: float
-           ) -> list[Line2D]:
+def y_range(data_lo: float, data_hi: float, levels: list[float]) -> tuple[float, float]:
+    """The panels' y-range: our data's, widened to take in a paper level that lies
+    within :data:`REACH` of the data's span beyond it (a level farther out would squash
+    our curves into a band: it is marked at the edge instead, :func:`_paper`)."""
+    span = max(data_hi - data_lo, 1e-9)
+    lo, hi = data_lo, data_hi
+    for v in levels:
+        if data_lo - REACH * span <= v <= data_hi + REACH * span:
+            lo, hi = min(lo, v), max(hi, v)
+    return padded(lo, hi)
+
+
+def _paper(ax: object, color: str, level: float, conv: float, x_max: float,
+           ylim: tuple[float, float] | None = None, slot: int = 0) -> list[Line2D]:
     """The paper's mean return (a dash-dot line) and convergence episode (a diamond at
     the top, when within our episodes), and their legend entries: the texts stay off the
     data, in the panel's legend row. The mean return is the paper's over its 5000
-    episodes, said so in its entry (:data:`PAPER_MEAN`), not a level at any one of ours."""
+    episodes, said so in its entry (:data:`PAPER_MEAN`), not a level at any one of ours.
+    A level outside ``ylim`` (the axis is scaled to our data, :func:`y_range`) is a
+    triangle at the top or bottom edge in the curve's colour, the ``slot``-th from the
+    right, its value in its entry (:data:`PAPER_OFF`)."""
     out = []
-    if not math.isnan(level):
+    if not math.isnan(level) and ylim is not None and not ylim[0] <= level <= ylim[1]:
+        edge = "top" if level > ylim[1] else "bottom"
+        marker = EDGE_MARKERS[edge]
+        ax.plot([0.97 - 0.045 * slot], [1.0 if edge == "top" else 0.0], marker,
+                color=color, ms=7, mec="black", mew=0.6, transform=ax.transAxes,
+                clip_on=False, label="_paper_edge")
+        out.append(Line2D([], [], color=color, ls="", marker=marker, ms=6, mec="black",
+                          mew=0.6, label=PAPER_OFF.format(
+                              level=level, where="above" if edge == "top" else "below")))
+    elif not math.isnan(level):
         ax.axhline(level, color=color, ls=PAPER_DASH, lw=0.9, label="_paper")
         out.append(Line2D([], [], color=color, ls=PAPER_DASH, lw=0.9,
                           label=PAPER_MEAN.format(level=level)))
@@ -156,7 +186,7 @@ def _paper(ax: object, color: str, level: float, conv: float, x_max: float
 #: legend entry (the legend row holds the most entries of a panel), the key
 ALONE_IN, PAGE_IN = (3.0, 0.45, 0.13, 0.25), (1.35, 0.4, 0.11, 0.18)
 LEGEND_PAD = 0.06  # inches: the legend's border above and below its entries
-ALONE_PAD = (0.5, 0.1)  # inches above (the title) and below the rows, alone
+ALONE_PAD = (0.75, 0.1)  # inches above (the title, two lines) and below the rows, alone
 
 
 def _entries(algo: str, curves: list[Curve]) -> int:
@@ -206,8 +236,11 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
                           top=top, wspace=0.18, hspace=0.0, height_ratios=rows)
     bands = {algo: [(c, *curve_band(c.returns, window)) for c in curves if c.returns]
              for algo, curves in panels.items()}
-    lows = [b[3].min() for bs in bands.values() for b in bs]
-    highs = [b[4].max() for bs in bands.values() for b in bs]
+    lows = [float(np.nanmin(b[3])) for bs in bands.values() for b in bs]
+    highs = [float(np.nanmax(b[4])) for bs in bands.values() for b in bs]
+    levels = [paper_marks(a, b[0].label)[0] for a, bs in bands.items() for b in bs]
+    ylim = y_range(min(lows), max(highs), [v for v in levels if not math.isnan(v)]) \
+        if lows else None
     data_axes = []
     for col, (algo, drawn) in enumerate(bands.items()):
         ax, leg = fig.add_subplot(gs[0, col]), fig.add_subplot(gs[2, col])
@@ -216,15 +249,16 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
         ax.set_xlabel("episode")
         marks: list[Line2D] = []
         shared = coincide([m for _, _, m, _, _ in drawn])
+        off = 0  # paper levels marked at an edge so far in this panel
         for color, (c, x, m, lo, hi), turn in zip(COLORS, drawn, shared, strict=False):
             ax.plot(x, m, color=color, lw=1.2, ls=shared_style(*turn),
                     label=_curve_label(c))
             ax.fill_between(x, lo, hi, color=color, alpha=0.25, lw=0)
             _marks(ax, color, x, m, c)
             level, conv = paper_marks(algo, c.label)
-            marks += _paper(ax, color, level, conv, float(x[-1]))
-            lows += [level] if not math.isnan(level) else []
-            highs += [level] if not math.isnan(level) else []
+            marks += _paper(ax, color, level, conv, float(x[-1]), ylim, off)
+            off += ylim is not None and not math.isnan(level) and not (
+                ylim[0] <= level <= ylim[1])
         leg.axis("off")
         if drawn:
             handles, labels = ax.get_legend_handles_labels()
@@ -236,8 +270,8 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
                     transform=ax.transAxes)
         if col == 0:
             ax.set_ylabel("return, IQM over seeds\n(moving average)")
-    for ax in data_axes if lows else ():
-        ax.set_ylim(*padded(float(np.nanmin(lows)), float(np.nanmax(highs))))
+    for ax in data_axes if ylim is not None else ():
+        ax.set_ylim(*ylim)
     key = [Patch(color="grey", alpha=0.35, label=BAND_TEXT),
            Line2D([], [], color="black", ls="--", marker="o", ms=4, lw=0.9,
                   label="convergence episode (mean of converged seeds)"),

@@ -35,9 +35,11 @@ LOG_PANELS = ("explore", "q_abs")
 SHARED = ("return", "saturation", "q_abs")
 #: what the lines, bands and marks are (the figure's key)
 KEY = ("line: median of the smoothed curves over a reading's seeds; band: their min-max; "
-       "dashed: every seed unhealthy; dotted line: the reading's earliest first broken "
+       "dashed: every seed unhealthy\ndotted line: the reading's earliest first broken "
        "rule, \u25b2: each seed's; colours taking turns along one path: lines that "
        "coincide")
+KEY_FONT = 8.0  # points: the key, as the figure's other text (rcParams font.size)
+KEY_IN = 0.5  # inches from the axes' bottom to the key's top (under the x labels)
 ROW_IN = 2.1  # a row's height when alone, inches (a crowded legend's row: more)
 #: a column's y-range (None: the panel's own), log or linear
 Limits = dict[str, tuple[float, float, bool]]
@@ -237,22 +239,22 @@ def health_figure(title: str, configs: list[tuple[str, list[SeedSeries]]],
     texts = [_row_text(groups) for _, groups in grouped]
     slots = row_heights(configs, row_in) or [row_in]
     ratios = None if all(h == row_in for h in slots) else slots
-    height = 0.9 + row_in * rows  # inches, when alone
+    height = 1.1 + row_in * rows  # inches, when alone
     if ratios is not None:  # the axes 1/1.3 of each row's height, spaced by hspace 0.3
         cells = [h / 1.3 for h in slots]
-        height = 1.45 + sum(cells) + 0.3 * sum(cells) / rows * (rows - 1)
+        height = 1.65 + sum(cells) + 0.3 * sum(cells) / rows * (rows - 1)
     alone = fig is None
     if fig is None:
         fig = Figure(figsize=(12.5, height))
     limits = health_limits(configs, window) if limits is None else limits
     colors = health_colors(configs) if colors is None else colors
-    left, bottom, right, top = rect or (0.05, 0.75 / height, 0.99, 1 - 0.7 / height)
+    left, bottom, right, top = rect or (0.05, 0.95 / height, 0.99, 1 - 0.7 / height)
     gs = fig.add_gridspec(rows, len(HEALTH_PANELS) + 1, left=left, bottom=bottom,
                           right=right, top=top, wspace=0.28, hspace=0.3,
                           width_ratios=(1,) * len(HEALTH_PANELS) + (1.3,),
                           height_ratios=ratios)
-    fig.text((left + right) / 2, bottom - 0.5 / fig.get_figheight(), KEY, ha="center",
-             va="top", fontsize=6.5)  # under the x labels
+    fig.text((left + right) / 2, bottom - KEY_IN / fig.get_figheight(), KEY, ha="center",
+             va="top", fontsize=KEY_FONT, linespacing=1.3)  # under the x labels
     axes = gs[:, :-1].subgridspec(rows, len(HEALTH_PANELS), wspace=0.28, hspace=0.3,
                                   height_ratios=ratios
                                   ).subplots(sharex=True, squeeze=False)

@@ -15,7 +15,7 @@ from matplotlib.patches import Patch
 from reports.figure_style import cycle
 
 WIDTH = 40  # characters of a line's name that the column holds at FONT
-FONT, UNDER_FONT, TITLE_FONT = 6.5, 6.2, 7.5  # points
+FONT, UNDER_FONT, TITLE_FONT = 7.5, 7.0, 8.0  # points
 LINE_IN = FONT * 1.25 / 72  # one text line, inches
 SPACING = 0.5  # matplotlib's labelspacing (font sizes between two entries)
 CROWDED = 4  # more lines than this in a row: each entry on as few text lines as fit

@@ -7,6 +7,8 @@ hand-made runs and curves, no store."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -227,3 +229,59 @@ def test_the_remedies_and_health_figures_have_no_text_on_another() -> None:
                                     for arm in ARMS for k in range(3)])
             for a in ("DDPG", "SAC")]
     assert_nothing_overlaps(health_figure("t", rows))
+
+
+def quick_panels() -> dict[str, list[Curve]]:
+    """Figure 9 of the quick grid: returns of 30-step episodes (-40 to +15), the paper's
+    levels of 300-step ones (DDPG 81 and -111, TD3 93 and -197, SAC 133 and -78)."""
+    ramp = lambda a, b: np.linspace(a, b, 200)  # noqa: E731
+    return {a: [Curve("random", [ramp(-35, -30) + k for k in range(3)], 174.0, 1),
+                Curve("dynamic", [ramp(12, -31) + k for k in range(3)], math.nan, 0,
+                      71.0, -30.7, 3)] for a in ("ddpg", "td3", "sac")}
+
+
+@pytest.mark.parametrize("alone", [True, False])
+def test_the_axis_is_scaled_to_our_data_and_the_papers_levels_marked_at_its_edge(
+        alone: bool) -> None:
+    if alone:
+        fig = curves_figure("Figure 9: random vs dynamic\n200 episodes × 30 steps a run",
+                            quick_panels())
+    else:
+        fig = Figure(figsize=LANDSCAPE)
+        curves_figure("", quick_panels(), fig=fig,
+                      rect=page_rect(curves_height(quick_panels())))
+    found = assert_nothing_overlaps(fig)  # the paper's labels off each other and the data
+    axes = [ax for ax in fig.axes if ax.get_title()]
+    for ax in axes:
+        lo, hi = ax.get_ylim()
+        assert -45 < lo < -35 and 15 < hi < 25  # our curves, not stretched to ±200
+        edge = [ln for ln in ax.get_lines() if ln.get_label() == "_paper_edge"]
+        assert {(ln.get_marker(), float(ln.get_ydata()[0])) for ln in edge} == {
+            ("^", 1.0), ("v", 0.0)}  # one above the top edge, one below the bottom
+        assert not [ln for ln in ax.get_lines() if ln.get_label() == "_paper"]
+    texts = [t for t, _ in found]
+    assert "paper 81 (mean over 5000 ep.), above the axis" in texts
+    assert "paper -111 (mean over 5000 ep.), below the axis" in texts
+    assert "paper 133 (mean over 5000 ep.), above the axis" in texts
+    # a level near our data is drawn on the axis, which takes it in
+    near = {"ddpg": [Curve("dynamic", [np.linspace(60, -31, 200)] * 3)]}
+    ax = next(a for a in curves_figure("t", near).axes if a.get_title())
+    assert ax.get_ylim()[1] > 80.7 and [ln for ln in ax.get_lines()
+                                        if ln.get_label() == "_paper"]
+
+
+def test_the_health_key_is_read_at_the_figures_font_size() -> None:
+    from reports.health_figure import KEY, KEY_FONT
+    from reports.health_legend import FONT
+
+    ep = np.arange(1.0, N + 1)
+    cols = {"return": np.linspace(0, -1, N), "explore": np.linspace(1, 0.1, N),
+            "saturation": np.full(N, 0.3), "q_abs": np.linspace(1, 9, N)}
+    fig = health_figure("t", [("DDPG dynamic R_all", [SeedSeries("s0-x", ep, cols)])])
+    key = next(t for t in fig.texts if t.get_text() == KEY)
+    assert key.get_fontsize() == KEY_FONT >= 8 and FONT >= 7.5
+    assert_nothing_overlaps(fig)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    box = key.get_window_extent(canvas.get_renderer())
+    assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= fig.bbox.width  # inside the figure

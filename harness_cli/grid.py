@@ -37,42 +37,33 @@ def _hours(text: str) -> float:
 
 
 def cmd_grid(args: argparse.Namespace) -> int:
-    """Check the grid and the selection, then run it (the launcher's exit status)."""
-    from harness.grids.grid import (
-        GridError,
-        check_export_dir,
-        check_stale_after,
-        check_workers,
-        load_grid,
-    )
-    from harness.grids.selection import parse_selection
+    """Check the arguments, load the grid and its selection (once), then run it (the
+    launcher's exit status)."""
+    from harness.grids.grid import GridError
+    from harness.grids.request import prepare
 
     try:  # a bad grid is refused before the launcher (torch, MLflow, Ray) is imported
-        check_workers(args.workers, args.backend)
-        check_stale_after(args.stale_after)
-        check_export_dir(None if args.dry_run else args.export)
-        parse_selection(load_grid(args.file), args.study, args.where)
+        request = prepare(args.file, studies=args.study, where=args.where,
+                          workers=args.workers, backend=args.backend,
+                          population=args.population, stale_after_s=args.stale_after,
+                          ray_address=args.ray_address, dry_run=args.dry_run,
+                          export=args.export,
+                          export_left_out=[GREEDY_GIF] if args.no_gif else [],
+                          max_hours=args.max_hours)
     except GridError as exc:
         return fail(str(exc))
     if args.no_gif and not args.export:
         return fail("--no-gif: only with --export DIR (it says what the export leaves out)")
-    from harness.grids.launch import run_grid
+    from harness.grids.launch import launch
     from harness_cli.ui import with_study_link
 
-    run_grid = with_study_link(run_grid, args.file, args.dry_run)  # the UI's link, start and end
+    launch = with_study_link(launch, args.file, args.dry_run)  # the UI's link, start and end
 
     if args.state_uri:  # the launcher and its workers read it from the environment
         os.environ["HARNESS_STATE_URI"] = args.state_uri
     command = args.command or shlex.join(["harness", *sys.argv[1:]])
     try:
-        return run_grid(args.file, workers=args.workers, backend=args.backend,
-                        dry_run=args.dry_run, ray_address=args.ray_address,
-                        stale_after_s=args.stale_after, command=command,
-                        progress=not args.no_progress, population=args.population,
-                        studies=args.study or None, where=args.where or None,
-                        export=args.export,
-                        export_left_out=[GREEDY_GIF] if args.no_gif else [],
-                        max_hours=args.max_hours)
+        return launch(request, command=command, progress=not args.no_progress)
     except Exception as exc:  # a store the launcher did not expect to refuse a write
         full = storage_failure(exc)
         if full is None:

@@ -381,3 +381,28 @@ def test_a_cuda_device_is_refused_where_there_is_none() -> None:
                        "not available$"):
         parse_grid(_with("overrides", {"device": "cuda"}), "<x>")
     assert parse_grid(_with("overrides", {"device": "auto"}), "<x>")  # auto falls back to cpu
+
+
+def test_one_walk_loads_the_grid_selects_and_checks_the_arguments_once(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    """``harness grid FILE --dry-run``: the file is read, the selection parsed and the
+    arguments checked once; the launcher takes the request built from them."""
+    from harness.grids import grid as grid_module
+    from harness.grids import request
+
+    calls: collections.Counter[str] = collections.Counter()
+
+    def counted(name: str, real):  # noqa: ANN001, ANN202
+        def call(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            calls[name] += 1
+            return real(*args, **kwargs)
+        return call
+
+    monkeypatch.setattr(grid_module, "load_grid", counted("load", grid_module.load_grid))
+    monkeypatch.setattr(request, "parse_selection", counted("select",
+                                                            request.parse_selection))
+    monkeypatch.setattr(request, "check_arguments", counted("check",
+                                                            request.check_arguments))
+    assert main_grid([str(GRIDS / "smoke.yaml"), "--dry-run", "--study", "table4"]) == 0
+    assert "would start" in capsys.readouterr().out
+    assert calls == {"load": 1, "select": 1, "check": 1}

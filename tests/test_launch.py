@@ -275,9 +275,9 @@ def test_a_busy_store_while_polling_progress_does_not_end_the_driver(
     def busy(*_args: object, **_kw: object) -> int:
         raise MlflowException("(sqlite3.OperationalError) database is locked")
 
-    from harness.grids import launch
+    from harness.grids import progress
 
-    monkeypatch.setattr(launch, "_episodes_by_run", busy)
+    monkeypatch.setattr(progress, "episodes_by_run", busy)
     path = tiny_grid(tmp_path / "g.yaml", algos=("ddpg",))
     assert run_grid(path, workers=1, progress=True) == 0
     assert len(_finished_by_hash(store, "tiny")) == 1
@@ -328,15 +328,15 @@ def test_the_bar_draws_on_a_terminal_that_reports_no_size(
     import struct
     import termios
 
-    from harness.grids import launch
     from harness.grids.planning import Population, population_cost
+    from harness.grids.progress import Progress
 
     spec = expand(parse_grid(yaml.safe_load(tiny_grid(tmp_path / "g.yaml").read_text())))[0]
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 0, 0, 0, 0))
     with os.fdopen(slave, "w") as tty:
         monkeypatch.setattr(sys, "stderr", tty)
-        bar = launch._Progress("grid tiny", [Population([spec], cost=population_cost(
+        bar = Progress("grid tiny", [Population([spec], cost=population_cost(
             [spec.config]))], workers=1, enabled=True)
         bar.episodes = {spec.config_hash: 1}
         bar.show("runs 0/1 done")

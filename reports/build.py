@@ -272,7 +272,7 @@ def make_report(grid_name: str, tracking_uri: str, out_dir: Path, *,
         write_table(t, out_dir)
     told = story.story(claims, agg, frame[frame["run_id"].isin(paper["run_id"])],
                        h_paper, len(per_run), _health_counts(data, health),
-                       exclude_unhealthy)
+                       exclude_unhealthy, done)
     horizons = [("horizon", h_all.caption()),
                 ("greedy evaluation", "the policy alone, no guide, no noise: "
                  + "; ".join(x for x in (h_all.greedy(), h_all.final()) if x))]

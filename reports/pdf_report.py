@@ -1,9 +1,9 @@
 """What goes where in ``report.pdf`` (the layout engine is :mod:`reports.pdf`).
 
 Every page landscape. The first page tells the story (:mod:`reports.story`: the budget
-beside the paper's, which claims hold, why not, what the policy does alone, health),
-then the claims' overall verdicts, the completeness of the grid (and the missing
-configurations), provenance and definitions. Then Tables 4 and 5, Figures 9 and 10
+beside the paper's, which claims hold, why not, what the policy does alone, health,
+completeness), then the completeness of the grid (the missing configurations named),
+the claims' overall verdicts, provenance and definitions. Then Tables 4 and 5, Figures 9 and 10
 (where the grid has their comparisons; else a line each saying why not), the claims
 with their verdicts, the mechanism (onsets; greedy policy vs guide alone vs rest), the
 greedy evaluation, the aggregates for few seeds and the extra axes, the remedies page
@@ -129,22 +129,23 @@ def health_pages(heights: list[float], first: int | None = None
 
 
 def _title_page(doc: Document, c: Contents) -> None:
-    """The story first (what the runs say, from the numbers), then the verdicts, the
-    completeness, and the provenance and definitions (flowing on as they need)."""
+    """The story first (what the runs say, from the numbers), then the completeness (what
+    is missing, named), the verdicts, and the provenance and definitions (flowing on as
+    they need)."""
     doc.title_block("UR5 DRL ablation report", f"grid {c.grid_name}")
     if c.story:
         doc.heading("What the runs say", 12)
         doc.fields(c.story, gap=4.0)
+    doc.heading("Completeness", 12)  # what is missing, named on the first page
+    if len(c.completeness.display):
+        doc.table(c.completeness)
+    else:
+        doc.fields([("", c.completeness.caption)])
     doc.heading("Claims: overall verdicts (details: the claims table)", 12)
     doc.fields([(v, t) for t, v in verdicts(c.tables[2])])
     if c.remedies:
         doc.heading("Remedies: verdicts (details: the remedies page)", 12)
         doc.fields(remedy_verdicts(c.remedies[0]))
-    doc.heading("Completeness", 12)
-    if len(c.completeness.display):
-        doc.table(c.completeness)
-    else:
-        doc.fields([("", c.completeness.caption)])
     doc.heading("Provenance and definitions", 12)
     doc.fields(c.summary)
 

@@ -1,6 +1,6 @@
 """The report's first page: what the runs say, in sentences built from the numbers.
 
-Five short paragraphs, each computed from the tables the report prints (nothing here is
+Six short paragraphs, each computed from the tables the report prints (nothing here is
 hard-coded text about a result; ``docs/report.md``, *The first page*):
 
 - **budget**: the episodes × steps a run trained, against the paper's 5000 × 300, and the
@@ -11,7 +11,9 @@ hard-coded text about a result; ``docs/report.md``, *The first page*):
   successful training episode and the blend rate then) and the collapse of the curves;
 - **alone**: what the greedy policy does without the guide and the noise (reached,
   success), beside the guide alone and an arm at rest on the same scenarios;
-- **health**: how many runs the learner rules flag.
+- **health**: how many runs the learner rules flag;
+- **completeness**: how many of the grid's configurations finished (the missing ones are
+  named in the completeness table right under the story).
 
 The horizon and evidence are :class:`reports.horizon.Horizon`'s.
 """
@@ -24,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from reports.completeness import Completeness
 from reports.horizon import PAPER_EPISODES, PAPER_STEPS, Horizon, signed_pct, span
 from reports.tables import ALGOS, LABELS, Table, load_paper
 
@@ -269,17 +272,31 @@ def health_text(n_bad: int, n: int, dynamic_bad: int, random_bad: int,
             f"dynamic-strategy, {random_bad} random-strategy; Figure H, Appendix), {how}.")
 
 
+def completeness_text(done: Completeness | None) -> str:
+    """What of the grid finished: ``84 of 84 configurations finished, complete`` or
+    ``INCOMPLETE: k missing``, the missing named below."""
+    if done is None:
+        return "Not checked: no grid was given to check the runs against."
+    if done.complete:
+        return f"{done.finished} of {done.expected} configurations finished, complete."
+    return (f"{done.finished} of {done.expected} configurations finished, INCOMPLETE: "
+            f"{len(done.missing)} missing (named below); every number above rests on "
+            "what finished.")
+
+
 def story(claims: Table, agg: pd.DataFrame, frame: pd.DataFrame, h: Horizon,
-          n_all: int, health: tuple[int, int, int, int], excluded: bool
-          ) -> list[tuple[str, str]]:
+          n_all: int, health: tuple[int, int, int, int], excluded: bool,
+          done: Completeness | None = None) -> list[tuple[str, str]]:
     """The first page's paragraphs, ``(key, text)``: ``claims`` and ``agg`` of the runs
     of Tables 4-5 (``frame``: their :func:`reports.mechanism.run_frame`), ``h`` their
     horizon, ``n_all`` the runs aggregated in all, ``health`` (unhealthy, judged,
-    unhealthy dynamic, unhealthy random)."""
+    unhealthy dynamic, unhealthy random), ``done`` the grid's completeness (None: not
+    checked)."""
     n_configs = int(frame.groupby(["algo", "strategy", "reward"]).ngroups) if len(frame) else 0
     first, *each = claims_text(claims.data, agg)
     return [("budget", budget_text(h, len(frame), n_configs, n_all)),
             ("claims", first), *(("", line) for line in each),
             ("why", why_text(frame)),
             ("policy alone", alone_text(frame, h)),
-            ("health", health_text(*health, excluded))]
+            ("health", health_text(*health, excluded)),
+            ("completeness", completeness_text(done))]

@@ -181,9 +181,22 @@ def test_the_story_is_keyed_paragraphs() -> None:
     told = story.story(claims, aggregate(frame), frame, horizon(frame, params), 18,
                        (5, 18, 5, 0), False)
     keys = [k for k, _ in told]
-    assert keys == ["budget", "claims", "", "", "", "", "why", "policy alone", "health"]
-    assert told[-1][1] == ("5 of 18 runs are unhealthy by the learner rules (5 "
+    assert keys == ["budget", "claims", "", "", "", "", "why", "policy alone", "health",
+                    "completeness"]
+    assert told[-1][1] == "Not checked: no grid was given to check the runs against."
+    assert told[-2][1] == ("5 of 18 runs are unhealthy by the learner rules (5 "
                            "dynamic-strategy, 0 random-strategy; Figure H, Appendix), "
                            "included in every number above.")
     assert all(isinstance(v, str) and v for _, v in told)
     assert not np.isnan(Horizon((200,), (30,), (), (3,), (3,), (20,), ()).env_steps)
+
+
+def test_an_incomplete_grid_says_so_on_the_first_page() -> None:
+    from reports.completeness import Completeness, Missing
+
+    gone = [Missing("ddpg-random-all-s1", "abc", "no run")] * 2
+    assert story.completeness_text(Completeness(4, 2, gone)) == (
+        "2 of 4 configurations finished, INCOMPLETE: 2 missing (named below); every "
+        "number above rests on what finished.")
+    assert story.completeness_text(Completeness(84, 84)) == (
+        "84 of 84 configurations finished, complete.")

@@ -136,10 +136,11 @@ def _title_page(doc: Document, c: Contents) -> None:
     if c.story:
         doc.heading("What the runs say", 12)
         doc.fields(c.story, gap=4.0)
-    doc.heading("Completeness", 12)  # what is missing, named on the first page
-    if len(c.completeness.display):
+    if len(c.completeness.display):  # what is missing, named on the first page
+        doc.heading("Completeness", 12)
         doc.table(c.completeness)
-    else:
+    elif not c.story:  # else the story's completeness line says it
+        doc.heading("Completeness", 12)
         doc.fields([("", c.completeness.caption)])
     doc.heading("Claims: overall verdicts (details: the claims table)", 12)
     doc.fields([(v, t) for t, v in verdicts(c.tables[2])])

@@ -197,7 +197,7 @@ def test_pdf_pages(grid):
     assert "SAC +55.0 points against the paper's +72.72 to +82.62" in first
     assert "SAC +210 % against the paper's +147 % to +270 %: holds" in first
     assert "does not hold success rate +72.72-82.62 points" in first  # verdicts
-    assert "Completeness: not checked (no grid given)" in first
+    assert "completeness Not checked: no grid was given" in first  # the story's line
     assert "completeness not checked (no grid given" in text[1]  # provenance, page 2
     assert "tiny" in text[1] and "c0ffee" in text[1] and "smoke" in text[1]
     assert "1 failed" in text[1] and "1 unfinished" in text[1]

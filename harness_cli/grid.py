@@ -55,20 +55,28 @@ def cmd_grid(args: argparse.Namespace) -> int:
     if args.no_gif and not args.export:
         return fail("--no-gif: only with --export DIR (it says what the export leaves out)")
     from harness.grids.launch import launch
-    from harness_cli.ui import with_study_link
-
-    launch = with_study_link(launch, args.file, args.dry_run)  # the UI's link, start and end
+    from harness_cli.ui import print_grid_link
 
     if args.state_uri:  # the launcher and its workers read it from the environment
         os.environ["HARNESS_STATE_URI"] = args.state_uri
     command = args.command or shlex.join(["harness", *sys.argv[1:]])
+    started = []  # the UI link, printed once the refusals are past and again at the end
+
+    def on_start() -> None:
+        started.append(True)
+        print_grid_link(request.grid, args.file, create=True)
+
     try:
-        return launch(request, command=command, progress=not args.no_progress)
+        return launch(request, command=command, progress=not args.no_progress,
+                      on_start=on_start)
     except Exception as exc:  # a store the launcher did not expect to refuse a write
         full = storage_failure(exc)
         if full is None:
             raise
         return fail(full, 1)
+    finally:
+        if started:
+            print_grid_link(request.grid, args.file, create=False)
 
 
 def register(sub: Any) -> None:

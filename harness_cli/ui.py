@@ -9,7 +9,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
 from harness.contract import (
@@ -30,6 +30,8 @@ from harness_cli.common import ENVIRONMENT, add_command
 if TYPE_CHECKING:
     from mlflow.entities import Experiment
     from mlflow.tracking import MlflowClient
+
+    from harness.grids.grid import Grid
 
 # -- the study view: the link `harness ui` and `harness grid` print ------------------------
 #: MLflow 3's UI opens on its GenAI pages unless the URL names the model-training workflow
@@ -149,14 +151,14 @@ def _grid_description(grid: Any, grid_file: str) -> str:
             "success (`summary/success_rate`). `harness report` builds the PDF report.\n")
 
 
-def grid_link(grid_file: str, create: bool = True) -> str | None:
-    """The study link of the grid ``grid_file`` (its experiment created, described and
-    given the study view first when ``create``); None where it cannot be had (no store
-    yet and not ``create``, a store that refuses): the grid's own errors say why."""
+def grid_link(grid: Grid, grid_file: str, create: bool = True) -> str | None:
+    """The study link of ``grid`` (read from ``grid_file``; its experiment created,
+    described and given the study view first when ``create``); None where it cannot be
+    had (no store yet and not ``create``, a store that refuses): the grid's own errors
+    say why."""
     try:
         from harness.contract import resolve_tracking_uri
         from harness.grids.checks import extras
-        from harness.grids.grid import load_grid
         from harness.store.client import (
             client,
             ensure_experiment,
@@ -164,7 +166,6 @@ def grid_link(grid_file: str, create: bool = True) -> str | None:
             store_exists,
         )
 
-        grid = load_grid(grid_file)
         uri = resolve_tracking_uri()
         if not create and not store_exists(uri):
             return None
@@ -188,25 +189,10 @@ def grid_link(grid_file: str, create: bool = True) -> str | None:
         return None
 
 
-def with_study_link(launch: Callable[..., int], grid_file: str,
-                    dry_run: bool) -> Callable[..., int]:
-    """``launch`` (``harness grid``'s launcher) printing the study's link in the MLflow
-    UI before it starts and after it ends; ``launch`` itself for a dry run."""
-    if dry_run:
-        return launch
-
-    def run(*args: Any, **kwargs: Any) -> int:
-        _print_grid_link(grid_file, create=True)
-        try:
-            return launch(*args, **kwargs)
-        finally:
-            _print_grid_link(grid_file, create=False)
-
-    return run
-
-
-def _print_grid_link(grid_file: str, create: bool) -> None:
-    link = grid_link(grid_file, create)
+def print_grid_link(grid: Grid, grid_file: str, create: bool) -> None:
+    """Print ``grid``'s study link in the MLflow UI (``harness grid`` does once its
+    refusals are past, and at its end); nothing where there is none (:func:`grid_link`)."""
+    link = grid_link(grid, grid_file, create)
     if link is not None:
         where = "" if "//127.0.0.1:" not in link else " (start it with `harness ui`)"
         print(f"the study in the MLflow UI{where}: {link}", file=sys.stderr, flush=True)

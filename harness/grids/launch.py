@@ -117,9 +117,11 @@ class _PoolSlot:
 
 
 def launch(request: GridRequest, *, tracking_uri: str | None = None,
-           command: str | None = None, progress: bool = True) -> int:
+           command: str | None = None, progress: bool = True,
+           on_start: Callable[[], None] | None = None) -> int:
     """Run (or list) a prepared grid: :func:`run_grid` once the grid and arguments are
-    valid; the same exit codes."""
+    valid; the same exit codes. ``on_start`` is called once the refusals that create
+    nothing are past, before the store is opened (``harness grid`` prints the UI link)."""
     try:  # HARNESS_STATE_URI (--state-uri): a scheme fsspec does not know is refused here
         resolved_state_uri()
     except ValueError as exc:
@@ -139,6 +141,8 @@ def launch(request: GridRequest, *, tracking_uri: str | None = None,
         return 2
     if request.dry_run:
         return _dry_run(request, uri)
+    if on_start is not None:
+        on_start()
     stop = Stop()
     slot = _PoolSlot(request, stop)
     claims: Claims | None = None

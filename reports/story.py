@@ -5,17 +5,14 @@ hard-coded text about a result; ``docs/report.md``, *The first page*):
 
 - **budget**: the episodes × steps a run trained, against the paper's 5000 × 300, and the
   evidence (runs, seeds a configuration, greedy evaluation episodes);
-- **claims**: how many of the paper's claims hold, and each claim's numbers beside the
-  paper's;
+- **claims**: how many of the paper's claims hold, each claim's numbers beside its;
 - **why**: the mechanism's onsets (actor saturation, Q past the return cap, the last
   successful training episode and the blend rate then) and the collapse of the curves;
-- **alone**: what the greedy policy does without the guide and the noise (reached,
-  success), beside the guide alone and an arm at rest on the same scenarios;
-- **health**: how many runs the learner rules flag;
-- **completeness**: how many of the grid's configurations finished (the missing ones are
-  named in the completeness table right under the story).
-
-The horizon and evidence are :class:`reports.horizon.Horizon`'s.
+- **policy alone**: the greedy policy without guide and noise (reached, success),
+  beside the guide alone and an arm at rest on the same scenarios;
+- **health**: how many runs the learner rules flag; **completeness**: how many of the
+  grid's configurations finished (the missing named in the table under the story).
+Horizon and evidence: :class:`reports.horizon.Horizon`.
 """
 
 from __future__ import annotations

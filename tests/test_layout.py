@@ -18,12 +18,12 @@ REASON = "Longer than 300 lines because"
 SHORT = (*PACKAGES, "envs", "reports")  # every module here is short or says why
 # Long modules whose reason is written here rather than in their docstring, each with it.
 LONG_FOR_NOW: dict[str, str] = {
-    "reports.build": "being split; see issue 39.5",
-    "reports.fetch": "being split; see issue 39.5",
-    "reports.paper_claims": "being split; see issue 39.5",
-    "reports.pdf": "being split; see issue 39.5",
-    "reports.story": "being split; see issue 39.5",
-    "reports.tables": "being split; see issue 39.5",
+    # reports/ came under the rule with issue 39.5; these are not split yet.
+    "reports.build": "not split yet: the report's assembly (306 lines)",
+    "reports.fetch": "not split yet: MLflow reads of runs, evals, finals (324 lines)",
+    "reports.paper_claims": "not split yet: the four claims' checks (307 lines)",
+    "reports.pdf": "not split yet: the PDF's pages and layout (375 lines)",
+    "reports.tables": "not split yet: Tables 4-5 and the greedy tables (447 lines)",
 }
 # The layers, lowest first: a module imports from its own layer or a lower one, never a
 # higher one (an import inside a function counts). A name stands for its module and every
@@ -261,3 +261,10 @@ def test_package_files_import_nothing(name: str) -> None:
     tree = ast.parse(path.read_text(encoding="utf-8"))
     imports = [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
     assert not imports, f"{path.relative_to(REPO)} imports at line {imports[0].lineno}"
+
+
+def test_every_long_for_now_entry_is_still_long() -> None:
+    """An entry of LONG_FOR_NOW whose module has come under 300 lines is stale."""
+    stale = [name for name in LONG_FOR_NOW
+             if len((REPO / (name.replace(".", "/") + ".py")).read_text().splitlines()) <= 300]
+    assert not stale, f"LONG_FOR_NOW entries now short (remove them): {stale}"

@@ -19,6 +19,8 @@ from harness_cli.main import main as harness
 from reports.build import build_report
 from reports.fetch import fetch_grid
 
+pytestmark = pytest.mark.slow  # trains runs and builds PDFs
+
 _spec = importlib.util.spec_from_file_location(
     "report_speed", Path(__file__).resolve().parents[1] / "benchmarks" / "report_speed.py")
 report_speed = importlib.util.module_from_spec(_spec)

@@ -144,6 +144,7 @@ def test_axis_detection_and_table() -> None:
             "Greedy return"} <= set(t.display.columns)
 
 
+@pytest.mark.slow  # builds a report from trained runs
 def test_tiny_grid_with_an_extra_axis(store: str, tmp_path: Path) -> None:
     from harness_cli.main import main as cli_main
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import matplotlib
 import pandas as pd
+import pytest
 from pypdf import PdfReader
 
 from reports.figures import PDF_METADATA, RC
@@ -57,6 +58,7 @@ def build(path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow  # builds a report from trained runs
 def test_pdf_reads_back_with_captions_verdicts_and_orientation(tmp_path: Path) -> None:
     reader = PdfReader(build(tmp_path / "a.pdf"))
     text = [p.extract_text() for p in reader.pages]
@@ -79,6 +81,7 @@ def test_pdf_reads_back_with_captions_verdicts_and_orientation(tmp_path: Path) -
     assert all(t.startswith(f"test report {i + 1}") for i, t in enumerate(text[:4]))
 
 
+@pytest.mark.slow  # builds a report from trained runs
 def test_pdf_is_byte_identical_when_built_twice(tmp_path: Path) -> None:
     a = build(tmp_path / "a.pdf").read_bytes()
     assert a == build(tmp_path / "b.pdf").read_bytes()

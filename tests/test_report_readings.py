@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 import yaml
 from pypdf import PdfReader
 
@@ -75,6 +76,7 @@ def test_no_readings_study_gives_no_table() -> None:
     assert readings.claims_by_reading(GridData("g", paper_only), per_run, {}, False) is None
 
 
+@pytest.mark.slow  # builds a report from trained runs
 def test_a_grid_with_a_readings_study_keeps_table4_to_the_default_reading(
         store: str, tmp_path: Path) -> None:
     from harness_cli.main import main as cli_main

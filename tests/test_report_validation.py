@@ -21,6 +21,7 @@ def test_verdict_places_ours_against_the_peers_interval(ours: float, expected: s
     assert verdict(ours, -200.0, -120.0, peer_seeds=1).startswith("n/a (one peer seed")
 
 
+@pytest.mark.slow  # builds a report from trained runs
 def test_validation_page_from_ours_and_sb3_runs(store: str, tmp_path: Path) -> None:
     for algo in ("td3", "sb3-td3"):
         for seed in (0, 1):
@@ -40,6 +41,7 @@ def test_validation_page_from_ours_and_sb3_runs(store: str, tmp_path: Path) -> N
     assert "Validation: final greedy return" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow  # builds a report from trained runs
 def test_no_page_without_peer_runs(store: str, tmp_path: Path) -> None:
     config = make_config("td3", "smoke", env="Pendulum-v1", strategy="random", max_steps=15)
     assert train(config, experiment="solo").status == "FINISHED"

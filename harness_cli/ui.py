@@ -195,7 +195,7 @@ def print_grid_link(grid: Grid, grid_file: str, create: bool) -> None:
     link = grid_link(grid, grid_file, create)
     if link is not None:
         where = "" if "//127.0.0.1:" not in link else " (start it with `harness ui`)"
-        print(f"the study in the MLflow UI{where}: {link}", file=sys.stderr, flush=True)
+        print(f"the study in the MLflow UI{where}: {link}", flush=True)
 
 
 def cmd_ui(args: argparse.Namespace) -> int:

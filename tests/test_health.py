@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -344,7 +345,9 @@ def test_diverging_run_is_flagged_and_the_report_lists_it(
     assert claims.loc[("success_gain", "ddpg"), "n_runs"] == 2
     assert claims.loc[("success_gain", "ddpg"), "n_unhealthy"] == 1
     pages = [p.extract_text() for p in PdfReader(out / "report.pdf").pages]
-    assert "1 of 2 runs unhealthy, included in tables and claims" in pages[0]
+    first_page = " ".join(pages[0].split())  # the PDF's line breaks as spaces
+    assert re.search(r"1 of 2 runs are unhealthy by the learner rules \(.*\), included in "
+                     r"every number above", first_page), first_page
     assert any("Learner health" in p and first.rule in p for p in pages)
     assert "2 (1 unhealthy)" in (out / "claims.md").read_text()
 
@@ -364,8 +367,9 @@ def test_diverging_run_is_flagged_and_the_report_lists_it(
     assert claims.loc[("success_gain", "ddpg"), "n_unhealthy"] == 1
     assert "1 (1 unhealthy left out)" in (out2 / "claims.md").read_text()
     assert len(pd.read_csv(out2 / "health_runs.csv")["run_id"].unique()) == 2
-    title = PdfReader(out2 / "report.pdf").pages[0].extract_text()
-    assert "1 left out of tables and claims (--exclude-unhealthy)" in title
+    title = " ".join(PdfReader(out2 / "report.pdf").pages[0].extract_text().split())
+    assert re.search(r"1 of 2 runs are unhealthy by the learner rules \(.*\), left out of "
+                     r"the tables and claims \(--exclude-unhealthy\)", title), title
 
 
 def test_the_report_rebuilds_a_tuned_sac_config_from_its_params() -> None:

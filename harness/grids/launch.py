@@ -120,8 +120,8 @@ def launch(request: GridRequest, *, tracking_uri: str | None = None,
            command: str | None = None, progress: bool = True,
            on_start: Callable[[], None] | None = None) -> int:
     """Run (or list) a prepared grid: :func:`run_grid` once the grid and arguments are
-    valid; the same exit codes. ``on_start`` is called once the refusals that create
-    nothing are past, before the store is opened (``harness grid`` prints the UI link)."""
+    valid; the same exit codes. ``on_start`` is called once the store holds the grid's
+    experiment and the plan is made (``harness grid`` prints the UI link then)."""
     try:  # HARNESS_STATE_URI (--state-uri): a scheme fsspec does not know is refused here
         resolved_state_uri()
     except ValueError as exc:
@@ -141,8 +141,6 @@ def launch(request: GridRequest, *, tracking_uri: str | None = None,
         return 2
     if request.dry_run:
         return _dry_run(request, uri)
-    if on_start is not None:
-        on_start()
     stop = Stop()
     slot = _PoolSlot(request, stop)
     claims: Claims | None = None
@@ -157,7 +155,7 @@ def launch(request: GridRequest, *, tracking_uri: str | None = None,
                 if slot.early:
                     slot.get()
             return _plan_and_run(request, slot, uri, claims, stop, after,
-                                 command or shlex.join(sys.argv), progress)
+                                 command or shlex.join(sys.argv), progress, on_start)
         except _NoPool as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
@@ -190,7 +188,7 @@ def _dry_run(request: GridRequest, uri: str) -> int:
 
 def _plan_and_run(request: GridRequest, slot: _PoolSlot, uri: str, claims: Claims,
                   stop: Stop, after: Callable[[Iterable[str]], str] | None, command: str,
-                  progress: bool) -> int:
+                  progress: bool, on_start: Callable[[], None] | None = None) -> int:
     """Plan (claims taken), run what is to do on the pool, summarise: the exit code."""
     from harness.store import tracking
     from harness.store.storage import first_storage_line
@@ -212,6 +210,8 @@ def _plan_and_run(request: GridRequest, slot: _PoolSlot, uri: str, claims: Claim
                                 claims=claims, selection=request.selection)
     except Exception as exc:
         return texts.store_error(uri, exc)
+    if on_start is not None:
+        on_start()
     if orphans:
         print(f"marked {len(orphans)} orphan run(s) KILLED: {', '.join(orphans)}",
               file=sys.stderr)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.config import PROFILES
+from harness.durations import duration
 
 #: the profile of ``harness run`` and ``harness fields`` without ``--profile``
 DEFAULT_PROFILE = "quick"
@@ -129,18 +130,6 @@ def add_command(sub: Any, name: str, text: str, description: str, epilog_text: s
 
 
 PLAIN_EVERY_S = 15.0  # a plain progress line this often (as harness grid's)
-
-
-def duration(seconds: float) -> str:
-    """``42s``, ``3m05s``, ``2h07m``, ``3d04h`` (as harness grid prints them)."""
-    s = max(0, round(seconds))
-    if s < 60:
-        return f"{s}s"
-    if s < 3600:
-        return f"{s // 60}m{s % 60:02d}s"
-    if s < 86400:
-        return f"{s // 3600}h{s % 3600 // 60:02d}m"
-    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
 
 
 class RunBar:

@@ -38,7 +38,8 @@ LONG_FOR_NOW: dict[str, str] = {
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("envs",),
     ("harness.contract",),
-    ("harness.strict_yaml", "harness.interrupts", "harness.ownership", "harness.env_registry"),
+    ("harness.strict_yaml", "harness.interrupts", "harness.ownership", "harness.env_registry",
+     "harness.durations"),
     ("harness.config",),
     ("harness.store",),
     ("harness.health",),

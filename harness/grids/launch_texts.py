@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from harness.contract import harness_home
+from harness.durations import duration
 from harness.grids.grid import Grid, RunSpec
 from harness.grids.planning import Planned, Population, pack
 
@@ -31,18 +32,6 @@ class Outcome:
     wall_s: float | None = None
     reason: str = ""
     run_id: str = ""
-
-
-def duration(seconds: float) -> str:
-    """``42s``, ``3m05s``, ``2h07m``, ``3d04h``."""
-    s = max(0, round(seconds))
-    if s < 60:
-        return f"{s}s"
-    if s < 3600:
-        return f"{s // 60}m{s % 60:02d}s"
-    if s < 86400:
-        return f"{s // 3600}h{s % 3600 // 60:02d}m"
-    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
 
 
 def _table(rows: list[list[str]], header: list[str]) -> str:

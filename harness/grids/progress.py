@@ -10,7 +10,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from harness.contract import recorded_episodes
-from harness.grids.launch_texts import duration
+from harness.durations import duration
 from harness.grids.planning import Population
 
 #: A plain progress line this often (seconds) when stderr is not a terminal (CI, nohup).

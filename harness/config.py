@@ -35,7 +35,8 @@ from pydantic_core import PydanticCustomError
 
 from harness.contract import short
 
-Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac"]
+Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac", "torchrl-ddpg",
+               "torchrl-td3", "torchrl-sac"]
 # handover: the guide acts alone for the first steps of each episode (JSRL; docs/remedies.md)
 Strategy = Literal["random", "dynamic", "handover"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
@@ -47,7 +48,14 @@ ActionScale = Literal["urdf", "table1"]
 SacAlpha = Literal["fixed", "tuned"]
 UpdateOrder = Literal["simultaneous", "critic_first"]
 
-ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac")
+# K members of a TorchRL LossModule (DDPGLoss, TD3Loss, SACLoss) trained in one vmap
+# (harness/training/algos/torchrl_loss.py, docs/training.md "Add an algorithm").
+TORCHRL_ALGOS: tuple[str, ...] = ("torchrl-ddpg", "torchrl-td3", "torchrl-sac")
+TORCHRL_PREFIX = "torchrl-"
+# The remedies that live in the native learners' losses (not in the loop).
+LEARNER_REMEDIES: tuple[str, ...] = ("critic_norm", "bc_alpha", "bc_fade", "target_clip",
+                                     "bootstrap_guide")
+ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac", *TORCHRL_ALGOS)
 # stable-baselines3's, run under the same protocol (harness/training/peers.py, docs/validation.md).
 PEER_ALGOS: tuple[str, ...] = ("sb3-ddpg", "sb3-td3", "sb3-sac")
 PEER_PREFIX = "sb3-"
@@ -339,6 +347,10 @@ class RunConfig(BaseModel):
             changed = [k for k, v in REMEDY_DEFAULTS.items() if getattr(self, k) != v]
             if changed:
                 raise ValueError(f"{changed[0]}: not implemented by the sb3-* peers")
+        if self.algo in TORCHRL_ALGOS:
+            changed = [k for k in LEARNER_REMEDIES if getattr(self, k) != REMEDY_DEFAULTS[k]]
+            if changed:
+                raise ValueError(f"{changed[0]}: not implemented by the torchrl-* learners")
         if self.bc_fade and self.bc_alpha is None:
             raise ValueError("bc_fade: only with bc_alpha (the term it weighs)")
         if self.alpha_min is not None and self.alpha_max is not None \
@@ -365,7 +377,7 @@ class RunConfig(BaseModel):
     @model_validator(mode="after")
     def _batch_splits_between_q_critics(self) -> RunConfig:
         # TorchRL's SAC (with a value network) trains each Q-critic on half the batch.
-        if self.algo == "sac" and self.batch_size % 2:
+        if self.algo in ("sac", "torchrl-sac") and self.batch_size % 2:
             raise ValueError(f"batch_size: SAC needs an even batch, got {self.batch_size}")
         return self
 
@@ -376,7 +388,8 @@ class RunConfig(BaseModel):
 
     def applies(self, field: str) -> bool:
         """Whether ``field`` means something to this run's algorithm (``_ALGO_ONLY``)."""
-        algo = self.algo.removeprefix(PEER_PREFIX)  # sb3-sac has SAC's fields
+        # sb3-sac and torchrl-sac have SAC's fields
+        algo = self.algo.removeprefix(PEER_PREFIX).removeprefix(TORCHRL_PREFIX)
         return _ALGO_ONLY.get(field, algo) == algo
 
     def config_hash(self) -> str:

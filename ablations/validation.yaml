@@ -4,12 +4,16 @@
 # sac}.yml at zoo commit 22e3ff2; its benchmark.md, 20k steps: DDPG -152 ± 94,
 # TD3 -152 ± 90, SAC -157 ± 89). docs/validation.md has the mapping table and the
 # settings ours cannot take (zoo's net_arch [400, 300], learning_starts 10000).
+# torchrl-*: the same three as TorchRL LossModules trained as a population
+# (harness/training/algos/torchrl_loss.py, docs/training.md "Add an algorithm"), beside
+# ours and SB3's; studies torchrl_ddpg_td3 and torchrl_sac (new runs: every earlier run
+# keeps its config hash).
 #
 #   harness grid ablations/validation.yaml      # then: harness report validation
 name: validation
 profile: paper
 axes:
-  algo: [ddpg, td3, sac, sb3-ddpg, sb3-td3, sb3-sac]
+  algo: [ddpg, td3, sac, sb3-ddpg, sb3-td3, sb3-sac, torchrl-ddpg, torchrl-td3, torchrl-sac]
   strategy: [random]   # Pendulum has no guide; the peers have no guided strategy
   reward: [all]        # Pendulum's own reward
   seed: [0, 1, 2, 3, 4]
@@ -19,6 +23,8 @@ axes:
 studies:
   ddpg_td3: {algo: [ddpg, td3, sb3-ddpg, sb3-td3], gamma: [0.98], buffer_size: [200000]}
   sac: {algo: [sac, sb3-sac], gamma: [0.99], buffer_size: [1000000]}
+  torchrl_ddpg_td3: {algo: [torchrl-ddpg, torchrl-td3], gamma: [0.98], buffer_size: [200000]}
+  torchrl_sac: {algo: [torchrl-sac], gamma: [0.99], buffer_size: [1000000]}
 overrides:
   env: Pendulum-v1
   episodes: 100          # x 200 steps = zoo's n_timesteps 20000

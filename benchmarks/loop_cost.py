@@ -67,8 +67,13 @@ configs = [make_config(algo, "standard", seed=s, strategy="dynamic" if s % 2 els
                        episodes=episodes, eval_every=1000, final_eval_episodes=0, gif=False,
                        checkpoint_every=1000, env_options={"arm": arm}) for s in range(k)]
 marks = {}
-trainer = Trainer.fresh(configs, [Sink() for _ in range(k)],
-                        on_episode=lambda i, ep, row: marks.setdefault(ep, time.process_time()))
+mark = lambda i, ep, row: marks.setdefault(ep, time.process_time())
+try:  # today's trainer takes one callback; a baseline before it, the on_episode hook
+    from harness.training.callbacks import OnEpisode
+    hooks = {"callback": OnEpisode(mark)}
+except ImportError:
+    hooks = {"on_episode": mark}
+trainer = Trainer.fresh(configs, [Sink() for _ in range(k)], **hooks)
 trainer.run()
 first, last = 3, episodes - 1
 ms = 1e3 * (marks[last] - marks[first]) / ((last - first) * configs[0].max_steps * k)

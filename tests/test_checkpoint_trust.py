@@ -24,7 +24,7 @@ from mlflow.tracking import MlflowClient
 
 from harness.config import make_config
 from harness.store.tracking import existing_runs
-from harness.training import checkpoint
+from harness.training.checkpointing import checkpoint
 from harness.training.runner import train
 
 pytestmark = pytest.mark.slow  # trains runs, kills and resumes them

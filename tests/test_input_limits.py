@@ -17,7 +17,7 @@ import torch
 from pydantic import ValidationError
 
 from harness.config import RunConfig, make_config
-from harness.training import checkpoint
+from harness.training.checkpointing import checkpoint
 from harness.training.runner import train
 
 pytestmark = pytest.mark.slow  # spawns processes, trains runs

@@ -20,8 +20,8 @@ from harness.config import make_config
 from harness.contract import TAG_RESUME_MISMATCH
 from harness.grids.grid import expand, parse_grid
 from harness.grids.planning import pack
-from harness.training import checkpoint
 from harness.training.algos import LEARNERS
+from harness.training.checkpointing import checkpoint
 from harness.training.runner import check_population, train, train_population
 from reports.build import resumes
 from reports.fetch import list_runs

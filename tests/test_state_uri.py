@@ -15,7 +15,7 @@ from harness.grids import ray_claims
 from harness.grids.ray_claims import ClaimRegistry
 from harness.store import state_uri
 from harness.store.state_uri import StatePath
-from harness.training import checkpoint
+from harness.training.checkpointing import checkpoint
 
 
 @pytest.fixture

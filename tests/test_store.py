@@ -82,7 +82,7 @@ def test_a_finished_population_leaves_no_folder_even_after_a_write_was_killed(
         fresh_home: Path) -> None:
     # A worker killed (kill -9) inside checkpoint.save leaves atomic_write's temporary file;
     # the rerun that finishes the population must still remove its folder.
-    from harness.training import checkpoint
+    from harness.training.checkpointing import checkpoint
 
     config = make_config("ddpg", "smoke")
     path = checkpoint.checkpoint_path("killed", config)

@@ -12,8 +12,8 @@ from mlflow.tracking import MlflowClient
 from harness.config import make_config
 from harness.store.fingerprint import training_code_hash
 from harness.store.tracking import existing_runs
-from harness.training import checkpoint
 from harness.training.algos import LEARNERS
+from harness.training.checkpointing import checkpoint
 from harness.training.exploration import blend, blend_rate
 from harness.training.runner import train
 from harness_cli.main import main as cli_main

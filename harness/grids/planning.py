@@ -25,8 +25,8 @@ from harness.grids.grid import Grid, RunSpec, expand
 from harness.grids.selection import Selection
 from harness.ownership import Claims, holder
 from harness.store import tracking
-from harness.training import checkpoint
 from harness.training.algos import SHARED_FIELDS
+from harness.training.checkpointing import checkpoint
 
 
 @dataclass

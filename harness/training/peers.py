@@ -2,13 +2,14 @@
 
 A peer run is a population of one, driven by :class:`PeerTrainer`, which gives
 ``harness.training.runner.train_population`` the interface of
-:class:`~harness.training.trainer.Trainer` (so it is recorded by the same MLflow writer,
-with the same tags, params, per-episode metrics, tables and summary). What is the same as
-ours: the env factory (``harness.training.env_adapter.make_gym_env``) and its per-episode
-seeding, the seed (SB3's ``seed``: networks, replay sampling, noise), the greedy
-evaluation on the same fixed scenarios (``harness.training.evaluation.Evaluator``), and
-the hyper-parameters, mapped onto SB3's arguments as :func:`sb3_kwargs` says (the table is
-in docs/validation.md).
+:class:`~harness.training.trainer.Trainer` (``harness.training.protocol``; so it is
+recorded by the same MLflow writer, with the same tags, params, per-episode metrics,
+tables and summary). What is the same as ours: the env factory
+(``harness.training.env_adapter.make_gym_env``) and its per-episode seeding, the seed
+(SB3's ``seed``: networks, replay sampling, noise), the greedy evaluation on the same
+fixed scenarios (``harness.training.evaluation.Evaluator``), and the hyper-parameters,
+mapped onto SB3's arguments as :func:`sb3_kwargs` says (the table is in
+docs/validation.md).
 
 stable-baselines3 is the optional ``peers`` extra; only this module (and the
 benchmarks) import it.
@@ -28,6 +29,7 @@ import torch
 from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig, check_device
 from harness.training.algos.base import gaussian_noise_schedule
 from harness.training.algos.td3 import NOISE_CLIP, POLICY_NOISE
+from harness.training.callbacks import Callback
 from harness.training.env_adapter import make_gym_env, outcome_stats, reset_episode
 from harness.training.policy_io import PEER_KEY, PolicyError, peer_snapshots
 from harness.training.population_env import STATS
@@ -126,33 +128,37 @@ def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
 
 
 class PeerTrainer:
-    """One SB3 run with :class:`~harness.training.trainer.Trainer`'s interface (fresh, skip, run).
+    """One SB3 run as a :class:`~harness.training.protocol.PopulationTrainer` of one.
 
-    Not checkpointed: a stopped peer run starts again from its first episode.
+    Not checkpointed: a stopped peer run starts again from its first episode (its
+    callback's :meth:`~harness.training.callbacks.Callback.on_checkpoint` is never called).
     """
 
     def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None], *,
-                 save: Callable[[dict[str, Any]], None] | None = None,
-                 on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
-                 on_member_end: Callable[[int, Member], None] | None = None) -> None:
+                 callback: Callback | None = None) -> None:
         if len(configs) != 1:
             raise ValueError(f"algo: a {configs[0].algo} run is a population of one")
-        self.cfg, self.sink = configs[0], sinks[0]
-        self.on_episode, self.on_member_end = on_episode, on_member_end
+        self.cfg, self.sinks = configs[0], list(sinks)
+        self.callback = callback if callback is not None else Callback()
         self.members = [Member()]
         self.sigma = gaussian_noise_schedule(self.cfg, 1)  # the exploration σ of DDPG/TD3
 
     @classmethod
-    def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
-              **kwargs: Any) -> PeerTrainer:
+    def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None], *,
+              callback: Callback | None = None) -> PeerTrainer:
         """A peer run at its first episode."""
-        return cls(configs, sinks, **kwargs)
+        return cls(configs, sinks, callback=callback)
 
     @classmethod
     def from_checkpoint(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
-                        state: dict[str, Any], **kwargs: Any) -> PeerTrainer:
+                        state: dict[str, Any], *,
+                        callback: Callback | None = None) -> PeerTrainer:
         """Peer runs have no checkpoint."""
         raise ValueError("a peer (sb3-*) run has no checkpoint; move it away")
+
+    def state_dict(self) -> dict[str, Any]:
+        """Peer runs have no checkpoint (SB3's model is not saved mid-run)."""
+        raise ValueError("a peer (sb3-*) run has no checkpoint")
 
     def skip(self, member: int, reason: str) -> None:
         """Leave the run out (it ended elsewhere)."""
@@ -171,8 +177,9 @@ class PeerTrainer:
         act_dim = int(env.action_space.shape[0])
         cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[cfg.algo]
         self.model = cls("MlpPolicy", env, **sb3_kwargs(cfg, act_dim))
-        self.recorder = Recorder([cfg], [self.sink], self.members, self._greedy,
-                                 on_episode=self.on_episode, on_member_end=self.on_member_end,
+        self.recorder = Recorder([cfg], self.sinks[:1], self.members, self._greedy,
+                                 on_episode=self.callback.on_episode_end,
+                                 on_member_end=self.callback.on_member_end,
                                  snapshot=peer_snapshots(self.model),
                                  policy_of=lambda _k, snap: peer_policy(cfg, snap.tensors))
         self.sums = EpisodeSums([cfg])

@@ -12,7 +12,6 @@ running member, resumable from the last checkpoint). :func:`train` is the single
 from __future__ import annotations
 
 import signal
-import sys
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -33,17 +32,12 @@ from harness.contract import (
 )
 from harness.interrupts import Interrupted
 from harness.ownership import Claims, holder
-from harness.store.tracking import (
-    RunTracker,
-    existing_runs,
-    mark_orphans,
-    resolve_tracking_uri,
-    run_status,
-)
-from harness.training import checkpoint
+from harness.store.tracking import RunTracker, existing_runs, mark_orphans, resolve_tracking_uri
 from harness.training.algos import SHARED_FIELDS
+from harness.training.callbacks import Callback, EpisodeHook, OnEpisode
+from harness.training.checkpointing import CheckpointRefused, checkpoint, population_key, restore
 from harness.training.peers import PeerTrainer, is_peer, require_sb3
-from harness.training.resume import load_checked, restore
+from harness.training.plan import PopulationPlan, plan_population, refuse
 from harness.training.trainer import Member, Trainer
 
 
@@ -138,15 +132,18 @@ def _own_killed_run(experiment: str, key: str, uri: str) -> str | None:
 def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str | None = None,
                      studies: Sequence[Sequence[str]] | None = None, command: str | None = None,
                      tracking_uri: str | None = None,
-                     on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
+                     on_episode: EpisodeHook | None = None,
                      run_names: Sequence[str] | None = None,
                      tags: Sequence[dict[str, str]] | None = None,
-                     reopen: Sequence[str | None] | None = None) -> list[TrainResult]:
+                     reopen: Sequence[str | None] | None = None,
+                     callback: Callback | None = None) -> list[TrainResult]:
     """Train ``configs`` in lock-step; one :class:`TrainResult` per config, in order.
 
     Raises ``ValueError`` (before anything is recorded) for configs that cannot share a
     population, a bad device, or a checkpoint that cannot be used; never for a failure
-    of a run itself. ``on_episode(member, episode, row)`` follows progress;
+    of a run itself. ``on_episode(member, episode, row)`` follows progress and
+    ``callback`` every phase (:class:`~harness.training.callbacks.Callback`), both with
+    the member's position in ``configs`` (a checkpoint's payload is in trainer order);
     ``run_names`` and ``tags`` (per config) name new MLflow runs and add tags to them;
     ``reopen`` (per config) is a KILLED run that left no checkpoint: a member that starts
     afresh trains in that run again instead of a new one beside it.
@@ -157,115 +154,120 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     check_device(configs[0].device)
     uri = tracking_uri or resolve_tracking_uri()
     t0 = time.time()
-    found = existing_runs(experiment, uri)
-    done = {}
-    for k, c in enumerate(configs):
-        for run in found.get(c.config_hash(), []):
-            if run.status == "FINISHED":
-                done[k] = TrainResult(run.run_id, "FINISHED", 0.0, skipped=True)
-    path = checkpoint.checkpoint_path(experiment, configs)
-    studies = list(studies) if studies is not None else [[] for _ in configs]
-    kwargs: dict[str, Any] = {}
-    try:
-        state = load_checked(path, uri, experiment, configs)
-        # Checked against this population before any run is touched.
-        trainer = restore(path, configs, state, kwargs) if state else None
-    except checkpoint.CheckpointRefused as exc:
-        aside = checkpoint.move_aside(path, str(exc))
-        print(f"warning: checkpoint {path} refused: {exc}; kept as {aside.name}; the "
-              f"population of {len(configs)} starts from episode 0", file=sys.stderr,
-              flush=True)
-        state = trainer = None
-    if state is None:  # a fresh population leaves out what is done
-        todo = [k for k in range(len(configs)) if k not in done]
-    else:
-        todo = list(range(len(configs)))
-    if not [k for k in todo if k not in done]:
-        return [done[k] for k in range(len(configs))]
-    members = [configs[k] for k in todo]
-    if state is None:
-        path = checkpoint.checkpoint_path(experiment, members)
-    if state:
-        run_ids = state["run_ids"]
-    else:  # a run to reopen only while it is still KILLED (or an orphan's RUNNING)
-        run_ids = [reopen[k] if reopen and run_status(reopen[k], uri) in ("RUNNING", "KILLED")
-                   else None for k in todo]
-    trackers: dict[int, RunTracker] = {}
-    results: dict[int, TrainResult] = {}
-
-    def save(payload: dict[str, Any]) -> None:
-        ids = [trackers[i].run_id if i in trackers else run_ids[i] for i in range(len(members))]
-        checkpoint.save(path, {**payload, "run_ids": ids},
-                        members=[c.config_hash() for c in members])
-
-    def member_end(i: int, m: Member) -> None:
-        tracker = trackers[i]
-        if m.status == "finished":
-            tracker.finish("FINISHED", summary={**summary(m.rows), "wall_s": time.time() - t0})
-        else:
-            tracker.finish("FAILED", reason=m.reason)
-        results[i] = TrainResult(tracker.run_id, tracker.status, time.time() - t0,
-                                 m.reason or None, tracking_s=tracker.log_seconds)
-
-    hook = None if on_episode is None else (lambda i, ep, row: on_episode(todo[i], ep, row))
-    kwargs.update(save=save, on_episode=hook, on_member_end=member_end)
-    if trainer is not None:  # restored before the hooks existed
-        trainer.barrier.save, trainer.on_episode = save, hook
-        trainer.on_member_end = member_end
-    for i, k in enumerate(todo):
-        if k in done or (state and run_status(run_ids[i], uri) not in ("RUNNING", "KILLED")):
-            continue
-        trackers[i] = RunTracker.start(
-            members[i], experiment, tracking_uri=uri, grid=grid, studies=list(studies[k]),
-            command=command, resume_run_id=run_ids[i],
-            run_name=run_names[k] if run_names else None,
+    callers = [c for c in (OnEpisode(on_episode) if on_episode else None, callback) if c]
+    plan = plan_population(configs, experiment, uri, reopen=reopen)
+    kind = PeerTrainer if is_peer(configs[0].algo) else Trainer
+    population, trainer = _Population(plan, t0, callers), None
+    if plan.state is not None:
+        try:  # checked against this population before any run is touched
+            trainer = restore(kind, plan.members, plan.state, population)
+        except CheckpointRefused as exc:
+            plan = refuse(plan, exc, uri)
+            population = _Population(plan, t0, callers)
+    if plan.nothing_to_train:
+        return population.outcome()
+    members = plan.members
+    for i in plan.opens:
+        k = plan.positions[i]
+        population.trackers[i] = RunTracker.start(
+            members[i], experiment, tracking_uri=uri, grid=grid,
+            studies=list(studies[k]) if studies is not None else [], command=command,
+            resume_run_id=plan.run_ids[i], run_name=run_names[k] if run_names else None,
             extra_tags={**(tags[k] if tags else {}),
-                        TAG_POPULATION: checkpoint.population_key(members),
+                        TAG_POPULATION: population_key(members),
                         TAG_POPULATION_SIZE: str(len(members))})
-    sinks = [trackers.get(i) for i in range(len(members))]
+    sinks = population.sinks()
     try:
         with _signals_interrupt():
-            if trainer is None:  # a fresh population (peers never have a checkpoint)
-                kind = PeerTrainer if is_peer(members[0].algo) else Trainer
-                trainer = (kind.from_checkpoint(members, sinks, state, **kwargs) if state
-                           else kind.fresh(members, sinks, **kwargs))
+            if trainer is None:  # a fresh population (or one whose restore faulted)
+                trainer = (kind.from_checkpoint(members, sinks, plan.state, callback=population)
+                           if plan.state else kind.fresh(members, sinks, callback=population))
             else:  # restored before the trackers started: give it their sinks
                 trainer.sinks = sinks
             for i in range(len(members)):
-                if i not in trackers and trainer.members[i].status == "running":
+                if i not in population.trackers and trainer.members[i].status == "running":
                     trainer.skip(i, "its run ended elsewhere")
             trainer.run()
     except (Interrupted, KeyboardInterrupt) as exc:
         reason = (f"interrupted ({exc or 'KeyboardInterrupt'}); resumable from checkpoint"
-                  if path.exists() else f"interrupted ({exc or 'KeyboardInterrupt'}) before "
-                  "its first checkpoint; a rerun starts it from episode 0 in this run")
-        _end_open(trackers, results, "KILLED", reason, t0)
+                  if plan.path.exists() else f"interrupted ({exc or 'KeyboardInterrupt'}) "
+                  "before its first checkpoint; a rerun starts it from episode 0 in this run")
+        population.end_open("KILLED", reason)
     except Exception as exc:  # a fault of the population itself: every open member fails
         reason = f"{type(exc).__name__}: {exc}"
-        for tracker in trackers.values():
+        for tracker in population.trackers.values():
             if tracker.status == "RUNNING":
                 tracker.log_text(traceback.format_exc(), TRACEBACK_FILE)
-        _end_open(trackers, results, "FAILED", reason, t0)
-        checkpoint.remove(path)  # a retry starts afresh rather than replaying the failure
+        population.end_open("FAILED", reason)
+        checkpoint.remove(plan.path)  # a retry starts afresh rather than replaying the failure
     else:
-        checkpoint.remove(path)
-    out = []
-    for k in range(len(configs)):
-        i = todo.index(k) if k in todo else None
-        if i is not None and i in results:
-            out.append(results[i])
-        elif k in done:
-            out.append(done[k])
-        else:  # a resumed member whose run had already ended elsewhere
-            out.append(TrainResult(run_ids[i] or "", "FAILED", 0.0, "not resumable: its "
-                                   "MLflow run is no longer RUNNING or KILLED", skipped=True))
-    return out
+        checkpoint.remove(plan.path)
+    return population.outcome()
 
 
-def _end_open(trackers: dict[int, RunTracker], results: dict[int, TrainResult], status: str,
-              reason: str, t0: float) -> None:
-    for i, tracker in trackers.items():
-        if i not in results:
-            tracker.finish(status, reason=reason)
-            results[i] = TrainResult(tracker.run_id, status, time.time() - t0, reason,
-                                     tracking_s=tracker.log_seconds)
+class _Population(Callback):
+    """The runner's callback: each member's MLflow run (``trackers``, by trainer index),
+    its result (``results``, by caller position) and the population's checkpoint; the
+    caller's callbacks hear each phase with the caller's positions."""
+
+    wants_checkpoints = True
+
+    def __init__(self, plan: PopulationPlan, t0: float, callers: Sequence[Callback]) -> None:
+        self.plan, self.t0, self.callers = plan, t0, list(callers)
+        self.trackers: dict[int, RunTracker] = {}
+        self.results: dict[int, TrainResult] = {}
+
+    def sinks(self) -> list[RunTracker | None]:
+        """Each trainer member's sink: its tracker, or None when it opened no run."""
+        return [self.trackers.get(i) for i in range(len(self.plan.positions))]
+
+    def on_episode_end(self, member: int, episode: int, row: dict[str, float]) -> None:
+        """Pass the episode on, at the member's caller position."""
+        for caller in self.callers:
+            caller.on_episode_end(self.plan.positions[member], episode, row)
+
+    def on_member_end(self, member: int, result: Member) -> None:
+        """End the member's run FINISHED (with its summary) or FAILED (its reason)."""
+        tracker = self.trackers[member]
+        if result.status == "finished":
+            tracker.finish("FINISHED",
+                           summary={**summary(result.rows), "wall_s": time.time() - self.t0})
+        else:
+            tracker.finish("FAILED", reason=result.reason)
+        k = self.plan.positions[member]
+        self.results[k] = TrainResult(tracker.run_id, tracker.status, time.time() - self.t0,
+                                      result.reason or None, tracking_s=tracker.log_seconds)
+        for caller in self.callers:
+            caller.on_member_end(k, result)
+
+    def on_checkpoint(self, payload: dict[str, Any]) -> None:
+        """Write the checkpoint: the trainer's state and each member's run id."""
+        ids = [self.trackers[i].run_id if i in self.trackers else self.plan.run_ids[i]
+               for i in range(len(self.plan.positions))]
+        saved = {**payload, "run_ids": ids}  # the file's layout: state, then run_ids
+        checkpoint.save(self.plan.path, saved, members=self.plan.hashes)
+        for caller in self.callers:
+            caller.on_checkpoint(saved)
+
+    def end_open(self, status: str, reason: str) -> None:
+        """End every member's run still open ``status`` (KILLED or FAILED) for ``reason``."""
+        for i, tracker in self.trackers.items():
+            k = self.plan.positions[i]
+            if k not in self.results:
+                tracker.finish(status, reason=reason)
+                self.results[k] = TrainResult(tracker.run_id, status, time.time() - self.t0,
+                                              reason, tracking_s=tracker.log_seconds)
+
+    def outcome(self) -> list[TrainResult]:
+        """One result per caller config, in the caller's order."""
+        out, index = [], self.plan.index
+        for k in range(len(self.plan.configs)):
+            if k in self.results:
+                out.append(self.results[k])
+            elif k in self.plan.done:
+                out.append(TrainResult(self.plan.done[k], "FINISHED", 0.0, skipped=True))
+            else:  # a resumed member whose run had already ended elsewhere
+                out.append(TrainResult(self.plan.run_ids[index[k]] or "", "FAILED", 0.0,
+                                       "not resumable: its MLflow run is no longer RUNNING "
+                                       "or KILLED", skipped=True))
+        return out

@@ -13,16 +13,17 @@ episode counter, blend rate, noise σ and α, and its own Adam step count. A mem
 (``harness.training.schedule``); an inactive member neither steps, nor stores, nor draws
 random numbers, nor moves its parameters, so its curve is the one it would have alone.
 
-Checkpoints need every member at an episode boundary (``harness.training.barrier``);
-what a checkpoint must hold to be restored is checked by
-``harness.training.population_state``. The record of each member (metrics, evaluations,
-health, tables) is the :class:`~harness.training.recorder.Recorder`'s.
+Checkpoints need every member at an episode boundary (``harness.training.checkpointing.
+barrier``); what a checkpoint must hold to be restored is checked by
+``harness.training.checkpointing.population_state``. The record of each member (metrics,
+evaluations, health, tables) is the :class:`~harness.training.recorder.Recorder`'s; the
+caller follows the phases through one :class:`~harness.training.callbacks.Callback`.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict
 from typing import Any
 
@@ -30,11 +31,12 @@ import numpy as np
 import torch
 
 from harness.config import RunConfig, check_device
-from harness.training import population_state
 from harness.training.acting import explore
 from harness.training.algos import LEARNERS, Learner
-from harness.training.barrier import CheckpointBarrier
-from harness.training.checkpoint import CheckpointMismatch
+from harness.training.callbacks import Callback
+from harness.training.checkpointing import population_state
+from harness.training.checkpointing.barrier import CheckpointBarrier
+from harness.training.checkpointing.checkpoint import CheckpointMismatch
 from harness.training.ensemble import member_generators
 from harness.training.policy_io import StackedBestActors, learner_policy, learner_snapshots
 from harness.training.population_env import STATS, MemberEnvs
@@ -75,7 +77,8 @@ def make_recorder(trainer: Trainer) -> Recorder:
     """The members' record; a restored member's health verdict so far is rebuilt from its
     rows (its tags were set back then)."""
     return Recorder(trainer.configs, trainer.sinks, trainer.members, trainer._greedy,
-                    on_episode=trainer.on_episode, on_member_end=trainer.on_member_end,
+                    on_episode=trainer.callback.on_episode_end,
+                    on_member_end=trainer.callback.on_member_end,
                     snapshot=learner_snapshots(trainer.learner), best=trainer.best,
                     policy_of=lambda k, snap: learner_policy(trainer.configs[k], snap.tensors,
                                                              snap.obs_dim, snap.act_dim))
@@ -84,21 +87,20 @@ def make_recorder(trainer: Trainer) -> Recorder:
 class Trainer:
     """K members of one algorithm trained in lock-step; see the module docstring.
 
-    Build with :meth:`fresh` or :meth:`from_checkpoint`; :meth:`state_dict` covers
+    A :class:`~harness.training.protocol.PopulationTrainer`: build with :meth:`fresh` or
+    :meth:`from_checkpoint`, each given the one ``callback``; :meth:`state_dict` covers
     everything the run needs to continue exactly (networks, targets, optimisers, replay,
     generators, per-member bookkeeping).
     """
 
     def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None], *,
-                 save: Callable[[dict[str, Any]], None] | None = None,
-                 on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
-                 on_member_end: Callable[[int, Member], None] | None = None) -> None:
+                 callback: Callback | None = None) -> None:
         self.configs, self.sinks = list(configs), list(sinks)
         self.cfg, self.k = self.configs[0], len(self.configs)
-        self.on_episode, self.on_member_end = on_episode, on_member_end
-        self._setup(save)
+        self.callback = callback if callback is not None else Callback()
+        self._setup()
 
-    def _setup(self, save: Callable[[dict[str, Any]], None] | None) -> None:
+    def _setup(self) -> None:
         """The population, piece by piece (each piece's module says what it is)."""
         torch.set_num_threads(self.cfg.threads)
         self.device = torch.device(check_device(self.cfg.device))
@@ -110,7 +112,8 @@ class Trainer:
         self.schedule = MemberSchedule(self.configs, self.learner)
         self.update = StackedUpdate(self.cfg, self.learner, self.optimizers, self.replay,
                                     self.gens, lambda k: self.members[k].episode)
-        self.barrier = CheckpointBarrier(save)
+        self.barrier = CheckpointBarrier(  # no barrier ever rises without a taker
+            self.callback.on_checkpoint if self.callback.wants_checkpoints else None)
         self.best = StackedBestActors(self.learner)  # for the final evaluation
         self.pending_failures: list[tuple[int, str]] = []
         self._refresh()
@@ -193,16 +196,16 @@ class Trainer:
 
     # -- constructors and state -------------------------------------------------------
     @classmethod
-    def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
-              **kwargs: Any) -> Trainer:
+    def fresh(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None], *,
+              callback: Callback | None = None) -> Trainer:
         """A population at its first episode."""
-        return cls(configs, sinks, **kwargs)
+        return cls(configs, sinks, callback=callback)
 
     @classmethod
     def from_checkpoint(cls, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
-                        state: dict[str, Any], **kwargs: Any) -> Trainer:
+                        state: dict[str, Any], *, callback: Callback | None = None) -> Trainer:
         """A population restored from :meth:`state_dict` (same configs, same order)."""
-        trainer = cls(configs, sinks, **kwargs)
+        trainer = cls(configs, sinks, callback=callback)
         trainer.load_state_dict(state)
         return trainer
 
@@ -219,9 +222,9 @@ class Trainer:
         }
 
     def check_state(self, state: Any) -> None:
-        """Raise :class:`~harness.training.checkpoint.CheckpointMismatch` unless ``state``
-        is a :meth:`state_dict` of this population; nothing is changed
-        (``harness.training.population_state``)."""
+        """Raise :class:`~harness.training.checkpointing.checkpoint.CheckpointMismatch`
+        unless ``state`` is a :meth:`state_dict` of this population; nothing is changed
+        (``harness.training.checkpointing.population_state``)."""
         population_state.check_state(state, self.configs, self.state_dict(),
                                      self.replay.capacity)
 
@@ -229,8 +232,8 @@ class Trainer:
         """Restore :meth:`state_dict` (checked first by :meth:`check_state`).
 
         A checkpoint of the right structure whose contents still cannot be restored (e.g. a
-        generator state of random bytes) raises :class:`~harness.training.checkpoint.
-        CheckpointMismatch` too, so it is refused and kept like any other.
+        generator state of random bytes) raises :class:`~harness.training.checkpointing.
+        checkpoint.CheckpointMismatch` too, so it is refused and kept like any other.
         """
         self.check_state(state)
         try:

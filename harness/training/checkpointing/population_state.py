@@ -2,10 +2,10 @@
 
 A population's state (``Trainer.state_dict``) is its members' bookkeeping, their config
 hashes, the learner's tensors, the optimisers, the replay and the generators. A state
-is refused (:class:`~harness.training.checkpoint.CheckpointMismatch`) unless it has this
-population's members, keys, list lengths, tensor dtypes and shapes (a replay buffer's
-fill may be anything up to its capacity) and each member's bookkeeping is one a member
-can have; a tensor of the wrong shape is refused here rather than broadcast into place,
+is refused (:class:`~harness.training.checkpointing.checkpoint.CheckpointMismatch`)
+unless it has this population's members, keys, list lengths, tensor dtypes and shapes (a
+replay buffer's fill may be anything up to its capacity) and each member's bookkeeping is
+one a member can have; a tensor of the wrong shape is refused here rather than broadcast into place,
 and a value no population can hold (:func:`value_problem`) is refused too.
 """
 
@@ -17,8 +17,7 @@ from typing import Any
 import torch
 
 from harness.config import RunConfig
-from harness.training import checkpoint
-from harness.training.checkpoint import CheckpointMismatch
+from harness.training.checkpointing.checkpoint import CheckpointMismatch, mismatch
 from harness.training.recorder import Member
 
 
@@ -61,7 +60,7 @@ def check_state(state: Any, configs: Sequence[RunConfig], own: dict[str, Any],
         raise CheckpointMismatch(f"top level: unexpected key {str(unknown[0])[:40]!r}")
     expected = {**own, "members": members}  # the members: checked above
     found = {k: v for k, v in state.items() if k in expected}
-    problem = checkpoint.mismatch(
+    problem = mismatch(
         expected, found, free_dims=lambda at: (1,) if at.startswith("replay.data.") else ())
     if problem:
         raise CheckpointMismatch(problem)

@@ -1,27 +1,30 @@
 """A population's checkpoint, checked before it is trusted: read (its digest and format:
-``harness.training.checkpoint``), its identities against the store (:func:`load_checked`)
-and its structure and values against the population (:func:`restore`,
-``Trainer.check_state``). Each failure is a
-:class:`~harness.training.checkpoint.CheckpointRefused`; the caller
-(``harness.training.runner``) keeps the file aside and starts the population afresh."""
+``harness.training.checkpointing.checkpoint``), its identities against the store
+(:func:`load_checked`) and its structure and values against the population
+(:func:`restore`, ``Trainer.check_state``). Each failure is a
+:class:`~harness.training.checkpointing.checkpoint.CheckpointRefused`; the caller
+(``harness.training.plan``) keeps the file aside and starts the population afresh."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from harness.config import RunConfig
-from harness.store.tracking import experiment_id, run_info
-from harness.training import checkpoint
-from harness.training.checkpoint import CheckpointMismatch
-from harness.training.trainer import Trainer
+from harness.training.checkpointing import checkpoint
+from harness.training.checkpointing.checkpoint import CheckpointMismatch
+
+if TYPE_CHECKING:
+    from harness.training.callbacks import Callback
+    from harness.training.protocol import PopulationTrainer
 
 
-def restore(path: Any, members: list[RunConfig], state: dict[str, Any],
-             kwargs: dict[str, Any]) -> Trainer | None:
-    """The population restored from ``state``, or :class:`~harness.training.checkpoint.
-    CheckpointRefused` if the checkpoint does not fit it (nothing is changed: the runs
-    are not touched).
+def restore(kind: type[PopulationTrainer], members: list[RunConfig], state: dict[str, Any],
+            callback: Callback) -> PopulationTrainer | None:
+    """The population of ``members`` restored by ``kind.from_checkpoint`` from ``state``
+    with ``callback`` (and no sinks yet), or :class:`~harness.training.checkpointing.
+    checkpoint.CheckpointRefused` if the checkpoint does not fit it (nothing is changed:
+    the runs are not touched).
 
     Any other fault returns None: the population is then built again where its failure
     is recorded on its runs.
@@ -30,7 +33,7 @@ def restore(path: Any, members: list[RunConfig], state: dict[str, Any],
         raise checkpoint.CheckpointRefused(f"it holds {len(state['run_ids'])} MLflow run ids "
                                            f"for {len(members)} members")
     try:
-        return Trainer.from_checkpoint(members, [None] * len(members), state, **kwargs)
+        return kind.from_checkpoint(members, [None] * len(members), state, callback=callback)
     except CheckpointMismatch as exc:
         raise checkpoint.CheckpointRefused(f"it does not fit this population ({exc})") from None
     except Exception:
@@ -43,12 +46,16 @@ _RUN_STATUS = {"running": ("RUNNING", "KILLED"), "finished": ("FINISHED",),
 
 
 def load_checked(path: Any, uri: str, experiment: str,
-                     configs: Sequence[RunConfig]) -> dict[str, Any] | None:
+                 configs: Sequence[RunConfig]) -> dict[str, Any] | None:
     """The population's checkpoint, checked against the store: each run id names a run
     of ``experiment`` whose config hash is its member's and whose status is one the
     member's can have (so no checkpoint redirects one run's training into another);
-    :class:`~harness.training.checkpoint.CheckpointRefused` otherwise. None: no checkpoint.
+    :class:`~harness.training.checkpointing.checkpoint.CheckpointRefused` otherwise. None:
+    no checkpoint.
     """
+    # MLflow is imported here: the trainer imports this package and never reads the store.
+    from harness.store.tracking import experiment_id, run_info
+
     state = checkpoint.load(path)
     if not state:
         return state

@@ -10,7 +10,7 @@ reaches, so a population killed on one node resumes on another). Written atomica
 read with ``torch.load(weights_only=True)`` (plain dicts, lists, tensors) after its
 sha256 digest (written in the file's header) is checked, and checked against the
 population's own structure and values (:func:`mismatch`, ``Trainer.check_state``) and
-the store (``harness.training.runner``) before anything is restored. A checkpoint that
+the store (``resume.load_checked``) before anything is restored. A checkpoint that
 fails any check is refused (:class:`CheckpointRefused`) and kept: moved aside with the
 reason (:func:`move_aside`), and the population starts from episode 0."""
 

@@ -36,7 +36,7 @@ from pydantic_core import PydanticCustomError
 from harness.contract import short
 
 Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac", "torchrl-ddpg",
-               "torchrl-td3", "torchrl-sac"]
+               "torchrl-td3", "torchrl-sac", "torchrl-redq"]
 # handover: the guide acts alone for the first steps of each episode (JSRL; docs/remedies.md)
 Strategy = Literal["random", "dynamic", "handover"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
@@ -48,9 +48,11 @@ ActionScale = Literal["urdf", "table1"]
 SacAlpha = Literal["fixed", "tuned"]
 UpdateOrder = Literal["simultaneous", "critic_first"]
 
-# K members of a TorchRL LossModule (DDPGLoss, TD3Loss, SACLoss) trained in one vmap
+# K members of a TorchRL LossModule (DDPGLoss, TD3Loss, SACLoss; REDQLoss, Chen et al.
+# 2021, harness/training/algos/torchrl_redq.py) trained in one vmap
 # (harness/training/algos/torchrl_loss.py, docs/training.md "Add an algorithm").
-TORCHRL_ALGOS: tuple[str, ...] = ("torchrl-ddpg", "torchrl-td3", "torchrl-sac")
+TORCHRL_ALGOS: tuple[str, ...] = ("torchrl-ddpg", "torchrl-td3", "torchrl-sac",
+                                  "torchrl-redq")
 TORCHRL_PREFIX = "torchrl-"
 # The remedies that live in the native learners' losses (not in the loop).
 LEARNER_REMEDIES: tuple[str, ...] = ("critic_norm", "bc_alpha", "bc_fade", "target_clip",
@@ -69,9 +71,12 @@ REWARD_SUBSETS: tuple[str, ...] = ("all", "target_obstacle", "energy_time")
 UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale", "bootstrap_guide",
             "target_clip")
 
-# Fields that only mean something to one algorithm are hashed only for it, so adding one
-# leaves the other algorithms' recorded runs recognisable.
-_ALGO_ONLY = {"sac_target_q": "sac", "sac_alpha": "sac", "alpha_min": "sac", "alpha_max": "sac"}
+# Fields that only mean something to some algorithms are hashed only for them, so adding
+# one leaves the other algorithms' recorded runs recognisable. REDQ tunes α as SAC does
+# (always: it has no sac_alpha) and keeps it inside the same bounds.
+_ALGO_ONLY: dict[str, tuple[str, ...]] = {
+    "sac_target_q": ("sac",), "sac_alpha": ("sac",), "alpha_min": ("sac", "redq"),
+    "alpha_max": ("sac", "redq")}
 # Optional bounds, left out of the hash while unset (None), like the legacy readings.
 _UNSET_NOT_HASHED = frozenset({"alpha_min", "alpha_max"})
 # Fields left out of the hash at their default, so that the runs recorded before the
@@ -217,12 +222,12 @@ class RunConfig(BaseModel):
     alpha_init: Real = Field(0.9, gt=0, le=100, description="SAC entropy coefficient at "
                              "start; in (0, 100]")
     alpha_min: Real | None = Field(
-        None, gt=0, le=100, description="SAC with sac_alpha=tuned: α is never tuned below "
-        "this (None: no bound; docs/health.md says why that is the default); in (0, 100], "
-        "at most alpha_max")
+        None, gt=0, le=100, description="SAC with sac_alpha=tuned, torchrl-redq: α is never "
+        "tuned below this (None: no bound; docs/health.md says why that is the default); in "
+        "(0, 100], at most alpha_max")
     alpha_max: Real | None = Field(
-        None, gt=0, le=100, description="SAC with sac_alpha=tuned: α is never tuned above "
-        "this (None: no bound); in (0, 100]")
+        None, gt=0, le=100, description="SAC with sac_alpha=tuned, torchrl-redq: α is never "
+        "tuned above this (None: no bound); in (0, 100]")
     sac_target_q: StrictBool = Field(
         False, description="SAC: also keep target Q-critics (TorchRL's default); the paper's "
         "Table 2 has none, V's target comes from the live Q-critics")
@@ -390,7 +395,7 @@ class RunConfig(BaseModel):
         """Whether ``field`` means something to this run's algorithm (``_ALGO_ONLY``)."""
         # sb3-sac and torchrl-sac have SAC's fields
         algo = self.algo.removeprefix(PEER_PREFIX).removeprefix(TORCHRL_PREFIX)
-        return _ALGO_ONLY.get(field, algo) == algo
+        return algo in _ALGO_ONLY.get(field, (algo,))
 
     def config_hash(self) -> str:
         """Stable 12-hex-digit hash of everything that determines the run's result.

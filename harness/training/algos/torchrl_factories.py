@@ -2,23 +2,21 @@
 
 A factory is what a TorchRL user writes to add an algorithm (docs/training.md, *Add an
 algorithm*), in the shape of BenchMARL's ``Algorithm``: :meth:`LossFactory.make_loss`
-builds one member's loss from its config (``_get_loss``), :attr:`LossFactory.groups`
-names each optimiser group's parameter blocks and loss terms (``_get_parameters``), and
+builds one member's loss from its config (``_get_loss``), :attr:`LossFactory.groups` names
+each optimiser group's parameter blocks and loss terms (``_get_parameters``), and
 :meth:`LossFactory.terms` computes one member's loss terms on its batch (default: the
-loss's ``forward`` and its ``loss_*`` keys). :class:`~harness.training.algos.torchrl_loss.
-TorchRLLearner` stacks K such members and trains them in one ``torch.vmap`` call.
+loss's ``forward``). ``torchrl_loss.TorchRLLearner`` trains K members in one ``torch.vmap``.
 
-The three registered here (:data:`FACTORIES`) build ``DDPGLoss``, ``TD3Loss`` and
-``SACLoss(value_network=...)`` with the native learners' networks (three linear layers,
-two ReLUs, width ``hidden``; tanh actors; a TanhNormal actor with TorchRL's
-``NormalParamExtractor``) and options aligned to what the native learners compute
-(``tests/test_torchrl_losses.py``). Every random draw of an update comes from the
-member's own generator, passed in through the batch:
+The three registered here (:data:`FACTORIES`; ``torchrl_redq`` adds REDQ's) build
+``DDPGLoss``, ``TD3Loss`` and ``SACLoss(value_network=...)`` with the native learners'
+networks (three linear layers, two ReLUs, width ``hidden``; tanh actors; a TanhNormal
+actor with TorchRL's ``NormalParamExtractor``) and options aligned to the native
+learners (``tests/test_torchrl_losses.py``). Every random draw of an update comes from
+the member's own generator, passed in through the batch:
 
-- TD3's target policy smoothing: the factory's actor adds clip(0.2 ε, ±0.5) to μ'(s') when
-  the batch holds ε at ``("next", SMOOTHING)`` (only the target actor's input, s', has
-  it), and ``TD3Loss(policy_noise=0)``: TorchRL's own ``randn_like`` draw is multiplied
-  by 0 (one draw from the global generator per update that changes no value).
+- TD3's target policy smoothing: the actor adds clip(0.2 ε, ±0.5) to μ'(s') when the batch
+  holds ε at ``("next", SMOOTHING)`` (s' alone has it); ``TD3Loss(policy_noise=0)``: its
+  own ``randn_like`` draw, times 0, changes no value (one global draw per update).
 - SAC's two reparameterised samples (the V-target's and the actor loss's): the actor's
   TanhNormal takes ε from the batch's ``NOISE`` key (:class:`GivenNoiseTanhNormal`); the
   V-network lists ``NOISE`` among its in_keys (and ignores it) so that ``value_loss``'s
@@ -89,6 +87,10 @@ class LossFactory:
         batch ``td`` (called under ``torch.vmap``); default: the loss's ``forward``."""
         out = loss(td)
         return {g: sum(out[k] for k in self.groups[g].losses) for g in groups}, {}
+
+    def prepare(self, td: TensorDictBase) -> TensorDictBase:
+        """The stacked batch ``[K, B]`` as the loss reads it, made outside vmap (default: as is)."""
+        return td
 
 
 def mlp(in_features: int, out_features: int, hidden: int) -> MLP:

@@ -123,7 +123,7 @@ class TorchRLLearner(Learner):
 
         ``("next", "done")`` is ``terminated``: the replay keeps no truncation flag, and
         TD(0) bootstraps on ``terminated`` alone (``done`` is read by multi-step
-        estimators only)."""
+        estimators only). Last, the factory's ``prepare`` (outside vmap)."""
         k, b = batch["obs"].shape[:2]
         terminated = batch["terminated"].unsqueeze(-1).bool()
         td = TensorDict({"observation": batch["obs"], "action": batch["action"],
@@ -136,7 +136,7 @@ class TorchRLLearner(Learner):
             width = blocks * self.act_dim
             td.set(key, noise[..., offset:offset + width])
             offset += width
-        return td
+        return self.factory.prepare(td)
 
     def losses(self, batch: Batch, noise: torch.Tensor,
                groups: Sequence[str]) -> dict[str, torch.Tensor]:

@@ -1,12 +1,15 @@
 """Train a population (or one configuration, a population of one), recorded in MLflow.
 
-:func:`train_population` is the one entry point: it skips members that already have a
-FINISHED run, resumes from the population's checkpoint when there is one, opens one
+:func:`train_population` is the one entry point: it plans the population
+(``harness.training.plan``: members that already have a FINISHED run are skipped, the
+population resumes from its checkpoint when there is one), opens one
 MLflow run per member (``harness.store.tracking.RunTracker``), runs the
 :class:`~harness.training.trainer.Trainer` (for stable-baselines3's ``sb3-*``, the
 :class:`~harness.training.peers.PeerTrainer`, a population of one) and ends each member's run
 FINISHED, FAILED (its own reason; the others go on) or KILLED (SIGTERM/SIGINT: every
-running member, resumable from the last checkpoint). :func:`train` is the single-run form.
+running member, resumable from the last checkpoint); the trainer reports to one
+callback (``harness.training.callbacks``), which maps its members to the caller's
+configs. :func:`train` is the single-run form.
 """
 
 from __future__ import annotations

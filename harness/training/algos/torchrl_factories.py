@@ -196,8 +196,7 @@ class DDPGFactory(LossFactory):
 
 class TD3Factory(LossFactory):
     """``TD3Loss(num_qvalue_nets=2, loss_function="l2")``, TD(0), smoothing noise from the
-    member's generator (module docstring); the actor and targets move every
-    ``policy_delay`` updates (the learner's ``due``)."""
+    member's generator; the actor and targets move every ``policy_delay`` updates."""
 
     groups = {"critic": Group(("qvalue_network_params",), ("loss_qvalue",)),
               "actor": Group(("actor_network_params",), ("loss_actor",))}

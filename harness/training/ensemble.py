@@ -14,6 +14,7 @@ order, so member k starts from the same weights whatever K is.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from itertools import pairwise
@@ -38,15 +39,33 @@ def memberwise(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> t
     Each member's values are laid out in whole blocks of :data:`MEMBER_BLOCK` floats
     (padded with ones, finite under every function used here) before ``fn`` runs, so
     member k's result, and its gradient, are the ones it gets alone. A contiguous ``x``
-    whose members already fill whole blocks is passed through untouched.
+    whose members already fill whole blocks is passed through untouched. The padding is
+    one ``cat`` with a cached block of ones (the values ``F.pad`` wrote, in 1 op, not 8).
     """
     k = x.shape[0]
     n = x.numel() // k if k else 0
     pad = -n % MEMBER_BLOCK
     if pad == 0 and x.is_contiguous():
         return fn(x)
-    rows = F.pad(x.reshape(k, n), (0, pad), value=1.0)
-    return fn(rows)[:, :n].reshape(x.shape)
+    flat = x.view(k, n) if x.is_contiguous() else x.reshape(k, n)  # reshape: 2 ops
+    rows = torch.cat([flat, _ones(k, pad, x.dtype, x.device)], dim=1)
+    # The first n of each row: a view (the last dim is contiguous, so splitting it views).
+    return fn(rows)[:, :n].view(x.shape)
+
+
+@functools.cache
+def _ones(k: int, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """A ``[k, n]`` block of ones (memberwise's padding); never written to."""
+    return torch.ones(k, n, dtype=dtype, device=device)
+
+
+@functools.cache
+def constant(value: float) -> torch.Tensor:
+    """``value`` as a 0-dim float32 CPU tensor: as an operand of a float32 op (on any
+    device) it is the CPU scalar a Python float becomes, rounded to float32 alike, without
+    the wrap and cast (4 aten ops) the Python float costs at every call. Never written to.
+    """
+    return torch.tensor(value, dtype=torch.float32)
 
 
 VIEW_CACHE_SIZE = 8
@@ -89,18 +108,23 @@ def per_member(gens: Sequence[torch.Generator], active: Sequence[bool], shape: t
     ``index`` (integers in ``[0, high[k])``). Inactive members get zeros and leave their
     generator untouched, so a paused member's random stream is the one it would have alone.
     """
-    rows = []
+    dtype = torch.long if kind == "index" else torch.float32
+    # Member k's row is drawn in place: randn/randint/rand are empty + normal_/random_/
+    # uniform_ on a fresh contiguous tensor, so drawing into the (contiguous) row of one
+    # [K, ...] tensor gives the same numbers and leaves the generator in the same state,
+    # without a stack of K tensors.
+    out = torch.empty((len(gens), *shape), dtype=dtype, device=device)
     for k, (g, on) in enumerate(zip(gens, active, strict=True)):
+        row = out[k]
         if not on:
-            dtype = torch.long if kind == "index" else torch.float32
-            rows.append(torch.zeros(shape, dtype=dtype, device=device))
+            row.zero_()
         elif kind == "index":
-            rows.append(torch.randint(0, max(int(high[k]), 1), shape, generator=g, device=device))
-        elif kind == "uniform":
-            rows.append(torch.rand(shape, generator=g, device=device) * 2 - 1)
+            row.random_(0, max(int(high[k]), 1), generator=g)
+        elif kind == "uniform":  # rand * 2 - 1, each rounded as the separate ops round
+            row.uniform_(0.0, 1.0, generator=g).mul_(constant(2.0)).sub_(constant(1.0))
         else:
-            rows.append(torch.randn(shape, generator=g, device=device))
-    return torch.stack(rows)
+            row.normal_(generator=g)
+    return out
 
 
 class EnsembleMLP(nn.Module):
@@ -157,9 +181,11 @@ class EnsembleMLP(nn.Module):
             parts.append(torch.zeros(self.per_copy - self._used))
         return torch.cat(parts).to(device)
 
-    def _views(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
+    def _views(self, flat: torch.Tensor, rowwise: bool = False) -> list[tuple[torch.Tensor, ...]]:
         """Per layer ``(weight, bias)``, or ``(weight, bias, gain, shift)`` for a normed
         hidden layer: views of ``flat`` shaped ``[K·C, in, out]`` and ``[K·C, 1, out]``.
+        ``rowwise``: a one-unit layer's weight as its row ``[K·C, 1, in]`` (the same memory
+        as the transpose of ``[K·C, in, 1]``, one view instead of a view and a transpose).
 
         One ``split`` of each copy's block (not a slice per view): its backward writes
         every view's gradient into one buffer, where a slice per view zero-filled a
@@ -167,31 +193,34 @@ class EnsembleMLP(nn.Module):
         gradient is the same sum, so the numbers are the slices' bit for bit.
         """
         k, c = flat.shape[0], flat.shape[1] // self.per_copy
-        per = flat.view(k, c, self.per_copy)
+        # [K, C, P] (one copy: [K, P] as it is, no view and no view backward)
+        per, dim = (flat.view(k, c, self.per_copy), 2) if c > 1 else (flat, 1)
         last = len(self.dims) - 2
         shapes = []  # per layer: (rows, out) of each view
         for n, (i, o) in enumerate(pairwise(self.dims)):
-            shapes.append([(i, o), (1, o)] + ([(1, o), (1, o)] if self.norm and n < last else []))
+            weight = (1, i) if rowwise and n == last and o == 1 else (i, o)
+            shapes.append([weight, (1, o)] + ([(1, o), (1, o)] if self.norm and n < last else []))
         sizes = [rows * o for layer in shapes for rows, o in layer]
-        chunks = iter(per.split([*sizes, self.per_copy - sum(sizes)], dim=2))
-        return [tuple(next(chunks).reshape(k * c, rows, o) for rows, o in layer)
+        chunks = iter(per.split([*sizes, self.per_copy - sum(sizes)], dim=dim))
+        # Each chunk [K, (C,) rows·out] has its K and C dims mergeable: a view (1 op).
+        return [tuple(next(chunks).view(k * c, rows, o) for rows, o in layer)
                 for layer in shapes]
 
     def _cached_views(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
-        """:meth:`_views`, kept for parameters no gradient flows into (target copies, a
-        detached critic, acting under ``no_grad``): views of the same memory stay valid as
-        the parameters change in place (Adam, the soft update, a checkpoint's restore), so
-        they are built once. Views that carry a gradient are built on every call (their
-        autograd node belongs to one graph).
+        """:meth:`_views` (``rowwise``), kept for parameters no gradient flows into (target
+        copies, a detached critic, acting under ``no_grad``): views of the same memory stay
+        valid as the parameters change in place (Adam, the soft update, a checkpoint's
+        restore), so they are built once. Views that carry a gradient are built on every
+        call (their autograd node belongs to one graph).
         """
         if flat.requires_grad and torch.is_grad_enabled():
-            return self._views(flat)
+            return self._views(flat, rowwise=True)
         key = (flat.data_ptr(), tuple(flat.shape), tuple(flat.stride()), flat.device)
         views = self._view_cache.get(key)
         if views is None:
             if len(self._view_cache) >= VIEW_CACHE_SIZE:  # the cache keeps its memory alive
                 self._view_cache.pop(next(iter(self._view_cache)))
-            views = self._view_cache[key] = self._views(flat.detach())
+            views = self._view_cache[key] = self._views(flat.detach(), rowwise=True)
         return views
 
     def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -215,13 +244,18 @@ class EnsembleMLP(nn.Module):
         if c > 1 and x.dim() == 3:
             x = x.unsqueeze(1).expand(k, c, *x.shape[1:])
         batch = x.shape[-2]
-        h = x.reshape(k * c, batch, x.shape[-1])
+        shape = (k * c, batch, x.shape[-1])
+        if x.shape != shape:  # [K, B, in] with one copy is the shape already
+            h = x.view(shape) if x.is_contiguous() else x.reshape(shape)  # reshape: 2 ops
+        else:
+            h = x
         layers = self._cached_views(flat)
         for n, (w, b, *norm) in enumerate(layers):
-            if w.shape[-1] == 1:
-                # A one-unit output (a critic's Q or V): a row-wise dot product is 2-4×
-                # faster than a batched matmul with N = 1, forward and backward.
-                h = (h * w.transpose(1, 2)).sum(-1, keepdim=True) + b
+            if n == len(layers) - 1 and self.dims[-1] == 1:
+                # A one-unit output (a critic's Q or V), its weight the row w [K·C, 1, in]:
+                # a row-wise dot product is 2-4× faster than a batched matmul with N = 1,
+                # forward and backward.
+                h = (h * w).sum(-1, keepdim=True) + b
             else:
                 h = torch.baddbmm(b, h, w)
             if norm:
@@ -230,7 +264,8 @@ class EnsembleMLP(nn.Module):
                 h = torch.relu(h)
         if self.out_act == "tanh":
             h = memberwise(torch.tanh, h)
-        return h.view(k, c, batch, -1) if c > 1 else h.view(k, batch, -1)
+        # [K·C, B, out] is [K, B, out] already when C == 1: no view (and no view backward).
+        return h.view(k, c, batch, -1) if c > 1 else h
 
     def first_copy(self, flat: torch.Tensor) -> torch.Tensor:
         """The first copy's parameters of ``flat`` (e.g. TD3's Q_1 alone)."""

@@ -17,6 +17,7 @@ import torch
 
 from harness.config import RunConfig
 from harness.contract import ENGAGE_GUIDE, ENGAGE_WARMUP
+from harness.training.ensemble import constant
 
 
 def blend_rate(strategy: str, episode: int, max_episodes: int) -> float:
@@ -32,8 +33,9 @@ def blend(action: torch.Tensor, guide: torch.Tensor, rate: torch.Tensor) -> torc
     Where the rate is 1 the guide is not read at all (``torch.where``), so a ``random``
     member's guide, whatever it holds, cannot leak into its action.
     """
-    mixed = rate * action + (1.0 - rate) * guide
-    return torch.where(rate >= 1.0, action, mixed).clamp(-1.0, 1.0)
+    one = constant(1.0)  # the float32 scalar 1.0 becomes, without its wrap and cast
+    mixed = rate * action + (one - rate) * guide
+    return torch.where(rate >= one, action, mixed).clamp(-1.0, 1.0)
 
 
 def step_engagement(configs: Sequence[RunConfig], active: torch.Tensor, warm: torch.Tensor,

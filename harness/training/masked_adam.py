@@ -6,7 +6,13 @@ from collections.abc import Sequence
 
 import torch
 
-from harness.training.ensemble import memberwise
+from harness.training.ensemble import MEMBER_BLOCK, constant
+
+
+def _like(t: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Per-member ``t`` ``[K]`` or ``[K, 1]`` shaped ``[K, 1, ...]`` to broadcast over ``p``
+    (itself when it has ``p``'s number of dims already: no view op)."""
+    return t if t.dim() == p.dim() else t.view((p.shape[0],) + (1,) * (p.dim() - 1))
 
 
 class MaskedAdam:
@@ -24,9 +30,15 @@ class MaskedAdam:
         self.lr, self.betas, self.eps = lr, betas, eps
         k = self.params[0].shape[0]
         device = self.params[0].device
-        self.step_count = torch.zeros(k, device=device)
+        # The step counts are column 0 of [K, MEMBER_BLOCK] rows whose other columns stay 1:
+        # the rows memberwise would pad them to (ones), so b ** rows gives each member the
+        # bias correction it gets alone, without padding at every step.
+        self._step_rows = torch.ones(k, MEMBER_BLOCK, device=device)
+        self._step_rows[:, 0] = 0.0
+        self.step_count = self._step_rows[:, 0]  # [K], a view: what state_dict saves
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self._zero = torch.zeros((), device=device)
 
     def zero_grad(self) -> None:
         """Drop the gradients (``set_to_none``)."""
@@ -35,37 +47,48 @@ class MaskedAdam:
 
     @torch.no_grad()
     def step(self, mask: torch.Tensor) -> None:
-        """One Adam step for the members where ``mask`` ([K] bool) is set."""
+        """One Adam step for the members where ``mask`` ([K] bool) is set.
+
+        The constants are float32 CPU scalars (:func:`~harness.training.ensemble.constant`),
+        the values the Python floats became: the same kernels on the same numbers.
+        """
         b1, b2 = self.betas
+        one = constant(1.0)
         on = mask.to(self.step_count.dtype)
         self.step_count += on
-        steps = self.step_count.clamp_min(1.0)
-        # Per member: the step size (0 for a member left out) and √(bias correction 2).
-        step_size = on * self.lr / (1 - memberwise(lambda s: b1 ** s, steps))
-        corr2_sqrt = (1 - memberwise(lambda s: b2 ** s, steps)).sqrt()
-        partial = not bool(mask.all())
+        steps = self._step_rows.clamp_min(1.0)  # [K, MEMBER_BLOCK]: padding stays 1
+        # Per member, [K, 1]: the step size (0 for a member left out), √(bias correction 2).
+        step_size = on.view(-1, 1) * constant(self.lr) / (
+            one - torch.pow(constant(b1), steps)[:, :1])
+        corr2_sqrt = (one - torch.pow(constant(b2), steps)[:, :1]).sqrt()
+        partial = not all(mask.tolist())
+        factors: dict[int, tuple[torch.Tensor, ...]] = {}  # per number of dims
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
             if p.grad is None:
                 continue
-            shape = (p.shape[0],) + (1,) * (p.dim() - 1)
+            if p.dim() not in factors:
+                factors[p.dim()] = (_like(mask, p) if partial else mask, _like(step_size, p),
+                                    _like(corr2_sqrt, p))
+            on_view, size, corr = factors[p.dim()]  # on_view is read only when partial
             g = p.grad
             if partial:  # a member left out may hold a non-finite gradient: never read it
-                g = torch.where(mask.view(shape), g, 0.0)
+                g = torch.where(on_view, g, self._zero)
             # The same ops whoever is in the mask (a member's numbers must not depend on
             # the others'); members left out then keep their old moments.
             if partial:
-                on_view = mask.view(shape)
                 m.copy_(torch.where(on_view, m.lerp(g, 1 - b1), m))
-                v.copy_(torch.where(on_view, v.mul(b2).addcmul_(g, g, value=1 - b2), v))
+                v.copy_(torch.where(on_view, v.mul(constant(b2)).addcmul_(g, g, value=1 - b2), v))
             else:
                 m.lerp_(g, 1 - b1)
-                v.mul_(b2).addcmul_(g, g, value=1 - b2)
-            denom = v.sqrt().div_(corr2_sqrt.view(shape)).add_(self.eps)
-            p.sub_(m.div(denom).mul_(step_size.view(shape)))
+                v.mul_(constant(b2)).addcmul_(g, g, value=1 - b2)
+            denom = v.sqrt().div_(corr).add_(constant(self.eps))
+            p.sub_(m.div(denom).mul_(size))
 
     def state_dict(self) -> dict[str, object]:
         """Moments and per-member step counts."""
-        return {"step": self.step_count.clone(), "exp_avg": [t.clone() for t in self.exp_avg],
+        # contiguous: a [1] view of stride MEMBER_BLOCK would otherwise keep its stride
+        return {"step": self.step_count.clone(memory_format=torch.contiguous_format),
+                "exp_avg": [t.clone() for t in self.exp_avg],
                 "exp_avg_sq": [t.clone() for t in self.exp_avg_sq]}
 
     def load_state_dict(self, state: dict[str, object]) -> None:

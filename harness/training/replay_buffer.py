@@ -33,6 +33,10 @@ class MemberReplay:
                                        device=self.device)
                      for name, d in fields.items()}
         self._offsets = (torch.arange(members, device=self.device) * capacity).unsqueeze(1)
+        # Each store seen as one table [K·capacity, ...] (views: restores write the stores
+        # in place, so they stay valid), and each sample's shape, built once.
+        self._tables = {name: store.view(members * capacity, -1)
+                        for name, store in self.data.items()}
         self.size = torch.zeros(members, dtype=torch.long)  # on the CPU: read every update
         self.cursor = torch.zeros(members, dtype=torch.long)
 
@@ -56,10 +60,10 @@ class MemberReplay:
         # Member k's row i is row k·capacity + i of the buffer seen as one table: a single
         # index_select per field copies the same values as store[members, idx] at about
         # half the cost of advanced indexing.
-        rows = (idx + self._offsets).flatten()
-        return {name: store.view(self.k * self.capacity, -1).index_select(0, rows)
-                .view(store.shape[0], batch, *store.shape[2:])
-                for name, store in self.data.items()}
+        rows = idx.add_(self._offsets).view(-1)
+        return {name: table.index_select(0, rows).view(self.k, batch, *store.shape[2:])
+                for (name, table), store in zip(self._tables.items(), self.data.values(),
+                                                strict=True)}
 
     def state_dict(self) -> dict[str, object]:
         """The filled part of every buffer, with fills and cursors."""

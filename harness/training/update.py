@@ -38,6 +38,8 @@ class EpisodeMeans:
         self._indices: dict[tuple[str, ...], torch.Tensor] = {}
         self.sums = torch.zeros(0, k, device=device)
         self.counts = torch.zeros(0, k, device=device)
+        self._zero = torch.zeros((), device=device)  # where's 0.0 and 1.0, made once
+        self._one = torch.ones((), device=device)
 
     def _index(self, names: Sequence[str]) -> torch.Tensor:
         key = tuple(names)
@@ -62,9 +64,10 @@ class EpisodeMeans:
             return
         index = self._index(names)
         mask = torch.stack(list(masks))
-        stacked = torch.stack([v.to(torch.float32) for v in values])
-        self.sums.index_add_(0, index, torch.where(mask, stacked, 0.0))
-        self.counts.index_add_(0, index, mask.to(torch.float32))
+        stacked = torch.stack([v if v.dtype == torch.float32 else v.to(torch.float32)
+                               for v in values])
+        self.sums.index_add_(0, index, torch.where(mask, stacked, self._zero))
+        self.counts.index_add_(0, index, torch.where(mask, self._one, self._zero))  # 1.0 / 0.0
 
     def add(self, name: str, values: torch.Tensor, mask: torch.Tensor) -> None:
         """Add ``values [K]`` to the sums of the members in ``mask``."""
@@ -88,9 +91,14 @@ def grad_norm(params: Sequence[torch.Tensor]) -> torch.Tensor:
     total = None
     for p in params:
         if p.grad is not None:
-            sq = p.grad.pow(2).flatten(1).sum(-1)
+            sq = (p.grad * p.grad).flatten(1).sum(-1)  # pow(2)'s kernel is this product
             total = sq if total is None else total + sq
     return total.sqrt() if total is not None else torch.zeros(params[0].shape[0])
+
+
+def _on(t: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """``t`` on ``device`` (no ``to`` op when it is there already)."""
+    return t if t.device == device else t.to(device)
 
 
 def make_optimizers(learner: Learner, lr: float) -> dict[str, MaskedAdam]:
@@ -114,24 +122,26 @@ class StackedUpdate:
         self.updates = torch.zeros(learner.k, dtype=torch.long)
         self.means = EpisodeMeans(learner.k, self.device)
         self.critic_first = cfg.update_order == "critic_first"
+        self._inf = torch.tensor(math.inf, device=self.device)
+        self._zero_dev = torch.zeros((), device=self.device)
 
     def __call__(self, can: torch.Tensor) -> list[tuple[int, str]]:
         """Update the members in ``can`` ([K] bool, CPU); return the members whose loss was
         not finite, with the reason (they were left out of the step)."""
         self._record_steps()
-        if not bool(can.any()):
+        can_list = can.tolist()  # on the CPU: Python reads it without aten ops
+        if not any(can_list):
             return []
         cfg, learner = self.cfg, self.learner
-        self.updates += can.long()
+        self.updates += can
         due_cpu = learner.due(self.updates, can)
-        due = {g: m.to(self.device) for g, m in due_cpu.items()}
-        can_list = can.tolist()
+        due = {g: _on(m, self.device) for g, m in due_cpu.items()}
         batch = self.replay.sample(cfg.batch_size, can_list, self.gens)
         noise = torch.empty(0)
         if learner.noise_dim:
             noise = per_member(self.gens, can_list, (cfg.batch_size, learner.noise_dim),
                                self.device)
-        groups = [g for g in self.optimizers if bool(due_cpu[g].any())]
+        groups = [g for g in self.optimizers if any(due_cpu[g].tolist())]
         phases = [groups]
         if self.critic_first:
             phases = [[g for g in groups if g == "critic"], [g for g in groups if g != "critic"]]
@@ -145,21 +155,29 @@ class StackedUpdate:
     def _step_groups(self, batch: dict[str, torch.Tensor], noise: torch.Tensor,
                      groups: list[str], due: dict[str, torch.Tensor]) -> list[tuple[int, str]]:
         losses = self.learner.losses(batch, noise, groups)
+        names = list(losses)
+        # [G, K]: every group's loss and mask in one tensor, checked and summed at once.
+        values = torch.stack([losses[g] for g in names])
+        masks = torch.stack([due[g] for g in names])
+        # |x| < inf is isfinite(x) (NaN compares false) in 2 ops, not 11.
+        bad = (masks & ~(values.detach().abs() < self._inf)).tolist()
         failures = []
-        bad = torch.zeros(self.learner.k, dtype=torch.bool, device=self.device)
-        for g, value in losses.items():
-            bad |= due[g] & ~torch.isfinite(value)
-        if bool(bad.any()):
-            for k in torch.nonzero(bad.cpu()).flatten().tolist():
-                names = [g for g, v in losses.items() if not math.isfinite(float(v[k].detach()))]
+        if any(any(row) for row in bad):
+            bad_k = [any(col) for col in zip(*bad, strict=True)]
+            for k in (k for k, b in enumerate(bad_k) if b):
+                names_k = [g for g, v in losses.items() if not math.isfinite(float(v[k].detach()))]
                 failures.append(
-                    (k, f"non-finite {names[0]} loss ({float(losses[names[0]][k].detach())}) at "
-                        f"update {int(self.updates[k])}, episode {self.episode_of(k)}"))
-            due = {g: m & ~bad for g, m in due.items()}
-        total = sum(torch.where(due[g], v, 0.0).sum() for g, v in losses.items())
+                    (k, f"non-finite {names_k[0]} loss ({float(losses[names_k[0]][k].detach())}) "
+                        f"at update {int(self.updates[k])}, episode {self.episode_of(k)}"))
+            keep = ~torch.tensor(bad_k, device=self.device)
+            due = {g: m & keep for g, m in due.items()}
+            masks = torch.stack([due[g] for g in names])
+        # The members due: their losses' sum, whose gradient is 1 on each (0 elsewhere),
+        # the same numbers a sum per group gave.
+        total = torch.where(masks, values, self._zero_dev).sum()
         for g in groups:
             self.optimizers[g].zero_grad()
-        total.backward()  # type: ignore[union-attr]
+        total.backward()
         self._record(losses, due)
         for g in groups:
             self.optimizers[g].step(due[g])
@@ -171,8 +189,8 @@ class StackedUpdate:
         """The last acting step's per-member diagnostics into the means (then cleared)."""
         stats = self.learner.step_stats
         if stats:
-            self.means.add_rows(list(stats), [v.to(self.device) for v, _ in stats.values()],
-                                [m.to(self.device) for _, m in stats.values()])
+            self.means.add_rows(list(stats), [_on(v, self.device) for v, _ in stats.values()],
+                                [_on(m, self.device) for _, m in stats.values()])
             self.learner.step_stats = {}
 
     @torch.no_grad()

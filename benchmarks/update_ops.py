@@ -154,10 +154,11 @@ def measure(cases: list[str], ks: list[int], updates: int, repeats: int,
             for _ in range(5):
                 update()
                 act()
+            # Times first: the profiler's own bookkeeping stays out of them.
+            ms = {"update_ms": cpu_ms(update, updates, repeats),
+                  "act_ms": cpu_ms(act, 4 * updates, repeats)}
             out[f"{case}@{k}"] = {
-                "update_ops": count_ops(update, 20), "act_ops": count_ops(act, 20),
-                "update_ms": cpu_ms(update, updates, repeats),
-                "act_ms": cpu_ms(act, 4 * updates, repeats),
+                "update_ops": count_ops(update, 20), "act_ops": count_ops(act, 20), **ms,
                 "digest": digest(case, k) if with_digest else ""}
             print(f"  {case}@K={k}: {out[f'{case}@{k}']}", file=sys.stderr, flush=True)
     import harness

@@ -46,8 +46,7 @@ SMOOTHING = "smoothing"  # under "next": TD3's target policy noise ε [B, A]
 
 @dataclass(frozen=True)
 class Group:
-    """One optimiser group: the loss's parameter blocks it steps and the loss terms
-    (``loss_*`` keys) whose sum it minimises."""
+    """An optimiser group: the parameter blocks it steps, the ``loss_*`` terms it sums."""
 
     params: tuple[str, ...]
     losses: tuple[str, ...]
@@ -105,8 +104,7 @@ def action_spec(act_dim: int) -> Bounded:
 
 
 class FirstInput(nn.Module):
-    """``net`` applied to its first input; the others (keys kept for a loss's
-    ``select``, e.g. :data:`NOISE`) are ignored."""
+    """``net`` on its first input; the others (kept for a loss's ``select``) ignored."""
 
     def __init__(self, net: nn.Module) -> None:
         super().__init__()
@@ -157,6 +155,15 @@ class GivenNoiseTanhNormal(TanhNormal):
         return sample, log_prob
 
 
+def tanh_normal_actor(obs_dim: int, act_dim: int, hidden: int) -> ProbabilisticActor:
+    """SAC's and REDQ's policy: an MLP to (loc, scale), a GivenNoiseTanhNormal on them."""
+    body = TensorDictModule(nn.Sequential(mlp(obs_dim, 2 * act_dim, hidden),
+                                          NormalParamExtractor()),
+                            in_keys=["observation"], out_keys=["loc", "scale"])
+    return ProbabilisticActor(body, in_keys={"loc": "loc", "scale": "scale", "noise": NOISE},
+                              distribution_class=GivenNoiseTanhNormal, spec=action_spec(act_dim))
+
+
 def _q_critic(obs_dim: int, act_dim: int, hidden: int) -> TensorDictModule:
     return TensorDictModule(mlp(obs_dim + act_dim, 1, hidden), in_keys=["observation", "action"],
                             out_keys=["state_action_value"])
@@ -164,8 +171,8 @@ def _q_critic(obs_dim: int, act_dim: int, hidden: int) -> TensorDictModule:
 
 def _critic_stats(pred: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
     """``q_batch`` (Q_1's mean) and ``td_error`` (mean |Q_i − y| over the critics)."""
-    first = pred[0] if pred.dim() > 1 else pred
-    return {"q_batch": first.mean(), "td_error": (pred - target).abs().mean()}
+    return {"q_batch": (pred[0] if pred.dim() > 1 else pred).mean(),
+            "td_error": (pred - target).abs().mean()}
 
 
 class DDPGFactory(LossFactory):
@@ -250,12 +257,7 @@ class SACFactory(LossFactory):
 
     def make_loss(self, config: RunConfig, obs_dim: int, act_dim: int) -> LossModule:
         h = config.hidden
-        body = TensorDictModule(nn.Sequential(mlp(obs_dim, 2 * act_dim, h),
-                                              NormalParamExtractor()),
-                                in_keys=["observation"], out_keys=["loc", "scale"])
-        actor = ProbabilisticActor(body, in_keys={"loc": "loc", "scale": "scale", "noise": NOISE},
-                                   distribution_class=GivenNoiseTanhNormal,
-                                   spec=action_spec(act_dim))
+        actor = tanh_normal_actor(obs_dim, act_dim, h)
         value = TensorDictModule(FirstInput(mlp(obs_dim, 1, h)), in_keys=["observation", NOISE],
                                  out_keys=["state_value"])
         loss = SACLoss(actor, _q_critic(obs_dim, act_dim, h), value_network=value,
@@ -291,9 +293,7 @@ def make_factory(name: str, config: RunConfig) -> LossFactory:
     return FACTORIES[name](config)
 
 
-FACTORIES = {
-    "torchrl-ddpg": lambda _c: DDPGFactory(),
-    "torchrl-td3": lambda _c: TD3Factory(),
-    "torchrl-sac": lambda c: SACFactory(tuned=c.sac_alpha == "tuned", target_q=c.sac_target_q),
-}
-"""Algorithm name → its factory for a config (the names ``harness.config.TORCHRL_ALGOS``)."""
+# Algorithm name → its factory for a config (the names ``harness.config.TORCHRL_ALGOS``).
+FACTORIES = {"torchrl-ddpg": lambda _c: DDPGFactory(), "torchrl-td3": lambda _c: TD3Factory(),
+             "torchrl-sac": lambda c: SACFactory(tuned=c.sac_alpha == "tuned",
+                                                 target_q=c.sac_target_q)}

@@ -44,10 +44,7 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule
-from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import LossModule, REDQLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
@@ -55,13 +52,12 @@ from harness.config import RunConfig
 from harness.training.algos.torchrl_factories import (
     FACTORIES,
     NOISE,
-    GivenNoiseTanhNormal,
     Group,
     LossFactory,
     _critic_stats,
     _q_critic,
     action_spec,
-    mlp,
+    tanh_normal_actor,
 )
 
 REDQ_ENSEMBLE = 10  # N, the paper's (Table 1 of Chen et al.)
@@ -147,12 +143,7 @@ class REDQFactory(LossFactory):
 
     def make_loss(self, config: RunConfig, obs_dim: int, act_dim: int) -> LossModule:
         h = config.hidden
-        body = TensorDictModule(nn.Sequential(mlp(obs_dim, 2 * act_dim, h),
-                                              NormalParamExtractor()),
-                                in_keys=["observation"], out_keys=["loc", "scale"])
-        actor = ProbabilisticActor(body, in_keys={"loc": "loc", "scale": "scale", "noise": NOISE},
-                                   distribution_class=GivenNoiseTanhNormal,
-                                   spec=action_spec(act_dim))
+        actor = tanh_normal_actor(obs_dim, act_dim, h)
         # α's bounds are the learner's (it clamps log α after each α step); REDQLoss's own
         # clamp on use is then the identity.
         loss = GivenSubsetREDQLoss(

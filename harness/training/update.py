@@ -102,8 +102,11 @@ def _on(t: torch.Tensor, device: torch.device) -> torch.Tensor:
 
 
 def make_optimizers(learner: Learner, lr: float) -> dict[str, MaskedAdam]:
-    """One member-masked Adam per optimiser group of the learner."""
-    return {g: MaskedAdam(p, lr=lr) for g, p in learner.groups().items()}
+    """One member-masked Adam per optimiser group of the learner (with the learner's
+    ``adam_betas`` for a group it names, else Adam's defaults)."""
+    return {g: MaskedAdam(p, lr=lr, **({"betas": learner.adam_betas[g]}
+                                       if g in learner.adam_betas else {}))
+            for g, p in learner.groups().items()}
 
 
 class StackedUpdate:

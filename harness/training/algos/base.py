@@ -57,6 +57,7 @@ class Learner(nn.Module):
     """
 
     name = "base"
+    adam_betas: dict[str, tuple[float, float]] = {}  # group → its Adam's betas, if not Adam's
 
     def __init__(self, configs: Sequence[RunConfig], obs_dim: int, act_dim: int,
                  device: torch.device | str) -> None:

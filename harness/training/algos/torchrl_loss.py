@@ -9,12 +9,15 @@ swaps member k's parameters into a template loss (``params.to_module(template)``
 returns the factory's loss terms; the batch is a TensorDict ``[K, B]`` with TorchRL's keys
 over the replay's ``[K, B, ...]`` tensors (no copy per member). The loop then steps each
 group's member-masked Adam and moves the targets by the masked soft update (``lerp_`` on
-the flat rows), exactly as for the native learners.
+the flat rows), exactly as for the native learners. A loss with buffers (CrossQ's
+BatchRenorm statistics, the layout's *state*) writes them into a copy during the update;
+``after_step("critic", due)`` keeps the copy's rows of the members whose critic stepped,
+so a paused (or failed) member's statistics stay as they were.
 
 Where member = alone holds, and where not:
 
-- Random draws: every draw of an update (TD3's target smoothing, SAC's two
-  reparameterised samples) and of acting is the member's own generator's (drawn by the
+- Random draws: every draw of an update (TD3's target smoothing, SAC's, REDQ's and
+  CrossQ's reparameterised samples) and of acting is the member's own generator's (drawn by the
   loop, passed in through the batch), and the initial weights come from it: a member draws
   the same numbers whatever K is, and a paused member draws none. The only other draw is
   TD3Loss's own ``randn_like``, multiplied by ``policy_noise = 0``: it comes from the
@@ -70,7 +73,10 @@ class TorchRLLearner(Learner):
         super().__init__(configs, obs_dim, act_dim, device)
         self.factory: LossFactory = make_factory(self.algo, configs[0])
         self.noise_dim = sum(self.factory.noise.values()) * act_dim
-        self.delay = configs[0].policy_delay if self.factory.delayed else 1
+        delay = getattr(self.factory, "policy_delay", None)  # a factory's own (CrossQ's 3)
+        self.delay = delay or (configs[0].policy_delay if self.factory.delayed else 1)
+        self.adam_betas = dict(getattr(self.factory, "adam_betas", {}))  # group → Adam's betas
+        self._state: dict[str, torch.Tensor] | None = None  # the last losses call's buffers
         losses = [self._build(c, self._seed(g)) for c, g in zip(configs, gens, strict=True)]
         self.layout = FlatLayout(TensorDict.from_modules(*losses, as_module=True, lock=False),
                                  self.device, self.factory.tied)
@@ -114,8 +120,9 @@ class TorchRLLearner(Learner):
     def due(self, updates: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
         if self.delay == 1:
             return super().due(updates, mask)
-        delayed = mask & (updates % self.delay == 0)
-        return {"critic": mask, "actor": delayed, "target": delayed}
+        delayed = mask & (updates % self.delay == 0)  # every group but the critic's delayed
+        return {**{g: mask if g == "critic" else delayed for g in self.factory.groups},
+                "target": delayed}
 
     def batch_td(self, batch: Batch, noise: torch.Tensor) -> TensorDictBase:
         """The replay's ``[K, B, ...]`` batch as TorchRL's transitions, a TensorDict
@@ -150,8 +157,11 @@ class TorchRLLearner(Learner):
             _clear(loss)
             return out
 
+        # The blocks' buffers (BatchRenorm's statistics) as a copy the forward writes into,
+        # kept per member by after_step("critic", due) (a member not stepped keeps its own).
+        self._state = self.layout.state_copy() if self.layout.state_specs else None
         out, stats = torch.vmap(member, (0, 0), randomness=self.factory.randomness)(
-            self.layout.params(), self.batch_td(batch, noise))
+            self.layout.params(self._state), self.batch_td(batch, noise))
         self.stats = {n: (self.factory.stat_groups[n], v.detach()) for n, v in stats.items()}
         return out
 
@@ -199,6 +209,9 @@ class TorchRLLearner(Learner):
 
     @torch.no_grad()
     def after_step(self, group: str, mask: torch.Tensor) -> None:
+        if group == "critic" and self._state is not None:
+            self.layout.commit_state(self._state, mask)
+            self._state = None
         if group == "alpha":  # α inside [alpha_min, alpha_max] per member, as the native SAC
             col = self.layout.blocks["log_alpha"][:, 0]
             col.copy_(torch.maximum(torch.minimum(col, self.log_alpha_hi), self.log_alpha_lo))

@@ -36,7 +36,7 @@ from pydantic_core import PydanticCustomError
 from harness.contract import short
 
 Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac", "torchrl-ddpg",
-               "torchrl-td3", "torchrl-sac", "torchrl-redq"]
+               "torchrl-td3", "torchrl-sac", "torchrl-redq", "torchrl-crossq"]
 # handover: the guide acts alone for the first steps of each episode (JSRL; docs/remedies.md)
 Strategy = Literal["random", "dynamic", "handover"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
@@ -49,10 +49,11 @@ SacAlpha = Literal["fixed", "tuned"]
 UpdateOrder = Literal["simultaneous", "critic_first"]
 
 # K members of a TorchRL LossModule (DDPGLoss, TD3Loss, SACLoss; REDQLoss, Chen et al.
-# 2021, harness/training/algos/torchrl_redq.py) trained in one vmap
+# 2021, harness/training/algos/torchrl_redq.py; CrossQLoss, Bhatt et al. 2024,
+# harness/training/algos/torchrl_crossq.py) trained in one vmap
 # (harness/training/algos/torchrl_loss.py, docs/training.md "Add an algorithm").
 TORCHRL_ALGOS: tuple[str, ...] = ("torchrl-ddpg", "torchrl-td3", "torchrl-sac",
-                                  "torchrl-redq")
+                                  "torchrl-redq", "torchrl-crossq")
 TORCHRL_PREFIX = "torchrl-"
 # The remedies that live in the native learners' losses (not in the loop).
 LEARNER_REMEDIES: tuple[str, ...] = ("critic_norm", "bc_alpha", "bc_fade", "target_clip",
@@ -72,11 +73,12 @@ UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale", "bootstrap_gui
             "target_clip")
 
 # Fields that only mean something to some algorithms are hashed only for them, so adding
-# one leaves the other algorithms' recorded runs recognisable. REDQ tunes α as SAC does
-# (always: it has no sac_alpha) and keeps it inside the same bounds.
+# one leaves the other algorithms' recorded runs recognisable. REDQ and CrossQ tune α as
+# SAC does (always: they have no sac_alpha) and keep it inside the same bounds; CrossQ's
+# actor delay is the paper's 3 (fixed), so policy_delay is every other algorithm's.
 _ALGO_ONLY: dict[str, tuple[str, ...]] = {
-    "sac_target_q": ("sac",), "sac_alpha": ("sac",), "alpha_min": ("sac", "redq"),
-    "alpha_max": ("sac", "redq")}
+    "sac_target_q": ("sac",), "sac_alpha": ("sac",), "alpha_min": ("sac", "redq", "crossq"),
+    "alpha_max": ("sac", "redq", "crossq"), "policy_delay": ("ddpg", "td3", "sac", "redq")}
 # Optional bounds, left out of the hash while unset (None), like the legacy readings.
 _UNSET_NOT_HASHED = frozenset({"alpha_min", "alpha_max"})
 # Fields left out of the hash at their default, so that the runs recorded before the
@@ -212,7 +214,7 @@ class RunConfig(BaseModel):
     tau: Real = Field(0.005, gt=0, le=1, description="target network update rate; in (0, 1]")
     gamma: Real = Field(0.99, gt=0, le=1, description="discount factor; in (0, 1]")
     policy_delay: Count = Field(2, le=100, description="TD3 delayed policy update frequency "
-                                "f; 1 to 100")
+                                "f (not torchrl-crossq's: the paper's 3, fixed); 1 to 100")
     noise_mu: Real = Field(1.0, ge=0, le=10, description="initial Gaussian exploration σ "
                            "(μ); 0 to 10 (actions are in [-1, 1])")
     noise_kappa: Real = Field(0.01, ge=0, lt=1, description="per-episode noise decay κ; in "
@@ -222,12 +224,12 @@ class RunConfig(BaseModel):
     alpha_init: Real = Field(0.9, gt=0, le=100, description="SAC entropy coefficient at "
                              "start; in (0, 100]")
     alpha_min: Real | None = Field(
-        None, gt=0, le=100, description="SAC with sac_alpha=tuned, torchrl-redq: α is never "
-        "tuned below this (None: no bound; docs/health.md says why that is the default); in "
-        "(0, 100], at most alpha_max")
+        None, gt=0, le=100, description="SAC with sac_alpha=tuned, torchrl-redq, "
+        "torchrl-crossq: α is never tuned below this (None: no bound; docs/health.md says "
+        "why that is the default); in (0, 100], at most alpha_max")
     alpha_max: Real | None = Field(
-        None, gt=0, le=100, description="SAC with sac_alpha=tuned, torchrl-redq: α is never "
-        "tuned above this (None: no bound); in (0, 100]")
+        None, gt=0, le=100, description="SAC with sac_alpha=tuned, torchrl-redq, "
+        "torchrl-crossq: α is never tuned above this (None: no bound); in (0, 100]")
     sac_target_q: StrictBool = Field(
         False, description="SAC: also keep target Q-critics (TorchRL's default); the paper's "
         "Table 2 has none, V's target comes from the live Q-critics")

@@ -4,7 +4,8 @@
 
 from __future__ import annotations
 
-from harness.training.algos import torchrl_redq  # noqa: F401  (adds torchrl-redq to FACTORIES)
+# (adds torchrl-crossq and torchrl-redq to FACTORIES)
+from harness.training.algos import torchrl_crossq, torchrl_redq  # noqa: F401
 from harness.training.algos.base import SHARED_FIELDS, Learner
 from harness.training.algos.ddpg import DDPG
 from harness.training.algos.sac import SAC

@@ -9,14 +9,17 @@
 # ours and SB3's; studies torchrl_ddpg_td3 and torchrl_sac (new runs: every earlier run
 # keeps its config hash). torchrl_redq: REDQ (Chen et al. 2021; TorchRL's REDQLoss, 10
 # critics, target min over 2, at UTD 1; harness/training/algos/torchrl_redq.py) with SAC's
-# settings (its α tuned from alpha_init, as REDQ always does).
+# settings (its α tuned from alpha_init, as REDQ always does). torchrl_crossq: CrossQ
+# (Bhatt et al. 2024; TorchRL's CrossQLoss, BatchRenorm critics, no target networks,
+# the actor and α every 3rd update; harness/training/algos/torchrl_crossq.py) with SAC's
+# settings (lr 1e-3 and batch 256 are the paper's too; the critics' width 256, not 2048).
 #
 #   harness grid ablations/validation.yaml      # then: harness report validation
 name: validation
 profile: paper
 axes:
   algo: [ddpg, td3, sac, sb3-ddpg, sb3-td3, sb3-sac, torchrl-ddpg, torchrl-td3, torchrl-sac,
-         torchrl-redq]
+         torchrl-redq, torchrl-crossq]
   strategy: [random]   # Pendulum has no guide; the peers have no guided strategy
   reward: [all]        # Pendulum's own reward
   seed: [0, 1, 2, 3, 4]
@@ -29,6 +32,7 @@ studies:
   torchrl_ddpg_td3: {algo: [torchrl-ddpg, torchrl-td3], gamma: [0.98], buffer_size: [200000]}
   torchrl_sac: {algo: [torchrl-sac], gamma: [0.99], buffer_size: [1000000]}
   torchrl_redq: {algo: [torchrl-redq], gamma: [0.99], buffer_size: [1000000]}
+  torchrl_crossq: {algo: [torchrl-crossq], gamma: [0.99], buffer_size: [1000000]}
 overrides:
   env: Pendulum-v1
   episodes: 100          # x 200 steps = zoo's n_timesteps 20000

@@ -20,7 +20,9 @@ The paper's settings kept: BatchRenorm momentum 0.01, ε 0.001, warm-up 100 000 
 actor (α's Adam: the defaults, as sb3-contrib), ``loss_function="l2"``. Not kept: the
 paper's widths (critic 2048, actor 256; here both ``hidden``) and learning rate (1e-3;
 here ``lr``); the actor's BatchRenorm of sb3-contrib (its running statistics would have to
-travel with every saved policy, ``policy_io``, and with acting).
+travel with every saved policy, ``policy_io``, and with acting); sb3-contrib's order (the
+actor's loss on the stepped critics: here with ``update_order: critic_first``) and its
+critic loss's ½ (TorchRL's sums the two critics' squared errors).
 
 :class:`ClampedBatchRenorm1d` is TorchRL's ``BatchRenorm1d`` with its step counter kept at
 ``warmup_steps``: TorchRL's ``clamp_max`` is not in place, so its counter keeps counting

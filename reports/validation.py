@@ -1,7 +1,8 @@
 """The validation page: each of our learners against stable-baselines3's on the same task.
 
 A grid that holds peer runs (``algo: sb3-*``, ``ablations/validation.yaml``) gets, per
-algorithm that has both sides: the learning curves (training return per episode,
+algorithm that has both sides (ours, and ``torchrl-*``, the same algorithm as a TorchRL
+loss, each against the peer): the learning curves (training return per episode,
 smoothed, IQM over seeds with its 95 % bootstrap band: :func:`reports.figures.curves_figure`),
 the final greedy return (the last greedy evaluation, on the run's fixed scenarios; mean
 over seeds) with its interval, the wall time per run, and a verdict: ours *within* the
@@ -24,16 +25,20 @@ from reports.tables import Table, fmt, fmt_ci, to_markdown, write_table
 
 ALGOS = ("ddpg", "td3", "sac")
 PEER = "sb3-"
+TORCHRL = "torchrl-"
+#: the sides compared with the peer, and their labels
+SIDES = {"ours": "ours", "torchrl": "TorchRL loss"}
 NAME = "validation"
 
 
 def per_run(data: GridData) -> pd.DataFrame:
-    """One row per aggregated run of ours or a peer: algo (ours' name), side, seed,
+    """One row per aggregated run of ours, a TorchRL loss or a peer: algo (ours' name),
+    side (``ours``, ``torchrl``, ``sb3``), seed,
     final greedy return, mean training return of the last 10 % of episodes, wall s (a
     population member's: its population's wall time over its number of members)."""
     rows = []
     for run in data.used.itertuples():
-        base = run.algo.removeprefix(PEER)
+        base = run.algo.removeprefix(PEER).removeprefix(TORCHRL)
         if base not in ALGOS:
             continue
         evals = data.evals.get(run.run_id)
@@ -48,7 +53,8 @@ def per_run(data: GridData) -> pd.DataFrame:
         wall = ((run.end_time - run.start_time) / 1000 / run.population_size
                 if run.end_time else math.nan)
         rows.append({"run_id": run.run_id, "algo": base,
-                     "side": "sb3" if run.algo.startswith(PEER) else "ours",
+                     "side": ("sb3" if run.algo.startswith(PEER) else "torchrl"
+                              if run.algo.startswith(TORCHRL) else "ours"),
                      "seed": run.seed, "greedy": greedy, "train_tail": tail, "wall_s": wall})
     return pd.DataFrame(rows, columns=["run_id", "algo", "side", "seed", "greedy",
                                        "train_tail", "wall_s"])
@@ -69,22 +75,24 @@ def verdict(ours: float, peer_lo: float, peer_hi: float, peer_seeds: int = 2) ->
 
 
 def validation_table(runs: pd.DataFrame) -> Table:
-    """Per algorithm: final greedy return (ours, SB3) with intervals, wall time, verdict."""
+    """Per algorithm and side (ours, then the TorchRL loss): final greedy return against
+    SB3's, with intervals, wall time, verdict."""
     rows, shown = [], []
-    for algo in ALGOS:
-        mine, peer = (runs[(runs["algo"] == algo) & (runs["side"] == side)]
-                      for side in ("ours", "sb3"))
+    for algo, side in ((a, s) for a in ALGOS for s in SIDES):
+        mine, peer = (runs[(runs["algo"] == algo) & (runs["side"] == x)]
+                      for x in (side, "sb3"))
         if mine.empty or peer.empty:
             continue
         o, p = metrics.mean_ci(mine["greedy"]), metrics.mean_ci(peer["greedy"])
         wo, wp = float(mine["wall_s"].mean()), float(peer["wall_s"].mean())
         says = verdict(o[0], p[1], p[2], len(peer))
-        rows.append({"algo": algo, "seeds_ours": len(mine), "seeds_sb3": len(peer),
+        rows.append({"algo": algo, "side": side, "seeds_ours": len(mine), "seeds_sb3": len(peer),
                      "greedy_ours": o[0], "greedy_ours_lo": o[1], "greedy_ours_hi": o[2],
                      "greedy_sb3": p[0], "greedy_sb3_lo": p[1], "greedy_sb3_hi": p[2],
                      "wall_s_ours": wo, "wall_s_sb3": wp,
                      "time_ratio": wo / wp if wp else math.nan, "verdict": says})
-        shown.append({"algorithm": algo.upper(),
+        shown.append({"algorithm": algo.upper() + ("" if side == "ours" else
+                                                   f" ({SIDES[side]})"),
                       "seeds (ours / SB3)": f"{len(mine)} / {len(peer)}",
                       "greedy return, ours": fmt_ci(*o), "greedy return, SB3": fmt_ci(*p),
                       "wall s/run, ours": fmt(wo), "wall s/run, SB3": fmt(wp),
@@ -103,16 +111,18 @@ CAPTION = ("Validation: training return per episode (moving average), ours vs "
 
 
 def panels(data: GridData, runs: pd.DataFrame) -> dict[str, list[Curve]]:
-    """Training return per episode, ours vs SB3, one panel per algorithm with both sides."""
+    """Training return per episode, one panel per algorithm that has SB3's runs and ours
+    or a TorchRL loss's: a curve per side."""
     out: dict[str, list[Curve]] = {}
+    labels = {**SIDES, "sb3": "SB3"}
     for algo in ALGOS:
-        sides = [runs[(runs["algo"] == algo) & (runs["side"] == s)].sort_values("seed")
-                 for s in ("ours", "sb3")]
-        if any(s.empty for s in sides):
+        sides = {s: runs[(runs["algo"] == algo) & (runs["side"] == s)].sort_values("seed")
+                 for s in labels}
+        if sides["sb3"].empty or all(sides[s].empty for s in SIDES):
             continue
-        out[algo] = [Curve(label, [data.episodes[r]["return"].to_numpy(dtype=float)
-                                   for r in side["run_id"]])
-                     for label, side in zip(("ours", "SB3"), sides, strict=True)]
+        out[algo] = [Curve(labels[s], [data.episodes[r]["return"].to_numpy(dtype=float)
+                                       for r in side["run_id"]])
+                     for s, side in sides.items() if not side.empty]
     return out
 
 

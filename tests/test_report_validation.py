@@ -61,3 +61,31 @@ def test_a_population_members_wall_time_is_its_share_of_the_population() -> None
     rows = per_run(GridData("val", runs)).set_index("run_id")
     assert rows.loc["a", "wall_s"] == 120.0  # 600 s shared by 5 members
     assert rows.loc["b", "wall_s"] == 200.0
+
+
+def test_a_torchrl_loss_is_a_side_of_its_own_against_the_peer() -> None:
+    from reports.fetch import GridData
+    from reports.metrics import mean_ci
+    from reports.validation import per_run, validation_table
+
+    algos = {"sac": "ours", "torchrl-sac": "torchrl", "sb3-sac": "sb3", "torchrl-td3": "torchrl"}
+    runs = pd.DataFrame([{"run_id": f"{a}-{s}", "algo": a, "seed": s, "start_time": 0,
+                          "end_time": 1000, "population_size": 1, "note": ""}
+                         for a in algos for s in (0, 1, 2)])
+    rows = per_run(GridData("val", runs)).set_index("run_id")
+    assert [rows.loc[f"{a}-0", "side"] for a in algos] == list(algos.values())
+    assert set(rows["algo"]) == {"sac", "td3"}  # the prefixes are the sides', not the algos'
+    greedy = {"ours": [-150.0, -160.0, -140.0], "sb3": [-155.0, -150.0, -145.0],
+              "torchrl": [-400.0, -420.0, -410.0]}
+    frame = rows.reset_index()
+    frame["greedy"] = [greedy[side][seed] for side, seed in zip(frame["side"], frame["seed"],
+                                                                strict=True)]
+    table = validation_table(frame)
+    # TD3 has a TorchRL side but no peer: no row; SAC gets ours and the TorchRL loss.
+    assert table.data[["algo", "side"]].values.tolist() == [["sac", "ours"],
+                                                            ["sac", "torchrl"]]
+    torchrl = table.data.iloc[1]
+    assert torchrl["greedy_ours"] == pytest.approx(mean_ci(greedy["torchrl"])[0])
+    assert torchrl["greedy_sb3"] == pytest.approx(-150.0)
+    assert torchrl["verdict"] == "worse"
+    assert table.display.iloc[1]["algorithm"] == "SAC (TorchRL loss)"

@@ -19,14 +19,17 @@ PLAIN_EVERY_S = 15.0
 FIXED_WIDTH = 100
 
 
-def episodes_by_run(experiment: str, hashes: set[str], uri: str) -> dict[str, int]:
-    """Config hash → episodes recorded by its newest run (its ``progress`` tag)."""
+def episodes_by_run(experiment: str, hashes: set[str], uri: str
+                    ) -> dict[str, tuple[int, str]]:
+    """Config hash → (episodes recorded by its newest run (its ``progress`` tag), that
+    run's status)."""
     from harness.store import tracking
 
     out = {}
     for key, runs in tracking.existing_runs(experiment, uri).items():
         if key in hashes and runs:
-            out[key] = recorded_episodes(max(runs, key=lambda r: r.start_time).tags)
+            newest = max(runs, key=lambda r: r.start_time)
+            out[key] = (recorded_episodes(newest.tags), newest.status)
     return out
 
 
@@ -40,15 +43,17 @@ class Progress:
     done), spread over the workers (:func:`harness.grids.planning.makespan`), times how much
     slower than the model this grid runs: measured (the model's work done since the
     start over the wall time, per busy worker) once any is done, before that
-    :data:`harness.grids.planning.MACHINE_FACTOR`.
+    :data:`harness.grids.planning.MACHINE_FACTOR`. A member that FAILED while its
+    population trains on (a diverged learner) has no episodes left: the total and its
+    population's share count only the episodes it played.
     """
 
     def __init__(self, desc: str, populations: list[Population], workers: int,
                  enabled: bool, every_s: float = PLAIN_EVERY_S) -> None:
         self.desc, self.workers, self.enabled, self.every_s = desc, workers, enabled, every_s
         self.populations = populations
-        self.total = sum(s.config.episodes for p in populations for s in p.specs)
         self.episodes: dict[str, int] = {}
+        self.failed: set[str] = set()  # config hashes whose run FAILED (no episodes left)
         self.ended: set[int] = set()  # populations whose job returned (any status)
         self._start: dict[str, int] | None = None  # episodes at the first poll (resumed)
         self.t0, self._printed = time.time(), 0.0
@@ -65,10 +70,41 @@ class Progress:
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| "
                             "{n_fmt}/{total_fmt} ep [{elapsed}{postfix}]")
 
+    def update(self, states: Mapping[str, tuple[int, str]]) -> None:
+        """Take :func:`episodes_by_run`'s reading: episodes so far and the failed runs."""
+        self.episodes = {k: n for k, (n, _) in states.items()}
+        self.failed = {k for k, (_, status) in states.items() if status == "FAILED"}
+        if self.bar is not None:
+            self.bar.total = self.total
+
+    def _target(self, config_hash: str, episodes: int) -> int:
+        """The episodes a member will have played: its config's, or those it played
+        before it FAILED."""
+        return self.episodes.get(config_hash, 0) if config_hash in self.failed else episodes
+
+    @property
+    def total(self) -> int:
+        """Episodes the grid's populations will play (a failed member's played only)."""
+        return sum(self._target(s.config_hash, s.config.episodes)
+                   for p in self.populations for s in p.specs)
+
+    def failed_in_flight(self) -> int:
+        """Members that FAILED in populations still training."""
+        return sum(s.config_hash in self.failed for i, p in enumerate(self.populations)
+                   if i not in self.ended for s in p.specs)
+
     def _fractions(self, episodes: Mapping[str, int]) -> list[float]:
         """The share of each population's episodes in ``episodes``."""
         return [min(1.0, sum(episodes.get(s.config_hash, 0) for s in p.specs)
                     / max(1, sum(s.config.episodes for s in p.specs)))
+                for p in self.populations]
+
+    def _left(self) -> list[float]:
+        """The share of each population's episodes still to play (none for a failed
+        member: it plays no more)."""
+        return [sum(max(0, self._target(s.config_hash, s.config.episodes)
+                        - self.episodes.get(s.config_hash, 0)) for s in p.specs)
+                / max(1, sum(s.config.episodes for s in p.specs))
                 for p in self.populations]
 
     def rate(self) -> float:
@@ -84,9 +120,9 @@ class Progress:
         now, before = self._fractions(self.episodes), self._fractions(self._start or {})
         done = sum(p.cost * (f - b) for p, f, b in zip(self.populations, now, before,
                                                         strict=True))
-        left = [p.cost * (1.0 - f) for i, (p, f) in enumerate(zip(self.populations, now,
-                                                                  strict=True))
-                if f < 1.0 and i not in self.ended]  # an ended population has none left
+        left = [p.cost * f for i, (p, f) in enumerate(zip(self.populations, self._left(),
+                                                          strict=True))
+                if f > 0.0 and i not in self.ended]  # an ended population has none left
         busy = min(self.workers, len(left) or 1)
         elapsed = time.time() - self.t0
         factor = busy * elapsed / done if done > 0 and elapsed > 5 else MACHINE_FACTOR

@@ -94,10 +94,10 @@ def run_all(grid: Grid, pool: Pool, populations: list[Population], jobs: list[Jo
             return
         last_poll[0] = time.time()
         with suppress(MlflowException):
-            bar.episodes = progress_line.episodes_by_run(
-                grid.name, {s.config_hash for s in todo}, uri)
-        bar.show(f"populations {running}, runs {finished}/{len(todo)} done, {failed} failed",
-                 force=force)
+            bar.update(progress_line.episodes_by_run(
+                grid.name, {s.config_hash for s in todo}, uri))
+        bar.show(f"populations {running}, runs {finished}/{len(todo)} done, "
+                 f"{failed + bar.failed_in_flight()} failed", force=force)
 
     def on_done(i: int, result: JobResult) -> None:
         nonlocal failed, died, finished

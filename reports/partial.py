@@ -4,7 +4,7 @@ A long population (the paper's schedule whole: 5000 episodes) may not finish ins
 sitting that runs it, and its checkpoint lives in ``runs/``, which a sitting may not
 keep. What it has logged so far is still evidence: this writes every run's ``episode/*``
 history (any status, read from the metric history, not from the artifacts a run writes
-only when it ends) to ``episodes.csv``, and block means (return, success, reached, the
+only when it ends) to ``curves.csv``, and block means (return, success, reached, the
 blend rate) as the ``blocks`` table (``.csv``, ``.md``, ``.tex``). Nothing is aggregated
 over seeds or checked against the paper: that is the report's, on finished runs.
 
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from harness.contract import EPISODE_METRIC_NAMES
 from harness.store.client import client as store_client
 from reports.fetch import list_runs
 from reports.tables import Table, fmt, write_table
@@ -35,7 +36,7 @@ def episodes(experiment: str, tracking_uri: str | None = None) -> pd.DataFrame:
             continue
         cols = {}
         for key in KEYS:
-            hist = mlflow.get_metric_history(run.run_id, f"episode/{key}")
+            hist = mlflow.get_metric_history(run.run_id, EPISODE_METRIC_NAMES[key])
             cols[key] = pd.Series({m.step: m.value for m in hist}, dtype=float)
         frame = pd.DataFrame(cols).rename_axis("episode").reset_index()
         frame.insert(0, "status", run.status)
@@ -75,7 +76,7 @@ def table(rows: pd.DataFrame, experiment: str, size: int = 500) -> Table:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Write ``episodes.csv`` and the ``blocks`` table for an experiment."""
+    """Write ``curves.csv`` and the ``blocks`` table for an experiment."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("experiment")
     parser.add_argument("--out", type=Path, required=True)
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     rows = episodes(args.experiment, args.tracking_uri)
     args.out.mkdir(parents=True, exist_ok=True)
-    rows.to_csv(args.out / "episodes.csv", index=False, float_format="%.6g",
+    rows.to_csv(args.out / "curves.csv", index=False, float_format="%.6g",
                 lineterminator="\n")
     write_table(table(rows, args.experiment, args.block), args.out)
     print(f"partial: {rows['run_name'].nunique()} runs, {len(rows)} episodes -> {args.out}")

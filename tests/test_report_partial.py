@@ -39,6 +39,6 @@ def test_blocks_are_the_means_of_each_runs_logged_episodes_failed_ones_too(
             run.run_id, "episode/return"), key=lambda m: m.step)]
         expect = [np.mean(returns[0:2]), np.mean(returns[2:4]), returns[4]]
         assert mine["return"].to_numpy() == pytest.approx(expect, rel=1e-5)  # CSV: 6 digits
-    rows = pd.read_csv(out / "episodes.csv")
+    rows = pd.read_csv(out / "curves.csv")
     assert set(rows["status"]) == {"FINISHED", "FAILED"} and len(rows) == 10
     assert "FAILED, 5 episodes" in (out / "blocks.md").read_text()

@@ -5,7 +5,9 @@ Shown when some run of the grid has a remedy on (``docs/remedies.md``): a field 
 ``handover``; the grid's name plays no part. Each guided run (strategy other than
 ``random``) is labelled by its remedies (:func:`remedy_of`: ``none``, ``layernorm``,
 ``bc``, ``bc_fade``, ``target_clip``, ``bootstrap_guide``, ``warmup``,
-``noise_after_blend``, ``handover``, several joined by ``+``). Per remedy × algorithm:
+``noise_after_blend``, ``handover``, several joined by ``+``; an algorithm that is a
+remedy of another, :data:`ALGO_ARMS`, e.g. ``redq``, is that one's arm). Per remedy ×
+algorithm:
 
 - ``remedies``: at the last evaluation, the greedy policy's reached % and return against
   the IK guide alone and the arm at rest; training success (all, guide-led, policy-led:
@@ -37,7 +39,12 @@ from reports.tables import ALGOS, LABELS, NA, Table, fmt_ci
 
 #: the remedies in the order of the remedies grid's studies
 ORDER = ("none", "layernorm", "bc", "bc_fade", "target_clip", "bootstrap_guide", "warmup",
-         "noise_after_blend", "handover")
+         "noise_after_blend", "handover", "redq", "crossq")
+#: algorithms run as a remedy of another: algo → (its arm's label, the algorithm whose
+#: arm it is). REDQ and CrossQ are SAC (its tanh-Gaussian actor, α tuned) with another
+#: critic: an ensemble-min target, batch-renormalised critics without targets
+#: (harness/training/algos/torchrl_redq.py, torchrl_crossq.py; docs/remedies.md)
+ALGO_ARMS = {"torchrl-redq": ("redq", "sac"), "torchrl-crossq": ("crossq", "sac")}
 #: the greedy policy's reached % (last evaluation, mean over seeds) at which it learns
 REACH = 50.0
 RULE = ("yes when the greedy policy reaches the target in at least half of the "
@@ -83,7 +90,15 @@ def remedy_of(config: RunConfig) -> str:
             names.append(key if value is True else f"{key}={value}")
     if config.strategy == "handover":
         names.append("handover")
+    if config.algo in ALGO_ARMS:
+        names.insert(0, ALGO_ARMS[config.algo][0])
     return "+".join(names) or "none"
+
+
+def base_algos(algos: pd.Series) -> pd.Series:
+    """Each run's algorithm as the remedies page groups it: an :data:`ALGO_ARMS`
+    algorithm as the one whose arm it is, every other as it is."""
+    return algos.map(lambda a: ALGO_ARMS[a][1] if a in ALGO_ARMS else a)
 
 
 def remedy_labels(data: GridData, frame: pd.DataFrame) -> pd.Series:
@@ -126,7 +141,7 @@ def _remedy_rank(label: str) -> tuple[int, str]:
 
 
 def _guided(frame: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
-    out = frame.assign(remedy=labels)
+    out = frame.assign(remedy=labels, algo=base_algos(frame["algo"]))
     return out[out["strategy"] != "random"]
 
 

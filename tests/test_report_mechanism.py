@@ -89,7 +89,9 @@ def built(tmp_path_factory) -> dict[str, Path]:
     - ``g1``: remedies none / layernorm / handover × DDPG, TD3 × seeds 0/1, plus a DDPG
       random run (not a guided run: not on the remedies page). DDPG layernorm reaches
       (0.6, 0.8 at the last evaluation) but succeeds less (0.0, 0.2); DDPG handover
-      seed 1 is tagged unhealthy and ends above rest (greedy return 0 against −6)."""
+      seed 1 is tagged unhealthy and ends above rest (greedy return 0 against −6). SAC
+      none (0.0, 0.2 at the last evaluation) and torchrl-redq (0.6, 0.8): REDQ is SAC's
+      arm ``redq`` (``remedies.ALGO_ARMS``), not an algorithm of its own."""
     root = tmp_path_factory.mktemp("mech")
     uri = f"sqlite:///{root}/mlflow.db"
     client = MlflowClient(tracking_uri=uri)
@@ -102,10 +104,11 @@ def built(tmp_path_factory) -> dict[str, Path]:
         write_run(client, plain, work, algo="sac", seed=seed, q_low=300.0, q_from=q)
     exp = client.create_experiment("g1", artifact_location=str(root / "a2"))
     arms = {"none": ({}, "dynamic"), "layernorm": ({"critic_norm": "layernorm"}, "dynamic"),
-            "handover": ({}, "handover")}
+            "handover": ({}, "handover"), "redq": ({}, "dynamic")}
     last = {("none", "ddpg"): (1.0, 0.0), ("none", "td3"): (0.4, 0.5),
             ("layernorm", "ddpg"): (0.6, 0.8), ("layernorm", "td3"): (0.2, 0.0),
-            ("handover", "ddpg"): (0.0, 0.0), ("handover", "td3"): (0.5, 0.4)}
+            ("handover", "ddpg"): (0.0, 0.0), ("handover", "td3"): (0.5, 0.4),
+            ("none", "sac"): (0.0, 0.2), ("redq", "torchrl-redq"): (0.6, 0.8)}
     for (arm, algo), finals in last.items():
         config, strategy = arms[arm]
         for seed, final in enumerate(finals):
@@ -186,7 +189,7 @@ def test_no_remedy_no_remedies_page_whatever_the_grid_is_called(built) -> None:
 def test_the_remedies_page_per_remedy_and_algorithm(built) -> None:
     t = _csv(built["remedies"], "remedies").set_index(["remedy", "algo"])
     assert list(dict.fromkeys(t.index.get_level_values(0))) == ["none", "layernorm",
-                                                               "handover"]
+                                                               "handover", "redq"]
     none = t.loc[("none", "ddpg")]
     assert none["n_runs"] == 2  # the random run is not a guided run
     assert (none["eval_reached_last_pct"], none["eval_reached_last_pct_lo"],
@@ -213,7 +216,7 @@ def test_the_remedies_page_per_remedy_and_algorithm(built) -> None:
     assert t.loc[("handover", "ddpg"), "n_unhealthy_above_rest"] == 1
     assert t.loc[("none", "ddpg"), "n_unhealthy_above_rest"] == 0
     shown = pd.read_csv(built["remedies"] / "remedies.csv")
-    assert len(shown) == 6
+    assert len(shown) == 8
     md = (built["remedies"] / "remedies.md").read_text()
     assert "1/2 unhealthy (q_out_of_bounds); 1 of them end above rest" in md
     assert NO_GUIDE in md
@@ -221,9 +224,9 @@ def test_the_remedies_page_per_remedy_and_algorithm(built) -> None:
 
 def test_one_verdict_per_remedy(built) -> None:
     v = _csv(built["remedies"], "remedies_verdicts").set_index("remedy")
-    assert list(v.index) == ["none", "layernorm", "handover"]
-    assert list(v["learns"]) == ["yes", "yes", "no"]
-    assert list(v["succeeds"]) == ["yes", "no", "no"]
+    assert list(v.index) == ["none", "layernorm", "handover", "redq"]
+    assert list(v["learns"]) == ["yes", "yes", "no", "yes"]
+    assert list(v["succeeds"]) == ["yes", "no", "no", "yes"]
     assert v.loc["layernorm", "ddpg_success_pct"] == pytest.approx(10)
     assert v.loc["handover", "td3_reached_pct"] == pytest.approx(45)
     assert not v.loc["none", "ddpg_reached_interval_clears"]  # [0, 100]
@@ -241,6 +244,25 @@ def test_one_verdict_per_remedy(built) -> None:
     assert set(mech["critic_norm"]) == {"none", "layernorm"}
 
 
+def test_redq_is_an_arm_of_sac_judged_against_sacs_no_remedy_runs(built) -> None:
+    t = _csv(built["remedies"], "remedies").set_index(["remedy", "algo"])
+    assert "torchrl-redq" not in set(t.index.get_level_values(1))
+    redq = t.loc[("redq", "sac")]
+    assert (redq["n_runs"], redq["eval_reached_last_pct"], redq["learns"]) == (2, 70, "yes")
+    assert t.loc[("none", "sac"), "learns"] == "no"  # 10 %
+    # acted: its returns are compared with SAC's no-remedy run of the same seed
+    assert redq["acted"] == "yes (2 of 2 seeds)"
+    v = _csv(built["remedies"], "remedies_verdicts").set_index("remedy")
+    assert v.loc["redq", "sac_acted"] == "yes (2 of 2 seeds)"
+    row = [line for line in (built["remedies"] / "remedies_verdicts.md").read_text()
+           .splitlines() if line.startswith("| redq |")]
+    assert len(row) == 1 and row[0].count("yes (SAC)") == 2  # learns, succeeds
+    # a remedy arm: not pooled into Table 4's SAC dynamic row, nor a row of its own
+    t4 = _csv(built["remedies"], "table4").set_index(["algo", "strategy"])
+    assert t4.loc[("sac", "dynamic"), "n_seeds"] == 2
+    assert "torchrl-redq" not in set(t4.index.get_level_values(0))
+
+
 def test_remedy_labels_from_the_config() -> None:
     def of(**kw) -> str:
         return remedies.remedy_of(RunConfig(algo="td3", **kw))
@@ -255,6 +277,9 @@ def test_remedy_labels_from_the_config() -> None:
     assert of(noise_after_blend=True) == "noise_after_blend"
     assert of(strategy="handover") == "handover"
     assert of(critic_norm="layernorm", target_clip=True) == "layernorm+target_clip"
+    assert remedies.remedy_of(RunConfig(algo="torchrl-redq")) == "redq"
+    assert remedies.remedy_of(RunConfig(algo="torchrl-crossq")) == "crossq"
+    assert remedies.remedy_of(RunConfig(algo="torchrl-sac")) == "none"
 
 
 def test_verdict_rule_and_variant_text() -> None:

@@ -393,6 +393,22 @@ class RunConfig(BaseModel):
         """Eq. 4's MAX_EPISODE: ``schedule_episodes``, else ``episodes``."""
         return self.schedule_episodes or self.episodes
 
+    @property
+    def family(self) -> str:
+        """The algorithm whose values and health rules this run's shares: ``ddpg``,
+        ``td3`` or ``sac`` for ours and TorchRL's; REDQ and CrossQ are SAC with another
+        critic (soft values, α tuned: ``harness/training/algos/torchrl_redq.py``). A
+        peer (``sb3-*``) is its own: its rows have SB3's losses and no Q diagnostics,
+        which no health rule can read."""
+        algo = self.algo.removeprefix(TORCHRL_PREFIX)
+        return "sac" if algo in ("redq", "crossq") else algo
+
+    @property
+    def tunes_alpha(self) -> bool:
+        """Whether α is tuned: ``sac_alpha: tuned`` for SAC, always for REDQ and CrossQ."""
+        return self.family == "sac" and (self.sac_alpha == "tuned" or
+                                         self.algo in ("torchrl-redq", "torchrl-crossq"))
+
     def applies(self, field: str) -> bool:
         """Whether ``field`` means something to this run's algorithm (``_ALGO_ONLY``)."""
         # sb3-sac and torchrl-sac have SAC's fields

@@ -116,6 +116,40 @@ def test_alpha_rules_are_for_sac_only() -> None:
     assert found == []  # DDPG/TD3's explore is the noise σ
 
 
+@pytest.mark.parametrize("algo, family", [
+    ("torchrl-ddpg", "ddpg"), ("torchrl-td3", "td3"), ("torchrl-sac", "sac"),
+    ("torchrl-redq", "sac"),
+    ("torchrl-crossq", "sac")])
+def test_every_algorithm_is_judged_by_its_familys_rules_and_q_cap(algo: str, family: str
+                                                                   ) -> None:
+    """TorchRL's DDPG/TD3/SAC are ours; REDQ and CrossQ are SAC with α
+    always tuned: a soft Q, its cap raised by the entropy bonus of 10 × alpha_init."""
+    cfg = make_config(algo, "smoke", strategy="random")
+    assert cfg.family == family
+    tuned = algo in ("torchrl-redq", "torchrl-crossq")
+    ref = make_config(family, "smoke", strategy="random",
+                      **({"sac_alpha": "tuned"} if tuned else {}))
+    assert q_bounds(cfg) == q_bounds(ref)
+    if family == "sac":
+        low, high = q_bounds(cfg)
+        alpha = (10 if tuned else 1) * cfg.alpha_init
+        bonus = alpha * 6 * math.log(2.0) / (1 - cfg.gamma)
+        assert (low, high) == (-math.inf, pytest.approx(200.0 + bonus))
+    rows = [updated(1, q_batch=1e9), updated(2, explore=1e6, grad_critic=math.inf)]
+    found = {v.rule for v in scan(cfg, rows)[1]}
+    assert found == {v.rule for v in scan(ref, rows)[1]}
+    assert {"q_above_cap", "non_finite"} <= found
+    assert ("alpha_above_bound" in found) == (family == "sac")
+
+
+def test_a_peer_is_judged_by_no_rule() -> None:
+    """SB3's rows carry its losses and no Q diagnostics: non_finite would read the
+    missing Q as a NaN where the update computed one and stop every peer run."""
+    cfg = make_config("sb3-sac", "smoke", strategy="random")
+    assert cfg.family == "sb3-sac"
+    assert scan(cfg, [updated(1, q_batch=NAN, q_policy=1e9, explore=1e6)])[1] == []
+
+
 def test_q_above_cap_takes_either_q() -> None:
     m = HealthMonitor(make_config("td3", "smoke"))
     assert m.observe(updated(1, q_batch=199.0, q_policy=10.0)) == []

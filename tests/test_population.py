@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -160,6 +161,32 @@ def test_sigterm_kills_every_member_and_the_population_resumes_exactly(
         assert [s for s, _ in _curve(store, b.run_id)] == [1, 2, 3, 4, 5]
         assert TAG_RESUME_MISMATCH not in MlflowClient(store).get_run(b.run_id).data.tags
     assert not path.exists()
+
+
+def test_a_sigterm_masked_by_a_librarys_error_still_ends_killed_and_resumes(
+        store: str) -> None:
+    """TensorDict's ``to_module`` fails in its ``__exit__`` when the stop unwinds through
+    TorchRL's vmapped critics (CrossQ): the error the runner sees is a RuntimeError whose
+    context is the stop. The members end KILLED with their checkpoint, not FAILED."""
+    configs = _members("td3", episodes=5, checkpoint_every=2)
+    full = train_population(configs, experiment="uninterrupted")
+
+    def stop(member: int, episode: int, _row: dict) -> None:
+        if member == 2 and episode == 3:
+            try:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(5)  # the handler raises here, at once
+            finally:
+                raise RuntimeError("Converting a tensordict to boolean value is not permitted")
+
+    first = train_population(configs, experiment="stopped", on_episode=stop)
+    assert [r.status for r in first] == ["KILLED"] * 3
+    assert all("interrupted (SIGTERM); resumable" in (r.reason or "") for r in first)
+    assert checkpoint.checkpoint_path("stopped", configs).exists()
+    second = train_population(configs, experiment="stopped")
+    assert [r.status for r in second] == ["FINISHED"] * 3
+    for b, c in zip(second, full, strict=True):
+        assert _curve(store, b.run_id) == _curve(store, c.run_id)
 
 
 def test_a_resume_that_does_not_reproduce_the_stored_episodes_is_tagged(store: str) -> None:

@@ -11,7 +11,7 @@ existed (:func:`scan`). Rules, thresholds and why: ``docs/health.md``.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 
 from harness.config import DEFAULT_ENV, RunConfig
@@ -76,11 +76,14 @@ def _not_improving(rule: Rule, window: list[tuple[int, float]]) -> bool:
 
 
 class HealthMonitor:
-    """Applies :data:`RULES` (those of the run's algorithm) episode by episode."""
+    """Applies :data:`RULES` (those of the run's algorithm family,
+    :attr:`~harness.config.RunConfig.family`) episode by episode."""
 
-    def __init__(self, config: RunConfig) -> None:
+    def __init__(self, config: RunConfig, unrecorded: Collection[str] = ()) -> None:
+        """``unrecorded``: the diagnostics the run's learner never gives
+        (``Learner.unrecorded``), which ``non_finite`` does not read."""
         self._config = config
-        self._rules = tuple(r for r in RULES if config.algo in r.algos)
+        self._rules = tuple(r for r in RULES if config.family in r.algos)
         low, high = q_bounds(config)
         self._base = {"const": 1.0, "alpha_init": config.alpha_init, "return_cap": high,
                       "q_floor": low}
@@ -100,7 +103,8 @@ class HealthMonitor:
         # (column, the loss column that says whether it must be finite); entropy: SAC only
         self._nf_columns = tuple((c, EXPECTED_WITH.get(c)) for r in self._rules
                                  if r.check == "non_finite" for c in r.columns
-                                 if c != "entropy" or config.algo == "sac")
+                                 if (c != "entropy" or config.family == "sac")
+                                 and c not in unrecorded)
 
     def _threshold(self, rule: Rule, row: Mapping[str, float] | None = None) -> float:
         if rule.bound == "first":

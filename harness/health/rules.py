@@ -178,7 +178,8 @@ def q_bounds(config: RunConfig) -> tuple[float, float]:
 
     The cap is ``env.max_return`` when the run sets it, else :data:`RETURN_CAP`; the
     floor is −inf for γ = 1 (no bound). SAC's Q is a *soft* value: it also sums the
-    discounted entropy bonus −α log π. That bonus is at most α · |A| · log 2 a step (the
+    discounted entropy bonus −α log π (so do its family's, ``RunConfig.family``: REDQ,
+    CrossQ, the peers' and TorchRL's SAC). That bonus is at most α · |A| · log 2 a step (the
     entropy of the uniform policy on [-1, 1]^|A|, the largest a bounded action can have),
     so SAC's cap is raised by α_max · |A| · log 2 / (1 − γ) (α_max: ``alpha_max`` if set,
     else ``alpha_init``, or 10 × ``alpha_init`` when α is tuned without a bound); and it
@@ -187,9 +188,9 @@ def q_bounds(config: RunConfig) -> tuple[float, float]:
     if config.env != DEFAULT_ENV:
         return -math.inf, math.inf
     low, high = _reward_q_bounds(config)
-    if config.algo == "sac":
+    if config.family == "sac":
         alpha = config.alpha_init
-        if config.sac_alpha == "tuned":
+        if config.tunes_alpha:
             alpha = config.alpha_max or 10.0 * config.alpha_init
         bonus = alpha * ACTION_DIM * math.log(2.0)
         high += bonus / (1.0 - config.gamma) if config.gamma < 1 else math.inf

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -141,7 +141,8 @@ class Recorder:
     each evaluation that beats every earlier one (and kept in ``best``) and as its final
     policy at its end, when both are played in the final evaluation
     (``harness.training.final_eval``), rebuilt by ``policy_of(k, snapshot)``; none saved
-    without ``snapshot``, none played without ``policy_of``.
+    without ``snapshot``, none played without ``policy_of``. ``unrecorded``: the
+    diagnostics the learner never gives, which the health monitor does not expect.
     """
 
     def __init__(self, configs: Sequence[RunConfig], sinks: Sequence[MemberSink | None],
@@ -149,14 +150,15 @@ class Recorder:
                  on_episode: Callable[[int, int, dict[str, float]], None] | None = None,
                  on_member_end: Callable[[int, Member], None] | None = None,
                  snapshot: Snapshotter | None = None, best: BestActors | None = None,
-                 policy_of: Callable[[int, ActorSnapshot], Policy] | None = None) -> None:
+                 policy_of: Callable[[int, ActorSnapshot], Policy] | None = None,
+                 unrecorded: Collection[str] = ()) -> None:
         self.configs, self.sinks, self.members = list(configs), list(sinks), list(members)
         self.greedy, self.on_episode, self.on_member_end = greedy, on_episode, on_member_end
         self.snapshot = snapshot
         self.best = best if best is not None else BestActors()
         self.policy_of = policy_of
         self._last_beat = time.monotonic()
-        self.health = [HealthMonitor(c) for c in self.configs]
+        self.health = [HealthMonitor(c, unrecorded) for c in self.configs]
         for monitor, member in zip(self.health, self.members, strict=True):
             for row in member.rows:  # a restored member: its verdict so far
                 monitor.observe(row)

@@ -33,7 +33,7 @@ from harness.contract import (
     check_experiment_name,
     stop_signals,
 )
-from harness.interrupts import Interrupted
+from harness.interrupts import Interrupted, interrupt_in
 from harness.ownership import Claims, holder
 from harness.store.tracking import RunTracker, existing_runs, mark_orphans, resolve_tracking_uri
 from harness.training.algos import SHARED_FIELDS
@@ -192,11 +192,12 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
                     trainer.skip(i, "its run ended elsewhere")
             trainer.run()
     except (Interrupted, KeyboardInterrupt) as exc:
-        reason = (f"interrupted ({exc or 'KeyboardInterrupt'}); resumable from checkpoint"
-                  if plan.path.exists() else f"interrupted ({exc or 'KeyboardInterrupt'}) "
-                  "before its first checkpoint; a rerun starts it from episode 0 in this run")
-        population.end_open("KILLED", reason)
-    except Exception as exc:  # a fault of the population itself: every open member fails
+        _end_interrupted(population, plan, exc)
+    except Exception as exc:
+        if (stop := interrupt_in(exc)) is not None:  # a stop another error masked
+            _end_interrupted(population, plan, stop)
+            return population.outcome()
+        # a fault of the population itself: every open member fails
         reason = f"{type(exc).__name__}: {exc}"
         for tracker in population.trackers.values():
             if tracker.status == "RUNNING":
@@ -206,6 +207,15 @@ def train_population(configs: Sequence[RunConfig], *, experiment: str, grid: str
     else:
         checkpoint.remove(plan.path)
     return population.outcome()
+
+
+def _end_interrupted(population: _Population, plan: PopulationPlan,
+                     exc: BaseException) -> None:
+    """End the open members KILLED: resumable from the checkpoint, if there is one."""
+    why = exc or "KeyboardInterrupt"
+    population.end_open("KILLED", f"interrupted ({why}); resumable from checkpoint"
+                        if plan.path.exists() else f"interrupted ({why}) before its first "
+                        "checkpoint; a rerun starts it from episode 0 in this run")
 
 
 class _Population(Callback):

@@ -81,7 +81,8 @@ def make_recorder(trainer: Trainer) -> Recorder:
                     on_member_end=trainer.callback.on_member_end,
                     snapshot=learner_snapshots(trainer.learner), best=trainer.best,
                     policy_of=lambda k, snap: learner_policy(trainer.configs[k], snap.tensors,
-                                                             snap.obs_dim, snap.act_dim))
+                                                             snap.obs_dim, snap.act_dim),
+                    unrecorded=trainer.learner.unrecorded)
 
 
 class Trainer:

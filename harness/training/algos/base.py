@@ -77,6 +77,9 @@ class Learner(nn.Module):
         # cleared by the loop (q_batch, q_policy, td_error, saturation, entropy, and the
         # remedies' engagement).
         self.stats: dict[str, tuple[str, torch.Tensor]] = {}
+        # The diagnostics of harness.contract.LEARNER_DIAGNOSTICS this learner never gives
+        # (the health monitor's non_finite rule does not read them as "NaN where computed").
+        self.unrecorded: frozenset[str] = frozenset()
         # Per-step diagnostics of the last acting call (harness.training.acting): name →
         # ([K] values, [K] bool members), read and cleared by the next update call.
         self.step_stats: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}

@@ -60,6 +60,7 @@ from harness.training.algos.torchrl_factories import (
     action_spec,
     tanh_normal_actor,
 )
+from harness.training.algos.torchrl_stats import soft_q_policy
 
 BRN_MOMENTUM = 0.01  # the paper's (sb3-contrib's; 0.99 in the JAX code's convention)
 BRN_EPS = 1e-3  # sb3-contrib's
@@ -126,7 +127,7 @@ class CrossQFactory(LossFactory):
     delayed = True  # the actor and α every CROSSQ_POLICY_DELAY updates (no targets)
     policy_delay = CROSSQ_POLICY_DELAY  # not the config's (TD3's; not hashed for CrossQ)
     adam_betas = {"critic": ADAM_BETAS, "actor": ADAM_BETAS}
-    stat_groups = {"td_error": "critic", "entropy": "actor"}
+    stat_groups = {"td_error": "critic", "entropy": "actor", "q_policy": "actor"}
     groups = {"critic": Group(("qvalue_network_params",), ("loss_qvalue",)),
               "actor": Group(("actor_network_params",), ("loss_actor",)),
               "alpha": Group(("log_alpha",), ("loss_alpha",))}
@@ -160,6 +161,7 @@ class CrossQFactory(LossFactory):
             if "actor" in groups:
                 out["actor"] = actor
                 stats["entropy"] = -meta["log_prob"].mean()
+                stats["q_policy"] = soft_q_policy(loss, actor, meta["log_prob"])
             if "alpha" in groups:
                 out["alpha"] = loss.alpha_loss(meta["log_prob"])  # type: ignore[operator]
         return out, stats

@@ -39,6 +39,7 @@ from torchrl.objectives import DDPGLoss, LossModule, SACLoss, TD3Loss, ValueEsti
 
 from harness.config import RunConfig
 from harness.training.algos.td3 import NOISE_CLIP, POLICY_NOISE
+from harness.training.algos.torchrl_stats import critic_stats, soft_q_policy
 
 NOISE = "noise"  # the batch key of SAC's reparameterisation noise ε [B, A]
 SMOOTHING = "smoothing"  # under "next": TD3's target policy noise ε [B, A]
@@ -169,19 +170,13 @@ def _q_critic(obs_dim: int, act_dim: int, hidden: int) -> TensorDictModule:
                             out_keys=["state_action_value"])
 
 
-def _critic_stats(pred: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
-    """``q_batch`` (Q_1's mean) and ``td_error`` (mean |Q_i − y| over the critics)."""
-    return {"q_batch": (pred[0] if pred.dim() > 1 else pred).mean(),
-            "td_error": (pred - target).abs().mean()}
-
-
 class DDPGFactory(LossFactory):
     """``DDPGLoss(delay_actor=True, delay_value=True, loss_function="l2")``, TD(0): the
     native DDPG (target y = r + γ(1−d) Q'(s', μ'(s')))."""
 
     groups = {"critic": Group(("value_network_params",), ("loss_value",)),
               "actor": Group(("actor_network_params",), ("loss_actor",))}
-    stat_groups = {"q_batch": "critic", "td_error": "critic"}
+    stat_groups = {"q_batch": "critic", "td_error": "critic", "q_policy": "actor"}
 
     def make_loss(self, config: RunConfig, obs_dim: int, act_dim: int) -> LossModule:
         actor = TanhActor(obs_dim, act_dim, config.hidden)
@@ -195,9 +190,10 @@ class DDPGFactory(LossFactory):
         out, stats = {}, {}
         if "critic" in groups:
             out["critic"], meta = loss.loss_value(td)  # type: ignore[operator]
-            stats = _critic_stats(meta["pred_value"], meta["target_value"])
+            stats = critic_stats(meta["pred_value"], meta["target_value"])
         if "actor" in groups:
             out["actor"] = loss.loss_actor(td)[0]  # type: ignore[operator]
+            stats["q_policy"] = -out["actor"].detach()  # the loss is −mean Q(s, μ(s))
         return out, stats
 
 
@@ -225,7 +221,7 @@ class TD3Factory(LossFactory):
         out, stats = {}, {}
         if "critic" in groups:
             out["critic"], meta = loss.value_loss(td)  # type: ignore[operator]
-            stats = _critic_stats(meta["pred_value"], meta["target_value"])
+            stats = critic_stats(meta["pred_value"], meta["target_value"])
         if "actor" in groups:
             out["actor"], meta = loss.actor_loss(td)  # type: ignore[operator]
             stats["q_policy"] = meta["state_action_value_actor"][0].mean()
@@ -242,7 +238,7 @@ class SACFactory(LossFactory):
 
     policy = "tanh_normal"
     noise = {NOISE: 2}  # ε_V (the V-target's sample), then ε_π (the actor loss's)
-    stat_groups = {"td_error": "critic", "entropy": "actor"}
+    stat_groups = {"td_error": "critic", "entropy": "actor", "q_policy": "actor"}
 
     def __init__(self, tuned: bool = False, target_q: bool = False) -> None:
         # The V-target reads the live actor and (without sac_target_q) the live Q-critics,
@@ -277,12 +273,13 @@ class SACFactory(LossFactory):
             v_loss = loss.value_loss(td.set(NOISE, eps_v))[0]  # type: ignore[operator]
             out["critic"] = q_loss + v_loss
             td_error = meta["td_error"].sqrt()  # TorchRL's is (Q − y)²
-            stats = {"td_error": td_error.mean()}  # (no Q values in its metadata)
+            stats = {"td_error": td_error.mean()}  # (no Q values in its metadata: no q_batch)
         if "actor" in groups or "alpha" in groups:
             actor, meta = loss.actor_loss(td.set(NOISE, eps_pi))  # type: ignore[operator]
             if "actor" in groups:
                 out["actor"] = actor
                 stats["entropy"] = -meta["log_prob"].mean()
+                stats["q_policy"] = soft_q_policy(loss, actor, meta["log_prob"])
             if "alpha" in groups:
                 out["alpha"] = loss.alpha_loss(meta["log_prob"]).mean()  # type: ignore[operator]
         return out, stats

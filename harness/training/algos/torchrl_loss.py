@@ -48,6 +48,7 @@ from harness.config import RunConfig
 from harness.training.algos.base import Batch, Learner
 from harness.training.algos.torchrl_factories import NOISE, LossFactory, make_factory
 from harness.training.algos.torchrl_layout import FlatLayout
+from harness.training.algos.torchrl_stats import UPDATE_STATS
 
 ACTOR = "actor_network_params"  # TorchRL's block of the policy's parameters
 
@@ -73,6 +74,8 @@ class TorchRLLearner(Learner):
         super().__init__(configs, obs_dim, act_dim, device)
         self.factory: LossFactory = make_factory(self.algo, configs[0])
         self.noise_dim = sum(self.factory.noise.values()) * act_dim
+        # its factory's diagnostics only (no saturation: its actions stay inside TorchRL's loss)
+        self.unrecorded = frozenset(UPDATE_STATS) - set(self.factory.stat_groups)
         delay = getattr(self.factory, "policy_delay", None)  # a factory's own (CrossQ's 3)
         self.delay = delay or (configs[0].policy_delay if self.factory.delayed else 1)
         self.adam_betas = dict(getattr(self.factory, "adam_betas", {}))  # group → Adam's betas

@@ -54,11 +54,11 @@ from harness.training.algos.torchrl_factories import (
     NOISE,
     Group,
     LossFactory,
-    _critic_stats,
     _q_critic,
     action_spec,
     tanh_normal_actor,
 )
+from harness.training.algos.torchrl_stats import critic_stats
 
 REDQ_ENSEMBLE = 10  # N, the paper's (Table 1 of Chen et al.)
 REDQ_SUBSET = 2  # M, the paper's
@@ -169,7 +169,7 @@ class REDQFactory(LossFactory):
         out = {g: out_td[self.groups[g].losses[0]] for g in groups}
         stats = {}
         if "critic" in groups:
-            stats = _critic_stats(out_td["pred_value"], out_td["target_value"])
+            stats = critic_stats(out_td["pred_value"], out_td["target_value"])
         if "actor" in groups:
             stats["q_policy"] = out_td["state_action_value_actor"].mean()
             stats["entropy"] = -out_td["log_prob"].mean()

@@ -2,7 +2,9 @@
 
 A grid that holds peer runs (``algo: sb3-*``, ``ablations/validation.yaml``) gets, per
 algorithm that has both sides (ours, and ``torchrl-*``, the same algorithm as a TorchRL
-loss, each against the peer): the learning curves (training return per episode,
+loss, each against the peer; REDQ and CrossQ, ``torchrl-redq`` and ``torchrl-crossq``,
+as sides of SAC's, the algorithm they change: ``reports.remedy_labels.ALGO_ARMS``): the
+learning curves (training return per episode,
 smoothed, IQM over seeds with its 95 % bootstrap band: :func:`reports.figures.curves_figure`),
 the final greedy return (the last greedy evaluation, on the run's fixed scenarios; mean
 over seeds) with its interval, the wall time per run, and a verdict: ours *within* the
@@ -21,24 +23,27 @@ import pandas as pd
 from reports import metrics
 from reports.fetch import GridData
 from reports.figures import PDF_METADATA, PNG_METADATA, Curve, curves_figure
+from reports.remedy_labels import ALGO_ARMS
 from reports.tables import Table, fmt, fmt_ci, to_markdown, write_table
 
 ALGOS = ("ddpg", "td3", "sac")
 PEER = "sb3-"
 TORCHRL = "torchrl-"
 #: the sides compared with the peer, and their labels
-SIDES = {"ours": "ours", "torchrl": "TorchRL loss"}
+SIDES = {"ours": "ours", "torchrl": "TorchRL loss", "redq": "REDQ, TorchRL loss",
+         "crossq": "CrossQ, TorchRL loss"}
 NAME = "validation"
 
 
 def per_run(data: GridData) -> pd.DataFrame:
     """One row per aggregated run of ours, a TorchRL loss or a peer: algo (ours' name),
-    side (``ours``, ``torchrl``, ``sb3``), seed,
+    side (``ours``, ``torchrl``, ``sb3``, or an :data:`ALGO_ARMS` label), seed,
     final greedy return, mean training return of the last 10 % of episodes, wall s (a
     population member's: its population's wall time over its number of members)."""
     rows = []
     for run in data.used.itertuples():
-        base = run.algo.removeprefix(PEER).removeprefix(TORCHRL)
+        arm, base = ALGO_ARMS.get(run.algo, (None, run.algo.removeprefix(PEER)
+                                             .removeprefix(TORCHRL)))
         if base not in ALGOS:
             continue
         evals = data.evals.get(run.run_id)
@@ -53,8 +58,8 @@ def per_run(data: GridData) -> pd.DataFrame:
         wall = ((run.end_time - run.start_time) / 1000 / run.population_size
                 if run.end_time else math.nan)
         rows.append({"run_id": run.run_id, "algo": base,
-                     "side": ("sb3" if run.algo.startswith(PEER) else "torchrl"
-                              if run.algo.startswith(TORCHRL) else "ours"),
+                     "side": arm or ("sb3" if run.algo.startswith(PEER) else "torchrl"
+                                     if run.algo.startswith(TORCHRL) else "ours"),
                      "seed": run.seed, "greedy": greedy, "train_tail": tail, "wall_s": wall})
     return pd.DataFrame(rows, columns=["run_id", "algo", "side", "seed", "greedy",
                                        "train_tail", "wall_s"])

@@ -89,3 +89,26 @@ def test_a_torchrl_loss_is_a_side_of_its_own_against_the_peer() -> None:
     assert torchrl["greedy_sb3"] == pytest.approx(-150.0)
     assert torchrl["verdict"] == "worse"
     assert table.display.iloc[1]["algorithm"] == "SAC (TorchRL loss)"
+
+
+def test_redq_and_crossq_are_sides_of_sacs_row_against_sb3s_sac() -> None:
+    from reports.fetch import GridData
+    from reports.validation import per_run, validation_table
+
+    algos = {"sb3-sac": "sb3", "torchrl-redq": "redq", "torchrl-crossq": "crossq"}
+    runs = pd.DataFrame([{"run_id": f"{a}-{s}", "algo": a, "seed": s, "start_time": 0,
+                          "end_time": 1000, "population_size": 1, "note": ""}
+                         for a in algos for s in (0, 1, 2)])
+    rows = per_run(GridData("val", runs))
+    assert set(rows["algo"]) == {"sac"}
+    assert dict(zip(rows["run_id"].str.rsplit("-", n=1).str[0], rows["side"],
+                    strict=True)) == algos
+    greedy = {"sb3": [-155.0, -150.0, -145.0], "redq": [-151.0, -149.0, -150.0],
+              "crossq": [-120.0, -125.0, -130.0]}
+    rows["greedy"] = [greedy[s][seed] for s, seed in zip(rows["side"], rows["seed"],
+                                                         strict=True)]
+    table = validation_table(rows)
+    assert table.data[["algo", "side", "verdict"]].values.tolist() == [
+        ["sac", "redq", "within the peer's interval"], ["sac", "crossq", "better"]]
+    assert list(table.display["algorithm"]) == ["SAC (REDQ, TorchRL loss)",
+                                               "SAC (CrossQ, TorchRL loss)"]

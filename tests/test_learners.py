@@ -23,6 +23,7 @@ from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, Actor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, TD3Loss, ValueEstimators
+from torchrl_support import stacked_update
 
 from harness.config import make_config
 from harness.training.algos import LEARNERS, Learner
@@ -424,24 +425,6 @@ def _optimizers(learner: Learner) -> dict[str, MaskedAdam]:
     return {g: MaskedAdam(p, lr=learner.configs[0].lr) for g, p in learner.groups().items()}
 
 
-def _update(learner: Learner, opts: dict[str, MaskedAdam], batch: Batch, noise: torch.Tensor,
-            updates: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
-    """One update as ``harness.training.trainer`` does it (simultaneous order); returns
-    the losses."""
-    updates += mask.long()
-    due = learner.due(updates, mask)
-    groups = [g for g in opts if bool(due[g].any())]
-    losses = learner.losses(batch, noise, groups)
-    total = sum(torch.where(due[g], v, 0.0).sum() for g, v in losses.items())
-    for g in groups:
-        opts[g].zero_grad()
-    total.backward()  # type: ignore[union-attr]
-    for g in groups:
-        opts[g].step(due[g])
-    learner.soft_update(due["target"], learner.configs[0].tau)
-    return {g: v.detach() for g, v in losses.items()}
-
-
 def _state(learner: Learner, opts: dict[str, MaskedAdam]) -> dict[str, torch.Tensor]:
     """Every member-first tensor: the learner's and the optimisers' moments and steps."""
     out = dict(learner.flat_state())
@@ -483,7 +466,7 @@ def test_one_stacked_update_equals_separate_updates(case: str) -> None:
                  else torch.empty(0))
         before = {n: t.clone() for n, t in _state(stacked, opts).items()}
         old_targets = [t.detach().clone() for _, t in stacked.targets()]
-        losses = _update(stacked, opts, batch, noise, updates, mask)
+        losses = stacked_update(stacked, opts, batch, noise, updates, mask)
         after = _state(stacked, opts)
         # The soft update, written out: θ' ← θ' + τ (θ − θ') with the stepped θ, for the
         # members whose targets are due; the others' targets stay.
@@ -498,8 +481,8 @@ def test_one_stacked_update_equals_separate_updates(case: str) -> None:
                 continue
             one = {n: v[k:k + 1] for n, v in batch.items()}
             one_noise = noise[k:k + 1] if stacked.noise_dim else noise
-            losses_alone = _update(a, opts_alone[k], one, one_noise, updates_alone[k],
-                                   torch.ones(1, dtype=torch.bool))
+            losses_alone = stacked_update(a, opts_alone[k], one, one_noise, updates_alone[k],
+                                          torch.ones(1, dtype=torch.bool))
             assert set(losses_alone) == set(losses)
             for g, v in losses_alone.items():
                 torch.testing.assert_close(losses[g][k], v[0], rtol=RTOL, atol=ATOL)

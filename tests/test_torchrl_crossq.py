@@ -15,26 +15,32 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 from typing import Any
 
 import pytest
 import torch
 from mlflow.tracking import MlflowClient
 from pydantic import ValidationError
-from test_torchrl_losses import ROOT, TOL, _curve, _members, _update, make_batch
+from torchrl_support import (
+    ACT,
+    BATCH,
+    OBS,
+    TOL,
+    assert_harness_run_trains,
+    assert_stacked_members_are_solo_runs,
+    assert_stopped_population_resumes_exactly,
+    make_batch,
+    members,
+    stacked_update,
+)
 
 from harness.config import LEARNER_REMEDIES, error_line, make_config
 from harness.training.algos import LEARNERS
 from harness.training.algos import torchrl_factories as factories
 from harness.training.algos.torchrl_crossq import ADAM_BETAS, CrossQFactory
 from harness.training.ensemble import member_generators
-from harness.training.masked_adam import MaskedAdam
+from harness.training.update import make_optimizers
 
-OBS, ACT, BATCH = 12, 6, 16
 ALGO = "torchrl-crossq"
 WARMUP = 2  # a short BatchRenorm warm-up, so that the tests renormalise too
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
@@ -49,12 +55,6 @@ def build(seeds: list[int], **overrides: Any) -> Any:
     configs = [make_config(ALGO, "smoke", seed=s, batch_size=BATCH, **overrides) for s in seeds]
     return LEARNERS[ALGO](configs, obs_dim=OBS, act_dim=ACT, device="cpu",
                           gens=member_generators(seeds, "cpu"))
-
-
-def optimisers(learner: Any, lr: float = 3e-3) -> dict[str, MaskedAdam]:
-    return {g: MaskedAdam(p, lr=lr, **({"betas": learner.adam_betas[g]}
-                                       if g in learner.adam_betas else {}))
-            for g, p in learner.groups().items()}
 
 
 def _state(learner: Any) -> dict[str, torch.Tensor]:
@@ -78,11 +78,11 @@ def test_the_statistics_are_state_not_parameters(short_warmup: None) -> None:
     grouped = [p for ps in learner.groups().values() for p in ps]
     assert not any(p is r for p in grouped for r in rows.values())
     gen = torch.Generator().manual_seed(0)
-    opts, updates = optimisers(learner), torch.zeros(2, dtype=torch.long)
+    opts, updates = make_optimizers(learner, 3e-3), torch.zeros(2, dtype=torch.long)
     for _ in range(5):
-        _update(learner, opts, make_batch(2, gen),
-                torch.randn(2, BATCH, learner.noise_dim, generator=gen), updates,
-                torch.ones(2, dtype=torch.bool))
+        stacked_update(learner, opts, make_batch(2, gen),
+                       torch.randn(2, BATCH, learner.noise_dim, generator=gen), updates,
+                       torch.ones(2, dtype=torch.bool))
     counters = _state(learner)["layout.state.qvalue_network_params__int64"]
     assert counters.tolist() == [[WARMUP] * 6] * 2  # held at the warm-up (5 forwards)
     assert opts["actor"].step_count.tolist() == [1.0, 1.0]  # at update 3 only
@@ -92,11 +92,11 @@ def test_the_statistics_are_state_not_parameters(short_warmup: None) -> None:
 def test_the_losses_are_plain_crossq_losses(short_warmup: None, forwards: int) -> None:
     gen = torch.Generator().manual_seed(7)
     learner = build([3, 8], gamma=0.9)
-    opts, updates = optimisers(learner), torch.zeros(2, dtype=torch.long)
+    opts, updates = make_optimizers(learner, 3e-3), torch.zeros(2, dtype=torch.long)
     for _ in range(forwards):  # moves the weights and the running statistics
-        _update(learner, opts, make_batch(2, gen),
-                torch.randn(2, BATCH, learner.noise_dim, generator=gen), updates,
-                torch.ones(2, dtype=torch.bool))
+        stacked_update(learner, opts, make_batch(2, gen),
+                       torch.randn(2, BATCH, learner.noise_dim, generator=gen), updates,
+                       torch.ones(2, dtype=torch.bool))
     with torch.no_grad():
         learner._log_alpha().copy_(torch.tensor([0.4, 1.3]).log())
     batch = make_batch(2, gen)
@@ -127,41 +127,11 @@ def test_the_losses_are_plain_crossq_losses(short_warmup: None, forwards: int) -
 
 
 def test_three_stacked_members_are_three_solo_runs(short_warmup: None) -> None:
-    seeds, fields = [5, 11, 17], {"lr": 3e-3, "alpha_min": 0.5}
-    stacked = build(seeds, **fields)
-    alone = [build([s], **fields) for s in seeds]
-    opts, opts_alone = optimisers(stacked), [optimisers(a) for a in alone]
-    for k, a in enumerate(alone):  # member k starts from its own weights, whatever K
-        for name, t in a.state_dict().items():
-            assert torch.equal(stacked.state_dict()[name][k], t[0]), name
-    gen = torch.Generator().manual_seed(99)
-    updates = torch.zeros(3, dtype=torch.long)
-    updates_alone = [torch.zeros(1, dtype=torch.long) for _ in seeds]
     on = torch.ones(3, dtype=torch.bool)
-    masks = [on, on, torch.tensor([True, False, True]), on, on, on, on]
-    for mask in masks:
-        batch = make_batch(3, gen)
-        noise = torch.randn(3, BATCH, stacked.noise_dim, generator=gen)
-        before = {n: t.clone() for n, t in stacked.state_dict().items()}
-        moments = {g: [m.clone() for m in o.exp_avg + o.exp_avg_sq] for g, o in opts.items()}
-        losses = _update(stacked, opts, batch, noise, updates, mask)
-        after = stacked.state_dict()
-        for k, a in enumerate(alone):
-            if not mask[k]:  # paused: parameters, BatchRenorm rows, Adam moments in place
-                for name, t in after.items():
-                    assert torch.equal(t[k], before[name][k]), f"{name}: paused member moved"
-                for g, o in opts.items():
-                    for m, was in zip(o.exp_avg + o.exp_avg_sq, moments[g], strict=True):
-                        assert torch.equal(m[k], was[k]), f"{g}: a paused member's moments"
-                continue
-            one = {n: v[k:k + 1] for n, v in batch.items()}
-            solo = _update(a, opts_alone[k], one, noise[k:k + 1], updates_alone[k],
-                           torch.ones(1, dtype=torch.bool))
-            assert set(solo) <= set(losses)  # (another member may be due where k is not)
-            for g, v in solo.items():
-                torch.testing.assert_close(losses[g][k], v[0], **TOL)
-            for name, t in a.state_dict().items():
-                torch.testing.assert_close(after[name][k], t[0], rtol=1e-5, atol=1e-6)
+    _, opts = assert_stacked_members_are_solo_runs(  # (paused: BatchRenorm rows and moments)
+        build, [5, 11, 17], {"lr": 3e-3, "alpha_min": 0.5},
+        masks=[on, on, torch.tensor([True, False, True]), on, on, on, on],
+        partial_groups=True)  # (another member may be due where k is not)
     # the actor and α at each member's updates 3 and 6: member 1 (paused once) at the
     # population's 4 and 7, the others at 3 and 6
     assert opts["actor"].step_count.tolist() == [2.0, 2.0, 2.0]
@@ -198,35 +168,11 @@ def test_runner_train_trains_crossq(store: str) -> None:
 
 @pytest.mark.slow
 def test_harness_run_trains_crossq_in_a_fresh_process(store: str) -> None:
-    done = subprocess.run([sys.executable, "-m", "harness_cli", "run", "--algo", ALGO,
-                           "--profile", "smoke", "--episodes", "2", "--max-steps", "20",
-                           "--experiment", "cli", "--quiet"], cwd=ROOT, env=dict(os.environ),
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    runs = MlflowClient(store).search_runs(
-        [MlflowClient(store).get_experiment_by_name("cli").experiment_id])
-    assert [r.info.status for r in runs] == ["FINISHED"]
-    assert torch.isfinite(torch.tensor(runs[0].data.metrics["loss/critic"]))
+    assert_harness_run_trains(store, ALGO)
 
 
 @pytest.mark.slow
 def test_a_stopped_crossq_population_resumes_exactly(store: str, short_warmup: None) -> None:
-    from harness.training.runner import train_population
-
-    configs = _members(ALGO, episodes=4, checkpoint_every=2)
-    full = train_population(configs, experiment="uninterrupted")
-
-    def stop(member: int, episode: int, _row: dict) -> None:
-        if member == 1 and episode == 3:
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    first = train_population(configs, experiment="stopped", on_episode=stop)
-    assert [r.status for r in first] == ["KILLED"] * 2
-    second = train_population(configs, experiment="stopped")
-    assert [r.status for r in second] == ["FINISHED"] * 2
-    for b, c in zip(second, full, strict=True):
-        for key in ("episode/return", "loss/critic", "loss/actor", "learner/td_error",
-                    "eval/return"):
-            assert _curve(store, c.run_id, key), key
-            assert _curve(store, b.run_id, key) == _curve(store, c.run_id, key), key
-        assert [s for s, _ in _curve(store, b.run_id, "episode/return")] == [1, 2, 3, 4]
+    assert_stopped_population_resumes_exactly(
+        store, members(ALGO, episodes=4, checkpoint_every=2),
+        ("episode/return", "loss/critic", "loss/actor", "learner/td_error", "eval/return"))

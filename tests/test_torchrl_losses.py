@@ -4,36 +4,39 @@
   and diagnostics, and the greedy and exploratory actions, are the native learner's to
   1e-6, member by member (same batch, same noise).
 - K = 3 stacked equals three solo torchrl runs on the same batches (four updates, the
-  last with a member paused, which must not move at all).
+  last with a member paused, which must not move at all, Adam moments included).
 - A short population on the UR5 env finishes with finite losses (``Trainer.fresh``, and
   ``harness run`` in a fresh process), and a stopped population resumes to the
   uninterrupted curves.
 
-Tiny networks (the smoke profile's width 16).
+Tiny networks (the smoke profile's width 16). The batch, the update and the checks these
+share with the REDQ and CrossQ tests are ``tests/torchrl_support.py``'s.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
-from mlflow.tracking import MlflowClient
+from torchrl_support import (
+    ACT,
+    BATCH,
+    OBS,
+    TOL,
+    assert_harness_run_trains,
+    assert_short_population_trains,
+    assert_stacked_members_are_solo_runs,
+    assert_stopped_population_resumes_exactly,
+    make_batch,
+    members,
+)
 
 from harness.config import make_config
 from harness.training.algos import LEARNERS, Learner
 from harness.training.algos.torchrl_loss import TorchRLLearner
 from harness.training.ensemble import EnsembleMLP, member_generators
-from harness.training.masked_adam import MaskedAdam
 
-OBS, ACT, BATCH = 12, 6, 16
-TOL = {"rtol": 1e-6, "atol": 1e-6}
-ROOT = Path(__file__).resolve().parents[1]
 # case → (native algo, config overrides); SAC with α tuned (the α loss compared too) and
 # with the target Q-critics of sac_target_q.
 CASES: dict[str, tuple[str, dict[str, Any]]] = {
@@ -47,14 +50,6 @@ def build(algo: str, seeds: list[int], **overrides: Any) -> Learner:
     configs = [make_config(algo, "smoke", seed=s, **overrides) for s in seeds]
     return LEARNERS[algo](configs, obs_dim=OBS, act_dim=ACT, device="cpu",
                           gens=member_generators(seeds, "cpu"))
-
-
-def make_batch(k: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
-    return {"obs": torch.randn(k, BATCH, OBS, generator=gen),
-            "action": torch.rand(k, BATCH, ACT, generator=gen) * 2 - 1,
-            "reward": torch.randn(k, BATCH, generator=gen),
-            "terminated": (torch.rand(k, BATCH, generator=gen) < 0.3).float(),
-            "next_obs": torch.randn(k, BATCH, OBS, generator=gen)}
 
 
 def _pairs(native: Any, case: str) -> list[tuple[str, EnsembleMLP, torch.Tensor]]:
@@ -159,140 +154,35 @@ def test_the_first_update_is_the_native_learners(case: str) -> None:
         torch.testing.assert_close(ours.explore_value(), native.explore_value(), **TOL)
 
 
-def _update(learner: Learner, opts: dict[str, MaskedAdam], batch: dict[str, torch.Tensor],
-            noise: torch.Tensor, updates: torch.Tensor, mask: torch.Tensor
-            ) -> dict[str, torch.Tensor]:
-    """One update as ``harness.training.update.StackedUpdate`` makes it."""
-    updates += mask.long()
-    due = learner.due(updates, mask)
-    groups = [g for g in opts if bool(due[g].any())]
-    losses = learner.losses(batch, noise, groups)
-    total = sum(torch.where(due[g], v, 0.0).sum() for g, v in losses.items())
-    for g in groups:
-        opts[g].zero_grad()
-    total.backward()  # type: ignore[union-attr]
-    for g in groups:
-        opts[g].step(due[g])
-        learner.after_step(g, due[g])
-    learner.soft_update(due["target"], learner.configs[0].tau)
-    return {g: v.detach() for g, v in losses.items()}
-
-
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
 def test_three_stacked_members_are_three_solo_runs(algo: str) -> None:
-    seeds, fields = [5, 11, 17], {"lr": 3e-3, "tau": 0.2, "sac_alpha": "tuned", "alpha_min": 0.5}
+    fields = {"lr": 3e-3, "tau": 0.2, "sac_alpha": "tuned", "alpha_min": 0.5}
     if algo != "sac":
         fields = {"lr": 3e-3, "tau": 0.2}
-    stacked = build(f"torchrl-{algo}", seeds, **fields)
-    alone = [build(f"torchrl-{algo}", [s], **fields) for s in seeds]
-    opts = {g: MaskedAdam(p, lr=3e-3) for g, p in stacked.groups().items()}
-    opts_alone = [{g: MaskedAdam(p, lr=3e-3) for g, p in a.groups().items()} for a in alone]
-    for k, a in enumerate(alone):  # member k starts from its own weights, whatever K
-        for name, t in a.state_dict().items():
-            assert torch.equal(stacked.state_dict()[name][k], t[0]), name
-    gen = torch.Generator().manual_seed(99)
-    updates = torch.zeros(3, dtype=torch.long)
-    updates_alone = [torch.zeros(1, dtype=torch.long) for _ in seeds]
-    masks = [torch.ones(3, dtype=torch.bool)] * 3 + [torch.tensor([True, False, True])]
-    for mask in masks:
-        batch = make_batch(3, gen)
-        noise = torch.randn(3, BATCH, stacked.noise_dim, generator=gen)
-        before = {n: t.clone() for n, t in stacked.state_dict().items()}
-        losses = _update(stacked, opts, batch, noise, updates, mask)
-        after = stacked.state_dict()
-        for k, a in enumerate(alone):
-            if not mask[k]:  # paused: bit for bit where it was
-                for name, t in after.items():
-                    assert torch.equal(t[k], before[name][k]), f"{name}: paused member moved"
-                continue
-            one = {n: v[k:k + 1] for n, v in batch.items()}
-            solo = _update(a, opts_alone[k], one, noise[k:k + 1], updates_alone[k],
-                           torch.ones(1, dtype=torch.bool))
-            assert set(solo) == set(losses)
-            for g, v in solo.items():
-                torch.testing.assert_close(losses[g][k], v[0], **TOL)
-            for name, t in a.state_dict().items():
-                torch.testing.assert_close(after[name][k], t[0], rtol=1e-5, atol=1e-6)
+    _, opts = assert_stacked_members_are_solo_runs(
+        lambda seeds, **f: build(f"torchrl-{algo}", seeds, **f), [5, 11, 17], fields)
     if algo == "td3":  # the delayed actor moved at updates 2 and 4 (member 1: 2 only)
         assert opts["actor"].step_count.tolist() == [2.0, 1.0, 2.0]
 
 
 # -- real training ------------------------------------------------------------------------
 
-class _Sink:
-    """A member's record dropped (the trainer needs one per member)."""
-
-    def log_metrics(self, metrics: dict[str, float], step: int) -> None: ...
-    def log_table(self, frame: object, name: str) -> None: ...
-    def log_bytes(self, data: bytes, name: str) -> None: ...
-    def log_text(self, text: str, name: str) -> None: ...
-    def set_tags(self, tags: dict[str, str]) -> None: ...
-    def flush(self) -> None: ...
-    def heartbeat(self) -> None: ...
-
-
-def _members(algo: str, **overrides: Any) -> list:
-    return [make_config(algo, "smoke", strategy=s, seed=seed, **overrides)
-            for s, seed in (("dynamic", 0), ("random", 1))]
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["torchrl-ddpg", "torchrl-td3", "torchrl-sac"])
 def test_a_short_population_trains_with_finite_losses(algo: str) -> None:
-    from harness.training.callbacks import Callback
-    from harness.training.trainer import Trainer
-
-    rows: list[dict[str, float]] = []
-
-    class Rows(Callback):
-        def on_episode_end(self, member: int, episode: int, row: dict[str, float]) -> None:
-            rows.append(row)
-
-    trainer = Trainer.fresh(_members(algo, episodes=2, max_steps=20), [_Sink(), _Sink()],
-                            callback=Rows())
-    members = trainer.run()
-    assert [m.status for m in members] == ["finished"] * 2, [m.reason for m in members]
-    assert len(rows) == 4
-    for row in rows[2:]:  # the second episodes: every step updated
-        for key in ("loss_critic", "loss_actor", "grad_critic", "td_error"):
-            assert torch.isfinite(torch.tensor(row[key])), (key, row)
+    assert_short_population_trains(algo, ("loss_critic", "loss_actor", "grad_critic",
+                                          "td_error"))
 
 
 @pytest.mark.slow
 def test_harness_run_trains_a_torchrl_learner_in_a_fresh_process(store: str) -> None:
-    done = subprocess.run([sys.executable, "-m", "harness_cli", "run", "--algo", "torchrl-td3",
-                           "--profile", "smoke", "--episodes", "2", "--max-steps", "20",
-                           "--experiment", "cli", "--quiet"], cwd=ROOT, env=dict(os.environ),
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    runs = MlflowClient(store).search_runs(
-        [MlflowClient(store).get_experiment_by_name("cli").experiment_id])
-    assert [r.info.status for r in runs] == ["FINISHED"]
-    assert torch.isfinite(torch.tensor(runs[0].data.metrics["loss/critic"]))
-
-
-def _curve(uri: str, run_id: str, key: str) -> list[tuple[int, float]]:
-    return [(m.step, m.value) for m in MlflowClient(uri).get_metric_history(run_id, key)]
+    assert_harness_run_trains(store, "torchrl-td3")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["torchrl-td3", "torchrl-sac"])
 def test_a_stopped_torchrl_population_resumes_exactly(store: str, algo: str) -> None:
-    from harness.training.runner import train_population
-
-    configs = _members(algo, episodes=4, checkpoint_every=2, sac_alpha="tuned") \
-        if algo.endswith("sac") else _members(algo, episodes=4, checkpoint_every=2)
-    full = train_population(configs, experiment="uninterrupted")
-
-    def stop(member: int, episode: int, _row: dict) -> None:
-        if member == 1 and episode == 3:
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    first = train_population(configs, experiment="stopped", on_episode=stop)
-    assert [r.status for r in first] == ["KILLED"] * 2
-    second = train_population(configs, experiment="stopped")
-    assert [r.status for r in second] == ["FINISHED"] * 2
-    for b, c in zip(second, full, strict=True):
-        for key in ("episode/return", "loss/critic", "loss/actor", "eval/return"):
-            assert _curve(store, b.run_id, key) == _curve(store, c.run_id, key), key
-        assert [s for s, _ in _curve(store, b.run_id, "episode/return")] == [1, 2, 3, 4]
+    tuned = {"sac_alpha": "tuned"} if algo.endswith("sac") else {}
+    assert_stopped_population_resumes_exactly(
+        store, members(algo, episodes=4, checkpoint_every=2, **tuned),
+        ("episode/return", "loss/critic", "loss/actor", "eval/return"))

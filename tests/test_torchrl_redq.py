@@ -6,7 +6,8 @@
 - The critic target is the min over S, recomputed from first principles (plain
   ``F.linear`` over the members' flat rows): the critic, actor and α losses to 1e-6; a
   subset disjoint from S, or the whole ensemble, gives another critic loss.
-- K = 3 stacked equals three solo runs (four updates, one with a member paused).
+- K = 3 stacked equals three solo runs (four updates, one with a member paused), each
+  update's groups the critic, actor and α.
 - A short population on the UR5 env finishes with finite losses (``Trainer.fresh``,
   ``harness run`` in a fresh process), and a stopped one resumes to the uninterrupted
   curves.
@@ -16,17 +17,23 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
-import signal
-import subprocess
-import sys
 from typing import Any
 
 import pytest
 import torch
 import torch.nn.functional as F
-from mlflow.tracking import MlflowClient
-from test_torchrl_losses import ROOT, TOL, _curve, _members, _Sink, _update, make_batch
+from torchrl_support import (
+    ACT,
+    BATCH,
+    OBS,
+    TOL,
+    assert_harness_run_trains,
+    assert_short_population_trains,
+    assert_stacked_members_are_solo_runs,
+    assert_stopped_population_resumes_exactly,
+    make_batch,
+    members,
+)
 
 from harness.config import make_config
 from harness.training.algos import LEARNERS
@@ -37,9 +44,7 @@ from harness.training.algos.torchrl_redq import (
     subset_from_normals,
 )
 from harness.training.ensemble import member_generators, per_member
-from harness.training.masked_adam import MaskedAdam
 
-OBS, ACT, BATCH = 12, 6, 16
 ALGO = "torchrl-redq"
 N, M = REDQ_ENSEMBLE, REDQ_SUBSET
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
@@ -181,37 +186,9 @@ def test_the_target_is_the_min_over_the_members_subset() -> None:
 # -- member = alone -------------------------------------------------------------------------
 
 def test_three_stacked_members_are_three_solo_runs() -> None:
-    seeds, fields = [5, 11, 17], {"lr": 3e-3, "tau": 0.2, "alpha_min": 0.5}
-    stacked = build(seeds, **fields)
-    alone = [build([s], **fields) for s in seeds]
-    opts = {g: MaskedAdam(p, lr=3e-3) for g, p in stacked.groups().items()}
-    opts_alone = [{g: MaskedAdam(p, lr=3e-3) for g, p in a.groups().items()} for a in alone]
-    for k, a in enumerate(alone):  # member k starts from its own weights, whatever K
-        for name, t in a.state_dict().items():
-            assert torch.equal(stacked.state_dict()[name][k], t[0]), name
-    gen = torch.Generator().manual_seed(99)
-    updates = torch.zeros(3, dtype=torch.long)
-    updates_alone = [torch.zeros(1, dtype=torch.long) for _ in seeds]
-    masks = [torch.ones(3, dtype=torch.bool)] * 3 + [torch.tensor([True, False, True])]
-    for mask in masks:
-        batch = make_batch(3, gen)
-        noise = torch.randn(3, BATCH, stacked.noise_dim, generator=gen)
-        before = {n: t.clone() for n, t in stacked.state_dict().items()}
-        losses = _update(stacked, opts, batch, noise, updates, mask)
-        after = stacked.state_dict()
-        for k, a in enumerate(alone):
-            if not mask[k]:  # paused: bit for bit where it was
-                for name, t in after.items():
-                    assert torch.equal(t[k], before[name][k]), f"{name}: paused member moved"
-                continue
-            one = {n: v[k:k + 1] for n, v in batch.items()}
-            solo = _update(a, opts_alone[k], one, noise[k:k + 1], updates_alone[k],
-                           torch.ones(1, dtype=torch.bool))
-            assert set(solo) == set(losses) == {"critic", "actor", "alpha"}
-            for g, v in solo.items():
-                torch.testing.assert_close(losses[g][k], v[0], **TOL)
-            for name, t in a.state_dict().items():
-                torch.testing.assert_close(after[name][k], t[0], rtol=1e-5, atol=1e-6)
+    stacked, _ = assert_stacked_members_are_solo_runs(
+        build, [5, 11, 17], {"lr": 3e-3, "tau": 0.2, "alpha_min": 0.5},
+        expect_groups={"critic", "actor", "alpha"})
     # α stayed inside [alpha_min, ∞) (the learner's clamp after each α step)
     assert bool((stacked._log_alpha() >= math.log(0.5) - 1e-7).all())
 
@@ -220,56 +197,17 @@ def test_three_stacked_members_are_three_solo_runs() -> None:
 
 @pytest.mark.slow
 def test_a_short_population_trains_with_finite_losses() -> None:
-    from harness.training.callbacks import Callback
-    from harness.training.trainer import Trainer
-
-    rows: list[dict[str, float]] = []
-
-    class Rows(Callback):
-        def on_episode_end(self, member: int, episode: int, row: dict[str, float]) -> None:
-            rows.append(row)
-
-    trainer = Trainer.fresh(_members(ALGO, episodes=2, max_steps=20), [_Sink(), _Sink()],
-                            callback=Rows())
-    members = trainer.run()
-    assert [m.status for m in members] == ["finished"] * 2, [m.reason for m in members]
-    assert len(rows) == 4
-    for row in rows[2:]:  # the second episodes: every step updated
-        for key in ("loss_critic", "loss_actor", "td_error", "q_policy", "entropy"):
-            assert torch.isfinite(torch.tensor(row[key])), (key, row)
+    assert_short_population_trains(ALGO, ("loss_critic", "loss_actor", "td_error", "q_policy",
+                                          "entropy"))
 
 
 @pytest.mark.slow
 def test_harness_run_trains_redq_in_a_fresh_process(store: str) -> None:
-    done = subprocess.run([sys.executable, "-m", "harness_cli", "run", "--algo", ALGO,
-                           "--profile", "smoke", "--episodes", "2", "--max-steps", "20",
-                           "--experiment", "cli", "--quiet"], cwd=ROOT, env=dict(os.environ),
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    runs = MlflowClient(store).search_runs(
-        [MlflowClient(store).get_experiment_by_name("cli").experiment_id])
-    assert [r.info.status for r in runs] == ["FINISHED"]
-    assert torch.isfinite(torch.tensor(runs[0].data.metrics["loss/critic"]))
+    assert_harness_run_trains(store, ALGO)
 
 
 @pytest.mark.slow
 def test_a_stopped_redq_population_resumes_exactly(store: str) -> None:
-    from harness.training.runner import train_population
-
-    configs = _members(ALGO, episodes=4, checkpoint_every=2)
-    full = train_population(configs, experiment="uninterrupted")
-
-    def stop(member: int, episode: int, _row: dict) -> None:
-        if member == 1 and episode == 3:
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    first = train_population(configs, experiment="stopped", on_episode=stop)
-    assert [r.status for r in first] == ["KILLED"] * 2
-    second = train_population(configs, experiment="stopped")
-    assert [r.status for r in second] == ["FINISHED"] * 2
-    for b, c in zip(second, full, strict=True):
-        for key in ("episode/return", "loss/critic", "loss/actor", "learner/td_error",
-                    "eval/return"):
-            assert _curve(store, c.run_id, key), key
-            assert _curve(store, b.run_id, key) == _curve(store, c.run_id, key), key
-        assert [s for s, _ in _curve(store, b.run_id, "episode/return")] == [1, 2, 3, 4]
+    assert_stopped_population_resumes_exactly(
+        store, members(ALGO, episodes=4, checkpoint_every=2),
+        ("episode/return", "loss/critic", "loss/actor", "learner/td_error", "eval/return"))

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
+import signal
 from pathlib import Path
 
 import pandas as pd
@@ -21,6 +23,7 @@ from harness.health.monitor import (
     DIAGNOSTICS,
     RULES,
     HealthMonitor,
+    Rule,
     Violation,
     check_rules,
     q_bounds,
@@ -28,7 +31,7 @@ from harness.health.monitor import (
     step_reward_floor,
     worst_return,
 )
-from harness.training.runner import train
+from harness.training.runner import train, train_population
 from harness_cli.main import main as cli_main
 from reports.build import build_report
 
@@ -320,6 +323,39 @@ def episodes(uri: str, run_id: str, tmp: Path) -> pd.DataFrame:
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_a_resumed_run_is_tagged_by_todays_rules_at_its_next_episode(
+        store: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The run was trained up to its checkpoint under rules that did not flag it (here:
+    none); resumed under rules its restored rows break, it is tagged unhealthy at its
+    next episode, not only at its end."""
+    import harness.health.monitor as monitor_module
+
+    configs = [make_config("ddpg", "smoke", seed=s, episodes=5, checkpoint_every=2)
+               for s in (0, 1)]
+    monkeypatch.setattr(monitor_module, "RULES", ())
+
+    def stop(member: int, episode: int, _row: dict) -> None:
+        if member == 1 and episode == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    first = train_population(configs, experiment="retag", on_episode=stop)
+    assert [r.status for r in first] == ["KILLED"] * 2
+    client = MlflowClient(store)
+    assert all("health" not in client.get_run(r.run_id).data.tags for r in first)
+    always = Rule("always", ("return",), "below", "const", 1e9, meaning="any return")
+    monkeypatch.setattr(monitor_module, "RULES", (always,))
+    seen = {}
+
+    def look(member: int, episode: int, _row: dict) -> None:
+        if episode == 4:  # the first episode after the checkpoint (episode 3)
+            seen[member] = client.get_run(first[member].run_id).data.tags.get("health")
+
+    second = train_population(configs, experiment="retag", on_episode=look)
+    assert [r.status for r in second] == ["FINISHED"] * 2
+    assert seen == {0: "unhealthy", 1: "unhealthy"}
+
+
 def test_healthy_smoke_run_is_not_flagged(store: str, tmp_path: Path) -> None:
     cfg = make_config("td3", "smoke")
     result = train(cfg, experiment="health-ok")

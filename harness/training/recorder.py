@@ -159,9 +159,10 @@ class Recorder:
         self.policy_of = policy_of
         self._last_beat = time.monotonic()
         self.health = [HealthMonitor(c, unrecorded) for c in self.configs]
-        for monitor, member in zip(self.health, self.members, strict=True):
-            for row in member.rows:  # a restored member: its verdict so far
-                monitor.observe(row)
+        # A restored member's verdict so far, from its rows; tagged at its next episode,
+        # since the monitor that tagged the run before (other code) may have judged otherwise.
+        self._retag = [any([monitor.observe(row) for row in member.rows])
+                       for monitor, member in zip(self.health, self.members, strict=True)]
         self.evaluator = Evaluator(self.configs)
 
     def _sink(self, k: int) -> MemberSink:
@@ -181,8 +182,9 @@ class Recorder:
         m.rows.append(row)
         sink.log_metrics(episode_metrics(row), step=m.episode)
         stop = None
-        if monitor.observe(row):  # a rule broke: say so in MLflow now, not at the end
+        if monitor.observe(row) or self._retag[k]:  # a rule broke: say so in MLflow now
             sink.set_tags(monitor.tags())
+            self._retag[k] = False
             stop = f"health: {monitor.stop_reason}" if monitor.stop_reason else None
         if not all(math.isfinite(row[n]) for n in ("return", "explore")):
             return f"non-finite return or α/σ at episode {m.episode}"

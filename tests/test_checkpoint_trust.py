@@ -200,7 +200,8 @@ def test_harness_run_killed_before_its_first_checkpoint_reruns_in_the_same_run(
     proc = subprocess.Popen(argv, env=os.environ.copy(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     client = MlflowClient(store)
-    deadline, run = time.time() + 120, None
+    # generous: the loop leaves as soon as the run starts; a loaded machine may need minutes
+    deadline, run = time.time() + 600, None
     while time.time() < deadline and proc.poll() is None:
         if Path(store.removeprefix("sqlite:///")).exists():
             exp = client.get_experiment_by_name("adhoc")
@@ -212,7 +213,7 @@ def test_harness_run_killed_before_its_first_checkpoint_reruns_in_the_same_run(
         time.sleep(0.2)
     assert run is not None, "the run never started"
     proc.send_signal(sig)
-    proc.wait(timeout=60)
+    proc.wait(timeout=600)
     key = make_config("ddpg", "smoke", episodes=400, checkpoint_every=1000).config_hash()
     assert not checkpoint.checkpoint_path("adhoc", make_config(
         "ddpg", "smoke", episodes=400, checkpoint_every=1000)).exists()

@@ -23,7 +23,7 @@ ARM_COLORS = {"none": "black", "layernorm": "tab:blue", "bc": "tab:orange",
               "bc_fade": "tab:brown", "target_clip": "tab:purple",
               "bootstrap_guide": "tab:pink", "warmup": "tab:green",
               "noise_after_blend": "tab:olive", "handover": "tab:cyan",
-              "layernorm+bc": "tab:red", "redq": "sienna", "crossq": "darkcyan"}
+              "layernorm+bc": "tab:red", "redq": "gold", "crossq": "darkcyan"}
 #: an arm of no known name: a colour of these chosen by its name (CRC-32), so stable
 FALLBACK_COLORS = ("tab:gray", "goldenrod", "navy", "teal", "magenta", "lime", "maroon",
                    "slateblue")

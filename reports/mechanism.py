@@ -8,7 +8,8 @@ Two tables in every report (``docs/report.md``, *Mechanism*), one row per config
   episode and the blend rate in it, the first evaluation at which the greedy policy
   reached the target), computed here from each run's stored episodes and evaluations
   (so runs recorded before the ``onset/*`` metrics get them too): mean [95 % CI] over
-  the runs where it happened, and in how many runs it did (``never (0/n)``);
+  the runs where it happened, and in how many runs it did (``never (0/n)``; ``not
+  recorded`` where the runs' learner logs nothing to see it by, e.g. TorchRL's saturation);
 - ``attribution``: at the last evaluation, the greedy policy alone (reached %, return)
   beside the env's IK guide alone on the same scenarios and the arm at rest.
 
@@ -26,7 +27,7 @@ import pandas as pd
 from harness.config import RunConfig
 from harness.contract import AXIS_TAG_PREFIX
 from harness.health.rules import q_bounds
-from harness.training.onsets import ONSETS, onsets
+from harness.training.onsets import ONSETS, onsets, recorded
 from reports import metrics
 from reports.aggregates import _rank, axis_columns, with_tags
 from reports.fetch import CONFIG_KEYS, GridData
@@ -34,6 +35,8 @@ from reports.health_page import run_config
 from reports.tables import LABELS, NA, Table, _last, fmt_ci
 
 NO_GUIDE = "n/a (recorded before the baseline)"
+NOT_RECORDED = "not recorded"  # an onset the runs' learner logs nothing to see by
+RECORDED = "recorded_"  # prefix of run_frame's per-onset "the run records it" columns
 #: (onset, column label, digits) of the mechanism table
 ONSET_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("saturation", "Saturation > 0.9 (episode)", 0),
@@ -62,18 +65,21 @@ def run_frame(data: GridData, per_run: pd.DataFrame) -> pd.DataFrame:
     ``axis.<name>`` columns, the :data:`harness.training.onsets.ONSETS`, and the last
     evaluation's guide-alone and rest baselines (``guide_reached_pct``,
     ``guide_success_pct``, ``guide_return``, ``rest_return``; NaN for a run recorded
-    before the guide baseline existed)."""
+    before the guide baseline existed), and per onset ``recorded_<onset>``: whether the
+    run logs what it is seen by (:func:`harness.training.onsets.recorded`)."""
     runs = data.runs.set_index("run_id")
     rows = []
     for rid in per_run["run_id"]:
         eps, ev = data.episodes[rid], data.evals[rid]
         found = onsets(eps, ev, q_cap(data.params.get(rid, {}), runs.loc[rid]))
-        rows.append({"run_id": rid, **found,
+        seen = {f"{RECORDED}{n}": v for n, v in recorded(eps, ev).items()}
+        rows.append({"run_id": rid, **found, **seen,
                      "guide_reached_pct": 100 * _last(ev, "guide_reached_rate"),
                      "guide_success_pct": 100 * _last(ev, "guide_success_rate"),
                      "guide_return": _last(ev, "guide_return"),
                      "rest_return": _last(ev, "rest_return")})
-    extra = pd.DataFrame(rows, columns=["run_id", *ONSETS, *GUIDE_COLUMNS, "rest_return"])
+    extra = pd.DataFrame(rows, columns=["run_id", *ONSETS, *(RECORDED + n for n in ONSETS),
+                                        *GUIDE_COLUMNS, "rest_return"])
     return with_tags(per_run, data.runs).merge(extra, on="run_id", how="left")
 
 
@@ -113,15 +119,23 @@ def groups(frame: pd.DataFrame, keys: Sequence[str]) -> list[tuple[tuple, pd.Dat
                   key=lambda kv: [_order(c, str(v)) for c, v in zip(keys, kv[0], strict=True)])
 
 
-def onset_cell(values: np.ndarray, digits: int) -> tuple[tuple[float, float, float], int, str]:
+def onset_cell(values: np.ndarray, digits: int, seen: np.ndarray | None = None
+               ) -> tuple[tuple[float, float, float], int, str]:
     """Mean [95 % CI] of the runs where an onset happened, how many did, and the cell:
-    ``mean [lo, hi] (k/n)``, or ``never (0/n)``."""
+    ``mean [lo, hi] (k/n)``, or ``never (0/n)``; ``n`` counts the runs that record the
+    onset (``seen``, default all): ``not recorded`` when none does, and ``; m not
+    recorded`` after the count when some do not."""
     v = np.asarray(values, dtype=float)
+    seen = np.ones(v.size, dtype=bool) if seen is None else np.asarray(seen, dtype=bool)
+    if not seen.any():
+        return (math.nan, math.nan, math.nan), 0, NOT_RECORDED
+    v = v[seen]
+    rest = f"; {seen.size - v.size} not recorded" if v.size < seen.size else ""
     hit = int((~np.isnan(v)).sum())
     if not hit:
-        return (math.nan, math.nan, math.nan), 0, f"never (0/{v.size})"
-    est = metrics.mean_ci(v)
-    return est, hit, f"{fmt_ci(*est, digits=digits, n=hit)} ({hit}/{v.size})"
+        return (math.nan, math.nan, math.nan), 0, f"never (0/{v.size}{rest})"
+    est = metrics.mean_ci(v[~np.isnan(v)])
+    return est, hit, f"{fmt_ci(*est, digits=digits, n=hit)} ({hit}/{v.size}{rest})"
 
 
 def mean_cell(values: np.ndarray, digits: int, missing: str = NA
@@ -151,7 +165,8 @@ def onset_stats(grp: pd.DataFrame) -> tuple[dict, dict]:
     data: dict = {}
     disp: dict = {}
     for name, label, digits in ONSET_COLUMNS:
-        (est, lo, hi), hit, cell = onset_cell(grp[name].to_numpy(dtype=float), digits)
+        seen = grp[RECORDED + name].ne(False).to_numpy() if RECORDED + name in grp else None
+        (est, lo, hi), hit, cell = onset_cell(grp[name].to_numpy(dtype=float), digits, seen)
         data |= {name: est, f"{name}_lo": lo, f"{name}_hi": hi, f"n_{name}": hit}
         disp[label] = cell
     return data, disp

@@ -25,6 +25,7 @@ import pandas as pd
 
 from reports.completeness import Completeness
 from reports.horizon import PAPER_EPISODES, PAPER_STEPS, Horizon, signed_pct, span
+from reports.mechanism import NOT_RECORDED, RECORDED
 from reports.tables import ALGOS, LABELS, Table, load_paper
 
 
@@ -144,7 +145,12 @@ def _gains(rows: pd.DataFrame) -> str:
 
 def _onset(frame: pd.DataFrame, col: str, digits: int = 0) -> str:
     """``at episode a–b (DDPG), c–d (TD3) (k of n runs)`` for an onset column (the range
-    over the runs where it happened); ``never (0 of n runs)`` when none has it."""
+    over the runs where it happened); ``never (0 of n runs)`` when none has it, ``n``
+    the runs that record it (``not recorded`` when none does)."""
+    if RECORDED + col in frame:
+        frame = frame[frame[RECORDED + col].ne(False)]
+    if frame.empty:
+        return NOT_RECORDED
     hit = frame[np.isfinite(frame[col].to_numpy(dtype=float))]
     if hit.empty:
         return f"never (0 of {len(frame)} runs)"

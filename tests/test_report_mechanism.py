@@ -25,7 +25,7 @@ EVAL_AT = [5, 10, 15, 20]
 
 def write_run(client: MlflowClient, exp: str, work: Path, *, algo: str, seed: int,
               strategy: str = "dynamic", config: dict | None = None,
-              axes: dict | None = None, sat_from: float = math.inf,
+              axes: dict | None = None, sat_from: float | None = math.inf,
               q_from: float = math.inf, q_low: float = 0.0, successes: int = 0,
               reached: list[float] | None = None, guide: tuple[float, float] | None = None,
               rest: float = -5.0, health: str = "healthy", rules: str = "",
@@ -34,7 +34,8 @@ def write_run(client: MlflowClient, exp: str, work: Path, *, algo: str, seed: in
     """One FINISHED run as the recorder leaves it: tags, params (the run's config),
     ``episodes.parquet`` and ``eval.parquet``; no ``onset/*`` metric, so the report has
     to compute the onsets from the tables. Saturation 1 from ``sat_from`` (else 0), Q on
-    the batch ``1e6`` from ``q_from`` (else ``q_low``; Q at π(s) stays at ``q_low``),
+    the batch ``1e6`` from ``q_from`` (``sat_from=None``: no saturation logged, NaN, as a
+    TorchRL learner leaves it) (else ``q_low``; Q at π(s) stays at ``q_low``),
     episodes 1..``successes`` succeed (return +10, else −10), evaluation reached rates
     ``reached`` at :data:`EVAL_AT` (success rates ``succeeded``, else the same; greedy
     return 10 × reached − 20, or ``last_return`` at the last), the guide alone (reached
@@ -56,7 +57,8 @@ def write_run(client: MlflowClient, exp: str, work: Path, *, algo: str, seed: in
         "reached": ok.astype(int), "collided": 0, "d_target": 0.1, "rate": e / N,
         "explore": 0.1, "loss_actor": 0.0, "loss_critic": 0.0,
         "q_batch": np.where(e >= q_from, 1e6, q_low), "q_policy": q_low,
-        "saturation": np.where(e >= sat_from, 1.0, 0.0)})
+        "saturation": np.full(N, math.nan) if sat_from is None
+        else np.where(e >= sat_from, 1.0, 0.0)})
     reach = np.asarray(reached or [0.0] * 4, dtype=float)
     g_reach, g_ret = guide if guide else (math.nan, math.nan)
     won = reach if succeeded is None else np.asarray(succeeded, dtype=float)
@@ -122,7 +124,8 @@ def built(tmp_path_factory) -> dict[str, Path]:
                       else (1.0, 14.0 + 2 * seed), rest=-4.0 - 2 * seed,
                       health="unhealthy" if unhealthy else "healthy",
                       rules="q_out_of_bounds" if unhealthy else "",
-                      last_return=0.0 if unhealthy else None)  # recovers: above rest −6
+                      last_return=0.0 if unhealthy else None,  # recovers: above rest −6
+                      sat_from=None if algo == "torchrl-redq" else math.inf)
     write_run(client, exp, work, algo="ddpg", seed=0, strategy="random",
               axes={"critic_norm": "none"}, reached=[1, 1, 1, 1], guide=(1.0, 14.0))
     out = {"plain": root / "plain", "remedies": root / "rem"}
@@ -261,6 +264,22 @@ def test_redq_is_an_arm_of_sac_judged_against_sacs_no_remedy_runs(built) -> None
     t4 = _csv(built["remedies"], "table4").set_index(["algo", "strategy"])
     assert t4.loc[("sac", "dynamic"), "n_seeds"] == 2
     assert "torchrl-redq" not in set(t4.index.get_level_values(0))
+
+
+def test_an_onset_a_learner_does_not_log_reads_not_recorded_not_never(built) -> None:
+    mech = _csv(built["remedies"], "mechanism").set_index(["algo", "strategy", "reward"])
+    redq, sac = mech.loc[("torchrl-redq", "dynamic", "all")], mech.loc[("sac", "dynamic",
+                                                                        "all")]
+    # both saturate never; SAC's runs log saturation (0 throughout), REDQ's log NaN
+    assert redq["n_saturation"] == 0 and sac["n_saturation"] == 0
+    # the markdown's saturation column (the sixth: algorithm, strategy, reward, variant,
+    # runs, saturation)
+    saturation = {cells[0]: cells[5] for line in
+                  (built["remedies"] / "mechanism.md").read_text().splitlines()
+                  if line.startswith("| ") and len(cells := [c.strip() for c in
+                                                             line.split("|")[1:-1]]) > 5}
+    assert saturation["torchrl-redq"] == "not recorded"
+    assert saturation["SAC"] == "never (0/2)"
 
 
 def test_remedy_labels_from_the_config() -> None:

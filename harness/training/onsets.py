@@ -1,6 +1,6 @@
 """When a run's mechanism shows itself: four onsets read from what every run logs.
 
-Issue 22's diagnosis of the dynamic runs is a sequence — the actor saturates, its critic
+The dynamic runs fail in a sequence — the actor saturates, its critic
 then rates its own corner of the action box above any return the task can give, the
 training episodes stop succeeding once the guide's weight fades, and the greedy policy
 never reaches the target alone. These onsets time each step for one run, from its
@@ -27,7 +27,14 @@ ONSETS: tuple[str, ...] = ("saturation", "q_over_cap", "last_success", "last_suc
   the blend rate in it (the policy's weight; 1 − rate was the guide's);
 - ``greedy_reached``: the first evaluation at which the greedy policy alone reached the
   target in at least one scenario.
-NaN where it never happened (or the run logs no such column)."""
+NaN where it never happened, or where the run logs no value to see it by
+(:func:`recorded` tells the two apart)."""
+
+#: the columns each onset is read from (episode rows; ``greedy_reached``: evaluations)
+SOURCES: dict[str, tuple[str, ...]] = {
+    "saturation": ("saturation",), "q_over_cap": ("q_batch", "q_policy"),
+    "last_success": ("success",), "last_success_rate": ("success", "rate"),
+    "greedy_reached": ("reached_rate",)}
 
 
 def _first(episodes: pd.Series, where: pd.Series) -> float:
@@ -52,6 +59,21 @@ def onsets(episodes: pd.DataFrame, evals: pd.DataFrame, q_cap: float) -> dict[st
         else math.nan,
         "greedy_reached": _first(evals["episode"], reached) if len(reached) else math.nan,
     }
+
+
+def _has(frame: pd.DataFrame, column: str) -> bool:
+    return column in frame and bool(frame[column].notna().any())
+
+
+def recorded(episodes: pd.DataFrame, evals: pd.DataFrame) -> dict[str, bool]:
+    """Per onset of :data:`ONSETS`: whether the run logs a value it can be seen by (a
+    TorchRL learner gives no ``saturation``: its onset is unrecorded, not "never")."""
+    out = {}
+    for name, columns in SOURCES.items():
+        frame = evals if name == "greedy_reached" else episodes
+        seen = [_has(frame, c) for c in columns]
+        out[name] = any(seen) if name == "q_over_cap" else all(seen)
+    return out
 
 
 def from_rows(rows: Sequence[dict[str, float]], evals: Sequence[dict[str, float]],

@@ -35,8 +35,8 @@ from pydantic_core import PydanticCustomError
 
 from harness.contract import short
 
-Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac", "torchrl-ddpg",
-               "torchrl-td3", "torchrl-sac", "torchrl-redq", "torchrl-crossq"]
+Algo = Literal["ddpg", "td3", "sac", "sb3-ddpg", "sb3-td3", "sb3-sac", "sb3-crossq",
+               "torchrl-ddpg", "torchrl-td3", "torchrl-sac", "torchrl-redq", "torchrl-crossq"]
 # handover: the guide acts alone for the first steps of each episode (JSRL; docs/remedies.md)
 Strategy = Literal["random", "dynamic", "handover"]
 RewardSubset = Literal["all", "target_obstacle", "energy_time"]
@@ -59,8 +59,9 @@ TORCHRL_PREFIX = "torchrl-"
 LEARNER_REMEDIES: tuple[str, ...] = ("critic_norm", "bc_alpha", "bc_fade", "target_clip",
                                      "bootstrap_guide")
 ALGOS: tuple[str, ...] = ("ddpg", "td3", "sac", *TORCHRL_ALGOS)
-# stable-baselines3's, run under the same protocol (harness/training/peers.py, docs/validation.md).
-PEER_ALGOS: tuple[str, ...] = ("sb3-ddpg", "sb3-td3", "sb3-sac")
+# stable-baselines3's, run under the same protocol (harness/training/peers.py, docs/validation.md);
+# sb3-crossq is sb3-contrib's CrossQ, the peer of torchrl-crossq.
+PEER_ALGOS: tuple[str, ...] = ("sb3-ddpg", "sb3-td3", "sb3-sac", "sb3-crossq")
 PEER_PREFIX = "sb3-"
 DEFAULT_ENV = "UR5DynamicObstacle-v0"  # the paper's env (envs/); env= names any other
 STRATEGIES: tuple[str, ...] = ("random", "dynamic", "handover")
@@ -79,6 +80,8 @@ UR5_ONLY = ("reward", "r_time_far", "return_cap", "action_scale", "bootstrap_gui
 _ALGO_ONLY: dict[str, tuple[str, ...]] = {
     "sac_target_q": ("sac",), "sac_alpha": ("sac",), "alpha_min": ("sac", "redq", "crossq"),
     "alpha_max": ("sac", "redq", "crossq"), "policy_delay": ("ddpg", "td3", "sac", "redq")}
+# CrossQ's actor delay (torchrl-crossq's and sb3-crossq's): the actor and α every 3rd update.
+CROSSQ_POLICY_DELAY = 3
 # Optional bounds, left out of the hash while unset (None), like the legacy readings.
 _UNSET_NOT_HASHED = frozenset({"alpha_min", "alpha_max"})
 # Fields left out of the hash at their default, so that the runs recorded before the
@@ -214,7 +217,8 @@ class RunConfig(BaseModel):
     tau: Real = Field(0.005, gt=0, le=1, description="target network update rate; in (0, 1]")
     gamma: Real = Field(0.99, gt=0, le=1, description="discount factor; in (0, 1]")
     policy_delay: Count = Field(2, le=100, description="TD3 delayed policy update frequency "
-                                "f (not torchrl-crossq's: the paper's 3, fixed); 1 to 100")
+                                "f (not CrossQ's, torchrl- or sb3-: the paper's 3, fixed); 1 "
+                                "to 100")
     noise_mu: Real = Field(1.0, ge=0, le=10, description="initial Gaussian exploration σ "
                            "(μ); 0 to 10 (actions are in [-1, 1])")
     noise_kappa: Real = Field(0.01, ge=0, lt=1, description="per-episode noise decay κ; in "
@@ -411,7 +415,7 @@ class RunConfig(BaseModel):
 
     def applies(self, field: str) -> bool:
         """Whether ``field`` means something to this run's algorithm (``_ALGO_ONLY``)."""
-        # sb3-sac and torchrl-sac have SAC's fields
+        # sb3-sac and torchrl-sac have SAC's fields, sb3-crossq torchrl-crossq's
         algo = self.algo.removeprefix(PEER_PREFIX).removeprefix(TORCHRL_PREFIX)
         return algo in _ALGO_ONLY.get(field, (algo,))
 

@@ -226,6 +226,22 @@ def test_no_harness_module_imports_reports() -> None:
     assert {k: v for k, v in offenders.items() if v} == {}
 
 
+# The optional peers extra (stable-baselines3, sb3-contrib): imported by the peers alone
+# (and benchmarks/), so the core runs without it.
+OPTIONAL = ("stable_baselines3", "sb3_contrib")
+PEER_MODULES = ("harness.training.peers",)
+
+
+def test_only_the_peers_import_the_optional_peer_libraries() -> None:
+    offenders = {name: sorted(t for t in _imported(name, path)
+                              if t.split(".")[0] in OPTIONAL)
+                 for name, path in _modules(packages=LAYERED).items()
+                 if name not in PEER_MODULES}
+    assert {k: v for k, v in offenders.items() if v} == {}
+    assert {"stable_baselines3", "sb3_contrib"} <= _imported(
+        PEER_MODULES[0], _modules()[PEER_MODULES[0]])  # the rule sees the lazy imports
+
+
 def long_problem(name: str, path: Path, allowed: dict[str, str] = LONG_FOR_NOW,
                  root: Path = REPO) -> str | None:
     """Why ``path`` breaks the 300-line rule, or None: it is short, its docstring says

@@ -3,36 +3,42 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from mlflow.tracking import MlflowClient
 from pydantic import ValidationError
 
-from harness.config import make_config
+from harness.config import PEER_ALGOS, make_config
 from harness.contract import ONSET_PREFIX
 from harness.grids.grid import GridError, expand, parse_grid
 from harness.grids.launch import run_grid
 from harness.grids.planning import pack
 from harness.training import peers
+from harness.training.env_adapter import make_gym_env
 from harness.training.onsets import ONSETS
+from harness.training.policy_io import PolicyError, decode, encode, peer_snapshots
 from harness.training.population_env import MemberEnvs
 from harness.training.recorder import DIAGNOSTICS
 from harness.training.runner import check_population, train
 
 PENDULUM = dict(env="Pendulum-v1", strategy="random", max_steps=15)
+# The learner each peer is compared with (ours, else the TorchRL loss of the same algorithm).
+OURS = {"sb3-ddpg": "ddpg", "sb3-td3": "td3", "sb3-sac": "sac", "sb3-crossq": "torchrl-crossq"}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["sb3-ddpg", "sb3-td3", "sb3-sac"])
+@pytest.mark.parametrize("algo", ["sb3-ddpg", "sb3-td3", "sb3-sac", "sb3-crossq"])
 def test_peer_run_leaves_the_same_record_as_ours(store: str, algo: str) -> None:
     config = make_config(algo, "smoke", seed=2, **PENDULUM)
     result = train(config, experiment="peer")
     assert result.status == "FINISHED", result.reason
-    ours = train(make_config(algo[4:], "smoke", seed=2, **PENDULUM), experiment="peer")
+    ours = train(make_config(OURS[algo], "smoke", seed=2, **PENDULUM), experiment="peer")
     client = MlflowClient(store)
     run, own = client.get_run(result.run_id), client.get_run(ours.run_id)
     assert run.data.tags["algo"] == algo
@@ -92,6 +98,53 @@ def test_hyper_parameters_map_onto_sb3() -> None:
     assert (kw["policy_delay"], kw["target_policy_noise"], kw["target_noise_clip"]) == (2, 0.2, 0.5)
 
 
+def test_crossq_maps_onto_sb3_contribs_crossq_without_target_networks() -> None:
+    config = make_config("sb3-crossq", "smoke", lr=1e-3, gamma=0.98, hidden=32, batch_size=16,
+                         buffer_size=500, updates_per_step=2, alpha_init=0.5, tau=0.02,
+                         policy_delay=5, seed=7, **PENDULUM)
+    assert peers.sb3_kwargs(config, act_dim=1) == dict(
+        learning_rate=1e-3, buffer_size=500, learning_starts=16, batch_size=16, gamma=0.98,
+        train_freq=1, gradient_steps=2, ent_coef="auto_0.5", policy_delay=3,
+        policy_kwargs={"net_arch": {"pi": [32, 32], "qf": [32, 32]}}, device="cpu", seed=7,
+        verbose=0)  # no tau (no targets), no action noise; the delay is CrossQ's, not TD3's
+
+
+@pytest.mark.parametrize("algo", PEER_ALGOS)
+def test_every_mapped_argument_is_one_the_peers_constructor_takes(algo: str) -> None:
+    module, name = peers.MODELS[algo]
+    takes = inspect.signature(getattr(importlib.import_module(module), name)).parameters
+    config = make_config(algo, "smoke", sac_alpha="tuned", **PENDULUM)
+    assert set(peers.sb3_kwargs(config, act_dim=1)) - set(takes) == set()
+
+
+@pytest.mark.slow  # trains a (short) run
+def test_a_saved_crossq_actor_acts_as_the_trained_model_in_eval_mode() -> None:
+    from torchrl_support import Sink
+
+    config = make_config("sb3-crossq", "smoke", seed=3, **{**PENDULUM, "max_steps": 20})
+    trainer = peers.PeerTrainer.fresh([config], [Sink()])
+    assert [m.status for m in trainer.run()] == ["finished"]
+    model = trainer.model  # its actor's BatchRenorm has stepped (every 3rd update)
+    # α is what CrossQ tuned (an entropy peer records α, not a noise σ).
+    assert trainer.members[0].rows[-1]["explore"] == float(model.log_ent_coef.exp().item())
+    snap = peer_snapshots(model)(0)
+    stats = {n: t for n, t in snap.tensors.items() if n.endswith((".ra_mean", ".steps"))}
+    assert len(stats) == 6 and all(t.any() for t in stats.values())  # BatchRenorm has moved
+    tensors = decode(encode(snap))
+    obs = np.random.default_rng(0).uniform(-1.0, 1.0, (32, 3)).astype(np.float32)
+    replayed = peers.peer_policy(config, tensors)(obs, [0])
+    assert replayed.tobytes() == peers.greedy_actions(model, obs).tobytes()
+    # In train mode the actor normalises by the batch's statistics: other actions.
+    model.actor.set_training_mode(True)
+    with torch.no_grad():
+        batch_normed = model.actor(torch.as_tensor(obs), deterministic=True).numpy()
+    assert not np.allclose(batch_normed, replayed)
+    without = {n: t for n, t in tensors.items() if not n.endswith(".ra_mean")}
+    with pytest.raises(PolicyError, match=r"not the one its config builds \(Error\(s\) in "
+                                          r"loading state_dict for Actor"):
+        peers.peer_policy(config, without)
+
+
 def test_a_peer_has_no_guided_strategy() -> None:
     with pytest.raises(ValidationError, match=r"strategy: sb3-td3 has no guided action"):
         make_config("sb3-td3", "smoke", strategy="dynamic")
@@ -117,6 +170,36 @@ def test_missing_extra_is_one_line_naming_the_install(monkeypatch: pytest.Monkey
         parse_grid(grid)
     assert run_grid(grid, workers=1, progress=False) == 2
     assert not Path(store[10:]).exists()
+
+
+def test_a_missing_sb3_contrib_names_the_install_for_sb3_crossq_only(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    real = importlib.import_module
+
+    def no_contrib(name: str, *args: Any) -> Any:
+        if name == "sb3_contrib":
+            raise ImportError("No module named 'sb3_contrib'")
+        return real(name, *args)
+
+    monkeypatch.setattr(peers.importlib, "import_module", no_contrib)
+    crossq = make_config("sb3-crossq", "smoke", **PENDULUM)
+    with pytest.raises(ValueError, match=r"^algo: sb3-crossq needs sb3-contrib, the optional "
+                                         r"peers extra: pip install -e '\.\[peers\]'$"):
+        check_population([crossq])
+    env = make_gym_env(crossq)
+    try:
+        with pytest.raises(ValueError, match=r"^algo: sb3-crossq needs sb3-contrib"):
+            peers.make_model(crossq, env)
+    finally:
+        env.close()
+    grid = {"name": "v", "profile": "smoke", "overrides": {"env": "Pendulum-v1"},
+            "axes": {"algo": ["sb3-sac", "sb3-crossq"], "strategy": ["random"],
+                     "reward": ["all"], "seed": [0]}}
+    with pytest.raises(GridError, match=r"axes\.algo: sb3-crossq needs sb3-contrib.*"
+                                        r"pip install -e '\.\[peers\]'"):
+        parse_grid(grid)
+    check_population([make_config("sb3-sac", "smoke", **PENDULUM)])  # stable-baselines3's
+    parse_grid({**grid, "axes": {**grid["axes"], "algo": ["sb3-sac"]}})  # need no contrib
 
 
 def test_peers_are_never_stacked_into_a_population() -> None:

@@ -175,9 +175,11 @@ def test_each_member_of_a_stored_population_replays_its_own_evaluations(
         _check_replay_equals_the_log(store, r.run_id)
 
 
-def test_a_peer_run_replays_its_evaluations(store: str) -> None:
-    pytest.importorskip("stable_baselines3")
-    config = make_config("sb3-sac", "smoke", seed=2, env="Pendulum-v1", strategy="random",
+# sb3-crossq: its actor's BatchRenorm statistics travel with the saved policy
+@pytest.mark.parametrize("algo", ["sb3-sac", "sb3-crossq"])
+def test_a_peer_run_replays_its_evaluations(store: str, algo: str) -> None:
+    pytest.importorskip({"sb3-crossq": "sb3_contrib"}.get(algo, "stable_baselines3"))
+    config = make_config(algo, "smoke", seed=2, env="Pendulum-v1", strategy="random",
                          max_steps=15, episodes=4)
     result = train(config, experiment="peer")
     assert result.status == "FINISHED", result.reason

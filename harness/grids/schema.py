@@ -171,10 +171,10 @@ class Grid(BaseModel):
             raise invalid("studies", "at least one study is needed")
         self._check_size()
         if set(self.axes.algo) & set(PEER_ALGOS):
-            from harness.training.peers import require_sb3
+            from harness.training.peers import require_peers
 
             try:
-                require_sb3()
+                require_peers(self.axes.algo)
             except ValueError as exc:
                 raise invalid("axes.algo", str(exc).removeprefix("algo: ")) from None
         self._check_overrides()

@@ -1,4 +1,5 @@
-"""stable-baselines3's DDPG, TD3 and SAC under the harness's protocol (``algo: sb3-*``).
+"""stable-baselines3's DDPG, TD3 and SAC, and sb3-contrib's CrossQ, under the harness's
+protocol (``algo: sb3-*``).
 
 A peer run is a population of one, driven by :class:`PeerTrainer`, which gives
 ``harness.training.runner.train_population`` the interface of
@@ -11,8 +12,8 @@ fixed scenarios (``harness.training.evaluation.Evaluator``), and the hyper-param
 mapped onto SB3's arguments as :func:`sb3_kwargs` says (the table is in
 docs/validation.md).
 
-stable-baselines3 is the optional ``peers`` extra; only this module (and the
-benchmarks) import it.
+stable-baselines3 and sb3-contrib are the optional ``peers`` extra; only this module (and
+the benchmarks) import them.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from harness.config import PEER_ALGOS, PEER_PREFIX, RunConfig, check_device
+from harness.config import CROSSQ_POLICY_DELAY, PEER_ALGOS, PEER_PREFIX, RunConfig, check_device
 from harness.training.algos.base import gaussian_noise_schedule
 from harness.training.algos.td3 import NOISE_CLIP, POLICY_NOISE
 from harness.training.callbacks import Callback
@@ -36,6 +37,11 @@ from harness.training.population_env import STATS
 from harness.training.recorder import DIAGNOSTICS, EpisodeSums, Member, MemberSink, Recorder
 
 INSTALL = "pip install -e '.[peers]'"
+# algo → (module, class): each peer's model class, and the library that has it.
+MODELS = {"sb3-ddpg": ("stable_baselines3", "DDPG"), "sb3-td3": ("stable_baselines3", "TD3"),
+          "sb3-sac": ("stable_baselines3", "SAC"), "sb3-crossq": ("sb3_contrib", "CrossQ")}
+# The peers that tune an entropy coefficient α (the rest explore with Gaussian noise σ).
+ENTROPY_PEERS = ("sb3-sac", "sb3-crossq")
 
 
 def is_peer(algo: str) -> bool:
@@ -52,8 +58,38 @@ def require_sb3() -> Any:
                          f"peers extra: {INSTALL}") from None
 
 
+def require_sb3_contrib() -> Any:
+    """The ``sb3_contrib`` module (sb3-crossq's CrossQ), or ``ValueError`` naming the
+    install command."""
+    try:
+        return importlib.import_module("sb3_contrib")
+    except ImportError:
+        raise ValueError("algo: sb3-crossq needs sb3-contrib, the optional peers extra: "
+                         f"{INSTALL}") from None
+
+
+def require_peers(algos: Sequence[str]) -> None:
+    """Raise ``ValueError`` naming the install command unless the libraries that the peers
+    among ``algos`` need are installed (sb3-contrib only for sb3-crossq)."""
+    modules = {MODELS[a][0] for a in algos if is_peer(a)}
+    if modules:
+        require_sb3()
+    if "sb3_contrib" in modules:
+        require_sb3_contrib()
+
+
+def make_model(config: RunConfig, env: gym.Env, **overrides: Any) -> Any:
+    """A fresh peer model of ``config`` on ``env``: :func:`sb3_kwargs`, then ``overrides``."""
+    module, name = MODELS[config.algo]
+    library = require_sb3_contrib() if module == "sb3_contrib" else require_sb3()
+    kwargs = {**sb3_kwargs(config, int(env.action_space.shape[0])), **overrides}
+    return getattr(library, name)("MlpPolicy", env, **kwargs)
+
+
 def greedy_actions(model: Any, obs: np.ndarray) -> np.ndarray:
-    """An SB3 model's deterministic actions for ``obs [n, obs]``, clipped to [-1, 1]."""
+    """An SB3 model's deterministic actions for ``obs [n, obs]``, clipped to [-1, 1]
+    (``predict`` puts the policy in eval mode first: CrossQ's actor normalises with its
+    BatchRenorm running statistics, not the batch's)."""
     actions, _ = model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
     return np.clip(actions, -1.0, 1.0)
 
@@ -84,13 +120,9 @@ def peer_policy(config: RunConfig, tensors: dict[str, torch.Tensor]) -> Callable
         [np.ndarray, Sequence[int]], np.ndarray]:
     """The greedy policy of a saved peer actor (``policy_io.peer_snapshots``'s tensors):
     a fresh stable-baselines3 model of ``config`` with that actor loaded, on the CPU."""
-    sb3 = require_sb3()
     env = make_gym_env(config)
     try:
-        kwargs = {**sb3_kwargs(config, int(env.action_space.shape[0])), "buffer_size": 1,
-                  "device": "cpu"}
-        cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[config.algo]
-        model = cls("MlpPolicy", env, **kwargs)
+        model = make_model(config, env, buffer_size=1, device="cpu")
     finally:
         env.close()
     state = {n.removeprefix(PEER_KEY): t for n, t in tensors.items()}
@@ -107,15 +139,23 @@ def sb3_kwargs(config: RunConfig, act_dim: int) -> dict[str, Any]:
 
     Updates start at the same step as ours (once the buffer holds more than one batch:
     ``learning_starts = batch_size``); one update per env step times
-    ``updates_per_step``; both actor and critic ``[hidden, hidden]``.
+    ``updates_per_step``; both actor and critic ``[hidden, hidden]``. CrossQ has no target
+    networks (no ``tau``), tunes α always (as torchrl-crossq: it has no ``sac_alpha``) and
+    steps the actor and α every :data:`~harness.config.CROSSQ_POLICY_DELAY` updates.
     """
-    base = config.algo.removeprefix(PEER_PREFIX)
+    base, width = config.algo.removeprefix(PEER_PREFIX), [config.hidden, config.hidden]
     kwargs: dict[str, Any] = dict(
         learning_rate=config.lr, buffer_size=config.buffer_size,
-        learning_starts=config.batch_size, batch_size=config.batch_size, tau=config.tau,
+        learning_starts=config.batch_size, batch_size=config.batch_size,
         gamma=config.gamma, train_freq=1, gradient_steps=config.updates_per_step,
-        policy_kwargs=dict(net_arch=[config.hidden, config.hidden]),
-        device=check_device(config.device), seed=config.seed, verbose=0)
+        policy_kwargs=dict(net_arch=width), device=check_device(config.device),
+        seed=config.seed, verbose=0)
+    if base == "crossq":  # no tau: no target networks
+        # sb3-contrib's widths default to pi [256, 256] and qf [1024, 1024]; ours: hidden
+        kwargs.update(policy_kwargs=dict(net_arch=dict(pi=width, qf=list(width))),
+                      ent_coef=f"auto_{config.alpha_init}", policy_delay=CROSSQ_POLICY_DELAY)
+        return kwargs
+    kwargs["tau"] = config.tau
     if base == "sac":
         alpha = config.alpha_init
         kwargs["ent_coef"] = f"auto_{alpha}" if config.sac_alpha == "tuned" else alpha
@@ -168,15 +208,12 @@ class PeerTrainer:
         """Train to the last episode (or stop at a non-finite loss); return the member."""
         if self.members[0].status != "running":
             return self.members
-        sb3 = require_sb3()
+        require_sb3()
         from stable_baselines3.common.callbacks import BaseCallback
 
         cfg = self.cfg
         torch.set_num_threads(cfg.threads)
-        env = EpisodeSeeded(make_gym_env(cfg), cfg, cfg.seed)
-        act_dim = int(env.action_space.shape[0])
-        cls = {"sb3-ddpg": sb3.DDPG, "sb3-td3": sb3.TD3, "sb3-sac": sb3.SAC}[cfg.algo]
-        self.model = cls("MlpPolicy", env, **sb3_kwargs(cfg, act_dim))
+        self.model = make_model(cfg, EpisodeSeeded(make_gym_env(cfg), cfg, cfg.seed))
         self.recorder = Recorder([cfg], self.sinks[:1], self.members, self._greedy,
                                  on_episode=self.callback.on_episode_end,
                                  on_member_end=self.callback.on_member_end,
@@ -206,7 +243,7 @@ class PeerTrainer:
 
     def _explore(self) -> float:
         model = self.model
-        if self.cfg.algo == "sb3-sac":
+        if self.cfg.algo in ENTROPY_PEERS:
             if getattr(model, "log_ent_coef", None) is not None:
                 return float(model.log_ent_coef.detach().exp().item())
             return float(model.ent_coef_tensor.item())
@@ -240,7 +277,7 @@ class PeerTrainer:
             self.recorder.finish(0)
             return
         m.episode += 1
-        if cfg.algo != "sb3-sac":  # ours' per-episode σ schedule: a fresh noise of that σ
-            self.sigma = gaussian_noise_schedule(cfg, m.episode)  # (the same draws)
+        if cfg.algo not in ENTROPY_PEERS:  # ours' per-episode σ schedule: a fresh noise of
+            self.sigma = gaussian_noise_schedule(cfg, m.episode)  # that σ (the same draws)
             self.model.action_noise = normal_noise(self.model.action_space.shape[0],
                                                    self.sigma)

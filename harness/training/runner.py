@@ -39,7 +39,7 @@ from harness.store.tracking import RunTracker, existing_runs, mark_orphans, reso
 from harness.training.algos import SHARED_FIELDS
 from harness.training.callbacks import Callback, EpisodeHook, OnEpisode
 from harness.training.checkpointing import CheckpointRefused, checkpoint, population_key, restore
-from harness.training.peers import PeerTrainer, is_peer, require_sb3
+from harness.training.peers import PeerTrainer, is_peer, require_peers
 from harness.training.plan import PopulationPlan, plan_population, refuse
 from harness.training.trainer import Member, Trainer
 
@@ -71,7 +71,7 @@ def check_population(configs: Sequence[RunConfig]) -> None:
         raise ValueError("a population needs at least one configuration")
     first = configs[0]
     if is_peer(first.algo):  # stable-baselines3's: one run, and the extra installed
-        require_sb3()
+        require_peers([first.algo])
         if len(configs) > 1:
             raise ValueError(f"algo: a {first.algo} run is a population of one")
     for c in configs[1:]:

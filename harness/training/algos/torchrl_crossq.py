@@ -50,7 +50,7 @@ from torch import nn
 from torchrl.modules import BatchRenorm1d, ProbabilisticActor
 from torchrl.objectives import CrossQLoss, LossModule, ValueEstimators
 
-from harness.config import RunConfig
+from harness.config import CROSSQ_POLICY_DELAY, RunConfig
 from harness.training.algos.torchrl_factories import (
     FACTORIES,
     NOISE,
@@ -66,7 +66,6 @@ BRN_MOMENTUM = 0.01  # the paper's (sb3-contrib's; 0.99 in the JAX code's conven
 BRN_EPS = 1e-3  # sb3-contrib's
 BRN_WARMUP = 100_000  # updates of plain batch norm before renormalisation (the paper's)
 ADAM_BETAS = (0.5, 0.999)  # the paper's, for the critic and the actor
-CROSSQ_POLICY_DELAY = 3  # the actor and α step every 3rd critic update (the paper's)
 
 
 class ClampedBatchRenorm1d(BatchRenorm1d):

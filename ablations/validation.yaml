@@ -12,14 +12,15 @@
 # settings (its α tuned from alpha_init, as REDQ always does). torchrl_crossq: CrossQ
 # (Bhatt et al. 2024; TorchRL's CrossQLoss, BatchRenorm critics, no target networks,
 # the actor and α every 3rd update; harness/training/algos/torchrl_crossq.py) with SAC's
-# settings (lr 1e-3 and batch 256 are the paper's too; the critics' width 256, not 2048).
+# settings (lr 1e-3 and batch 256 are the paper's too; the critics' width 256, not 2048),
+# beside its peer sb3-crossq (sb3-contrib's CrossQ, the same mapping: docs/validation.md).
 #
 #   harness grid ablations/validation.yaml      # then: harness report validation
 name: validation
 profile: paper
 axes:
-  algo: [ddpg, td3, sac, sb3-ddpg, sb3-td3, sb3-sac, torchrl-ddpg, torchrl-td3, torchrl-sac,
-         torchrl-redq, torchrl-crossq]
+  algo: [ddpg, td3, sac, sb3-ddpg, sb3-td3, sb3-sac, sb3-crossq, torchrl-ddpg, torchrl-td3,
+         torchrl-sac, torchrl-redq, torchrl-crossq]
   strategy: [random]   # Pendulum has no guide; the peers have no guided strategy
   reward: [all]        # Pendulum's own reward
   seed: [0, 1, 2, 3, 4]
@@ -32,7 +33,7 @@ studies:
   torchrl_ddpg_td3: {algo: [torchrl-ddpg, torchrl-td3], gamma: [0.98], buffer_size: [200000]}
   torchrl_sac: {algo: [torchrl-sac], gamma: [0.99], buffer_size: [1000000]}
   torchrl_redq: {algo: [torchrl-redq], gamma: [0.99], buffer_size: [1000000]}
-  torchrl_crossq: {algo: [torchrl-crossq], gamma: [0.99], buffer_size: [1000000]}
+  torchrl_crossq: {algo: [torchrl-crossq, sb3-crossq], gamma: [0.99], buffer_size: [1000000]}
 overrides:
   env: Pendulum-v1
   episodes: 100          # x 200 steps = zoo's n_timesteps 20000

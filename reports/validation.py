@@ -3,7 +3,9 @@
 A grid that holds peer runs (``algo: sb3-*``, ``ablations/validation.yaml``) gets, per
 algorithm that has both sides (ours, and ``torchrl-*``, the same algorithm as a TorchRL
 loss, each against the peer; REDQ and CrossQ, ``torchrl-redq`` and ``torchrl-crossq``,
-as sides of SAC's, the algorithm they change: ``reports.remedy_labels.ALGO_ARMS``): the
+as sides of SAC's, the algorithm they change: ``reports.remedy_labels.ALGO_ARMS``; CrossQ
+against a peer of its own, sb3-contrib's ``sb3-crossq``, not SB3's SAC: :data:`OWN_PEERS`,
+its row saying "no peer run" while the store has none): the
 learning curves (training return per episode,
 smoothed, IQM over seeds with its 95 % bootstrap band: :func:`reports.figures.curves_figure`),
 the final greedy return (the last greedy evaluation, on the run's fixed scenarios; mean
@@ -32,18 +34,27 @@ TORCHRL = "torchrl-"
 #: the sides compared with the peer, and their labels
 SIDES = {"ours": "ours", "torchrl": "TorchRL loss", "redq": "REDQ, TorchRL loss",
          "crossq": "CrossQ, TorchRL loss"}
+#: a side judged against a peer of its own (the peer's algo, the side its runs are; its
+#: label), not against SB3's algorithm of the row
+OWN_PEERS = {"crossq": ("sb3-crossq", "sb3-contrib's CrossQ")}
+#: the own peers' runs as ALGO_ARMS' arms: algo → (side, the row's algorithm)
+PEER_ARMS = {"sb3-crossq": ("sb3-crossq", "sac")}
+#: every peer side, and its curves' labels
+PEER_LABELS = {"sb3": "SB3", **dict(OWN_PEERS.values())}
+NO_PEER = "no peer run"
 NAME = "validation"
 
 
 def per_run(data: GridData) -> pd.DataFrame:
     """One row per aggregated run of ours, a TorchRL loss or a peer: algo (ours' name),
-    side (``ours``, ``torchrl``, ``sb3``, or an :data:`ALGO_ARMS` label), seed,
+    side (``ours``, ``torchrl``, ``sb3``, an :data:`ALGO_ARMS` label or a
+    :data:`PEER_ARMS` one), seed,
     final greedy return, mean training return of the last 10 % of episodes, wall s (a
     population member's: its population's wall time over its number of members)."""
     rows = []
     for run in data.used.itertuples():
-        arm, base = ALGO_ARMS.get(run.algo, (None, run.algo.removeprefix(PEER)
-                                             .removeprefix(TORCHRL)))
+        arm, base = {**ALGO_ARMS, **PEER_ARMS}.get(
+            run.algo, (None, run.algo.removeprefix(PEER).removeprefix(TORCHRL)))
         if base not in ALGOS:
             continue
         evals = data.evals.get(run.run_id)
@@ -80,32 +91,39 @@ def verdict(ours: float, peer_lo: float, peer_hi: float, peer_seeds: int = 2) ->
 
 
 def validation_table(runs: pd.DataFrame) -> Table:
-    """Per algorithm and side (ours, then the TorchRL loss): final greedy return against
-    SB3's, with intervals, wall time, verdict."""
+    """Per algorithm and side (ours, then the TorchRL losses): final greedy return against
+    the peer's (SB3's, or the side's own: :data:`OWN_PEERS`), with intervals, wall time,
+    verdict. A side with a peer of its own keeps its row while that peer has no run."""
     rows, shown = [], []
+    nan3 = (math.nan,) * 3
     for algo, side in ((a, s) for a in ALGOS for s in SIDES):
+        own = OWN_PEERS.get(side)
         mine, peer = (runs[(runs["algo"] == algo) & (runs["side"] == x)]
-                      for x in (side, "sb3"))
-        if mine.empty or peer.empty:
+                      for x in (side, own[0] if own else "sb3"))
+        if mine.empty or (peer.empty and not own):
             continue
-        o, p = metrics.mean_ci(mine["greedy"]), metrics.mean_ci(peer["greedy"])
-        wo, wp = float(mine["wall_s"].mean()), float(peer["wall_s"].mean())
-        says = verdict(o[0], p[1], p[2], len(peer))
+        o = metrics.mean_ci(mine["greedy"])
+        p = metrics.mean_ci(peer["greedy"]) if len(peer) else nan3
+        wo = float(mine["wall_s"].mean())
+        wp = float(peer["wall_s"].mean()) if len(peer) else math.nan
+        says = verdict(o[0], p[1], p[2], len(peer)) if len(peer) else f"n/a ({NO_PEER})"
         rows.append({"algo": algo, "side": side, "seeds_ours": len(mine), "seeds_sb3": len(peer),
                      "greedy_ours": o[0], "greedy_ours_lo": o[1], "greedy_ours_hi": o[2],
                      "greedy_sb3": p[0], "greedy_sb3_lo": p[1], "greedy_sb3_hi": p[2],
                      "wall_s_ours": wo, "wall_s_sb3": wp,
                      "time_ratio": wo / wp if wp else math.nan, "verdict": says})
         shown.append({"algorithm": algo.upper() + ("" if side == "ours" else
-                                                   f" ({SIDES[side]})"),
+                                                   f" ({SIDES[side]})")
+                      + (f" vs {own[1]}" if own else ""),
                       "seeds (ours / SB3)": f"{len(mine)} / {len(peer)}",
-                      "greedy return, ours": fmt_ci(*o), "greedy return, SB3": fmt_ci(*p),
+                      "greedy return, ours": fmt_ci(*o),
+                      "greedy return, SB3": fmt_ci(*p) if len(peer) else NO_PEER,
                       "wall s/run, ours": fmt(wo), "wall s/run, SB3": fmt(wp),
                       "time ours/SB3": fmt(rows[-1]["time_ratio"], 2), "verdict": says})
     caption = ("Validation: final greedy return (mean over seeds [95 % bootstrap interval], "
                "the last greedy evaluation on each run's fixed scenarios), wall time per run "
                "(ours: a population's wall time over its members), and ours' mean against "
-               "SB3's interval")
+               "the peer's interval (SB3's; CrossQ's: sb3-contrib's CrossQ)")
     return Table(NAME, caption, pd.DataFrame(rows), pd.DataFrame(shown))
 
 
@@ -119,11 +137,11 @@ def panels(data: GridData, runs: pd.DataFrame) -> dict[str, list[Curve]]:
     """Training return per episode, one panel per algorithm that has SB3's runs and ours
     or a TorchRL loss's: a curve per side."""
     out: dict[str, list[Curve]] = {}
-    labels = {**SIDES, "sb3": "SB3"}
+    labels = {**SIDES, **PEER_LABELS}
     for algo in ALGOS:
         sides = {s: runs[(runs["algo"] == algo) & (runs["side"] == s)].sort_values("seed")
                  for s in labels}
-        if sides["sb3"].empty or all(sides[s].empty for s in SIDES):
+        if all(sides[s].empty for s in PEER_LABELS) or all(sides[s].empty for s in SIDES):
             continue
         out[algo] = [Curve(labels[s], [data.episodes[r]["return"].to_numpy(dtype=float)
                                        for r in side["run_id"]])
@@ -137,7 +155,7 @@ def page(data: GridData, out_dir: Path, window: int | None = None
     append to ``report.md`` and the PDF's section ("" and None when the grid has no
     peers)."""
     runs = per_run(data)
-    if not (runs["side"] == "sb3").any():
+    if not runs["side"].isin(list(PEER_LABELS)).any():
         return "", None
     table = validation_table(runs)
     write_table(table, out_dir)

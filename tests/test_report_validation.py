@@ -91,7 +91,14 @@ def test_a_torchrl_loss_is_a_side_of_its_own_against_the_peer() -> None:
     assert table.display.iloc[1]["algorithm"] == "SAC (TorchRL loss)"
 
 
-def test_redq_and_crossq_are_sides_of_sacs_row_against_sb3s_sac() -> None:
+def _runs(algos: dict[str, str], seeds: tuple[int, ...] = (0, 1, 2)) -> pd.DataFrame:
+    """The runs table of ``algos`` (algo → the side it is expected on), one run a seed."""
+    return pd.DataFrame([{"run_id": f"{a}-{s}", "algo": a, "seed": s, "start_time": 0,
+                          "end_time": 1000, "population_size": 1, "note": ""}
+                         for a in algos for s in seeds])
+
+
+def test_redq_and_crossq_are_sides_of_sacs_row_crossq_without_its_peer_has_none() -> None:
     from reports.fetch import GridData
     from reports.validation import per_run, validation_table
 
@@ -108,7 +115,51 @@ def test_redq_and_crossq_are_sides_of_sacs_row_against_sb3s_sac() -> None:
     rows["greedy"] = [greedy[s][seed] for s, seed in zip(rows["side"], rows["seed"],
                                                          strict=True)]
     table = validation_table(rows)
+    # CrossQ is judged against sb3-crossq alone (not SB3's SAC, which it would beat here)
     assert table.data[["algo", "side", "verdict"]].values.tolist() == [
-        ["sac", "redq", "within the peer's interval"], ["sac", "crossq", "better"]]
-    assert list(table.display["algorithm"]) == ["SAC (REDQ, TorchRL loss)",
-                                               "SAC (CrossQ, TorchRL loss)"]
+        ["sac", "redq", "within the peer's interval"], ["sac", "crossq", "n/a (no peer run)"]]
+    assert list(table.display["algorithm"]) == [
+        "SAC (REDQ, TorchRL loss)", "SAC (CrossQ, TorchRL loss) vs sb3-contrib's CrossQ"]
+    crossq = table.display.iloc[1]
+    assert (crossq["seeds (ours / SB3)"], crossq["greedy return, SB3"],
+            crossq["wall s/run, SB3"]) == ("3 / 0", "no peer run", "n/a")
+
+
+def test_crossq_is_compared_with_its_own_peer_sb3_crossq(tmp_path: Path) -> None:
+    from reports.fetch import GridData
+    from reports.metrics import mean_ci
+    from reports.tables import fmt_ci
+    from reports.validation import page, per_run
+
+    algos = {"sb3-sac": "sb3", "torchrl-crossq": "crossq", "sb3-crossq": "sb3-crossq"}
+    runs = _runs(algos)
+    greedy = {"sb3": [-300.0, -310.0, -305.0], "crossq": [-151.0, -149.0, -150.0],
+              "sb3-crossq": [-155.0, -145.0, -150.0]}
+
+    def frame(last: float) -> pd.DataFrame:  # an episodes' or evaluations' table
+        return pd.DataFrame({"return": [last - 100.0, last]})
+
+    data = GridData("val", runs,
+                    episodes={r: frame(-200.0) for r in runs["run_id"]},
+                    evals={f"{a}-{s}": frame(greedy[side][s]) for a, side in algos.items()
+                           for s in (0, 1, 2)})
+    rows = per_run(data)
+    assert dict(zip(rows["run_id"].str.rsplit("-", n=1).str[0], rows["side"],
+                    strict=True)) == algos
+    assert set(rows["algo"]) == {"sac"}  # sb3-crossq's runs are a side of SAC's row
+    md, section = page(data, tmp_path)
+    assert section is not None
+    table, curves = section
+    assert table.data[["side", "seeds_sb3", "verdict"]].values.tolist() == [
+        ["crossq", 3, "within the peer's interval"]]  # vs SB3's SAC it would be "better"
+    cell = fmt_ci(*mean_ci(greedy["sb3-crossq"]))
+    assert (f"| SAC (CrossQ, TorchRL loss) vs sb3-contrib's CrossQ | 3 / 3 | "
+            f"{fmt_ci(*mean_ci(greedy['crossq']))} | {cell} |") in md
+    assert [c.label for c in curves["sac"]] == ["CrossQ, TorchRL loss", "SB3",
+                                                "sb3-contrib's CrossQ"]
+    assert (tmp_path / "validation.png").exists()
+    # sb3-crossq's runs alone are a peer: the page is there without SB3's SAC
+    alone = runs[runs["algo"] != "sb3-sac"]
+    (tmp_path / "b").mkdir()
+    md, section = page(GridData("val", alone, data.episodes, data.evals), tmp_path / "b")
+    assert section is not None and "| 3 / 3 |" in md

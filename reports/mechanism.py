@@ -159,14 +159,21 @@ def _key_cells(keys: Sequence[str], values: tuple) -> tuple[dict, dict]:
     return data, disp
 
 
+def records(frame: pd.DataFrame, onset: str) -> np.ndarray:
+    """Per run of ``frame`` (:func:`run_frame`): whether it logs what ``onset`` is seen by
+    (all True for a frame without the ``recorded_<onset>`` column)."""
+    col = RECORDED + onset
+    return frame[col].ne(False).to_numpy() if col in frame else np.ones(len(frame), bool)
+
+
 def onset_stats(grp: pd.DataFrame) -> tuple[dict, dict]:
     """The onsets of one group of runs: numeric (``<onset>``, ``_lo``, ``_hi``,
     ``n_<onset>``) and display cells."""
     data: dict = {}
     disp: dict = {}
     for name, label, digits in ONSET_COLUMNS:
-        seen = grp[RECORDED + name].ne(False).to_numpy() if RECORDED + name in grp else None
-        (est, lo, hi), hit, cell = onset_cell(grp[name].to_numpy(dtype=float), digits, seen)
+        (est, lo, hi), hit, cell = onset_cell(grp[name].to_numpy(dtype=float), digits,
+                                              records(grp, name))
         data |= {name: est, f"{name}_lo": lo, f"{name}_hi": hi, f"n_{name}": hit}
         disp[label] = cell
     return data, disp

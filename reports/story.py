@@ -1,31 +1,28 @@
 """The report's first page: what the runs say, in sentences built from the numbers.
 
-Six short paragraphs, each computed from the tables the report prints (nothing here is
-hard-coded text about a result; ``docs/report.md``, *The first page*):
-
-- **budget**: the episodes × steps a run trained, against the paper's 5000 × 300, and the
-  evidence (runs, seeds a configuration, greedy evaluation episodes);
-- **claims**: how many of the paper's claims hold, each claim's numbers beside its;
-- **why**: the mechanism's onsets (actor saturation, Q past the return cap, the last
-  successful training episode and the blend rate then) and the collapse of the curves;
-- **policy alone**: the greedy policy without guide and noise (reached, success),
-  beside the guide alone and an arm at rest on the same scenarios;
-- **health**: how many runs the learner rules flag; **completeness**: how many of the
-  grid's configurations finished (the missing named in the table under the story).
-Horizon and evidence: :class:`reports.horizon.Horizon`.
+Six short paragraphs, each computed from the tables the report prints (no hard-coded
+text about a result; ``docs/report.md``, *The first page*): **budget** (episodes × steps
+a run trained against the paper's 5000 × 300, and the evidence: runs, seeds, greedy
+evaluation episodes); **claims** (how many of the paper's claims hold, each claim's
+numbers beside its); **why** (the mechanism's onsets: actor saturation, Q past the
+return cap, the last successful training episode and its blend rate; the collapses);
+**policy alone** (the greedy policy without guide and noise, beside the guide alone and
+an arm at rest on the same scenarios); **health** (the runs the learner rules flag);
+**completeness** (the grid's configurations that finished). Horizon and evidence:
+:class:`reports.horizon.Horizon`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pandas as pd
 
 from reports.completeness import Completeness
 from reports.horizon import PAPER_EPISODES, PAPER_STEPS, Horizon, signed_pct, span
-from reports.mechanism import NOT_RECORDED, RECORDED
+from reports.mechanism import NOT_RECORDED, records
 from reports.tables import ALGOS, LABELS, Table, load_paper
 
 
@@ -103,7 +100,8 @@ def claims_text(claims: pd.DataFrame, agg: pd.DataFrame) -> list[str]:
             elif total is not None and math.isfinite(total["ours"]):
                 text += f", ours {total['ours']:.2f}-{total['ours_hi']:.2f}\u00d7"
         elif claim == "success_gain":
-            text = (f"Success rate, dynamic \u2212 random: {_points(rows)} points against "
+            points = _per_scope(rows, lambda v: f"{v:+.1f}")
+            text = (f"Success rate, dynamic \u2212 random: {points} points against "
                     f"the paper's +{lo:.2f} to +{hi:.2f}: {verdict}")
             guide = [v for v in rows.get("dynamic_success_guide_pct", []) if np.isfinite(v)]
             policy = [v for v in rows.get("dynamic_success_policy_pct", []) if np.isfinite(v)]
@@ -113,7 +111,7 @@ def claims_text(claims: pd.DataFrame, agg: pd.DataFrame) -> list[str]:
                          f" and {span(policy, 1)} % of their policy-led ones")
         elif claim == "reward_gain":
             text = (f"Mean reward gain, (dynamic \u2212 random) / |random|: "
-                    f"{_gains(rows)} against the paper's {signed_pct(lo)} to "
+                    f"{_per_scope(rows, signed_pct)} against the paper's {signed_pct(lo)} to "
                     f"{signed_pct(hi)}: {verdict}")
         else:  # std_reduction
             fell = int((rows["verdict"] == "does not hold: collapsed").sum())
@@ -129,26 +127,16 @@ def claims_text(claims: pd.DataFrame, agg: pd.DataFrame) -> list[str]:
     return parts
 
 
-def _points(rows: pd.DataFrame) -> str:
-    vals = [v for v in rows["ours"] if math.isfinite(v)]
-    return "n/a" if not vals else ", ".join(
-        f"{LABELS.get(s, s)} {v:+.1f}" for s, v in zip(rows["scope"], rows["ours"],
-                                                      strict=True) if math.isfinite(v))
-
-
-def _gains(rows: pd.DataFrame) -> str:
-    vals = [(s, v) for s, v in zip(rows["scope"], rows["ours"], strict=True)
-            if math.isfinite(v)]
-    return "n/a" if not vals else ", ".join(f"{LABELS.get(s, s)} {signed_pct(v)}"
-                                           for s, v in vals)
+def _per_scope(rows: pd.DataFrame, fmt: Callable[[float], str]) -> str:
+    """``DDPG +1.0, TD3 -2.0``: each scope's finite ``ours`` through ``fmt``, or ``n/a``."""
+    return ", ".join(f"{LABELS.get(s, s)} {fmt(v)}" for s, v in
+                     zip(rows["scope"], rows["ours"], strict=True) if math.isfinite(v)) or "n/a"
 
 
 def _onset(frame: pd.DataFrame, col: str, digits: int = 0) -> str:
-    """``at episode a–b (DDPG), c–d (TD3) (k of n runs)`` for an onset column (the range
-    over the runs where it happened); ``never (0 of n runs)`` when none has it, ``n``
-    the runs that record it (``not recorded`` when none does)."""
-    if RECORDED + col in frame:
-        frame = frame[frame[RECORDED + col].ne(False)]
+    """``at episode a–b (DDPG), c–d (TD3) (k of n runs)``: the range over the runs where
+    it happened, of the n that record it; ``never (0 of n runs)``; ``not recorded``."""
+    frame = frame[records(frame, col)]
     if frame.empty:
         return NOT_RECORDED
     hit = frame[np.isfinite(frame[col].to_numpy(dtype=float))]
@@ -189,9 +177,13 @@ def why_text(frame: pd.DataFrame) -> str:
     return out
 
 
-def _mean(frame: pd.DataFrame, col: str) -> float:
+def _finite(frame: pd.DataFrame, col: str) -> np.ndarray:
     v = frame[col].to_numpy(dtype=float) if col in frame else np.array([])
-    v = v[np.isfinite(v)]
+    return v[np.isfinite(v)]
+
+
+def _mean(frame: pd.DataFrame, col: str) -> float:
+    v = _finite(frame, col)
     return float(v.mean()) if v.size else math.nan
 
 
@@ -202,8 +194,7 @@ def _pct(x: float) -> str:
 def _share(frame: pd.DataFrame, col: str, what: str = "") -> str:
     """``0.0 %`` (the mean over runs), and with ``what`` in how many runs it is above 0:
     ``0.0 % (0 of 45 runs reach it at all)``."""
-    v = frame[col].to_numpy(dtype=float) if col in frame else np.array([])
-    v = v[np.isfinite(v)]
+    v = _finite(frame, col)
     if not v.size:
         return "n/a"
     return f"{v.mean():.1f} %" + (f" ({int((v > 0).sum())} of {v.size} runs {what})"
@@ -212,8 +203,7 @@ def _share(frame: pd.DataFrame, col: str, what: str = "") -> str:
 
 def _runs_with(frame: pd.DataFrame, col: str) -> str:
     """``k of n runs``: the runs whose ``col`` is above 0, among those that have it."""
-    v = frame[col].to_numpy(dtype=float)
-    v = v[np.isfinite(v)]
+    v = _finite(frame, col)
     return f"{int((v > 0).sum())} of {v.size} runs"
 
 

@@ -245,13 +245,13 @@ def verdicts_table(frame: pd.DataFrame, acted: Judge | None = None) -> Table:
 
 def report_tables(data: GridData, frame: pd.DataFrame, health: dict[str, RunHealth]
                   ) -> list[Table]:
-    """The remedies page's tables (verdicts, outcomes, onsets), or none when no run has
-    a remedy on; each arm judged by whether it acted (:mod:`reports.engagement`).
-    ``frame``: :func:`reports.mechanism.run_frame`."""
-    labels = remedy_labels(data, frame)
-    if not has_remedies(labels):
+    """The remedies page's tables (verdicts, outcomes, onsets), or none when no guided
+    run has a remedy on (random-strategy runs are not on the page: a validation grid's
+    CrossQ is an arm of SAC, but on no guided run); each arm judged by whether it acted
+    (:mod:`reports.engagement`). ``frame``: :func:`reports.mechanism.run_frame`."""
+    guided = _guided(frame, remedy_labels(data, frame))
+    if not has_remedies(guided["remedy"]):
         return []
-    guided = _guided(frame, labels)
     guided = guided.assign(engagement=[engagement.mean_engagement(data.episodes[r], m)
                                        for r, m in zip(guided["run_id"], guided["remedy"],
                                                        strict=True)])

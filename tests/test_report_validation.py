@@ -49,6 +49,21 @@ def test_no_page_without_peer_runs(store: str, tmp_path: Path) -> None:
     assert not (tmp_path / "r" / "validation.csv").exists()
 
 
+@pytest.mark.slow  # builds a report from a trained run
+def test_a_sac_arm_on_pendulum_gets_no_remedies_page_and_the_report_builds(
+        store: str, tmp_path: Path) -> None:
+    # CrossQ is SAC's remedy arm `crossq`; a random-strategy run is on no remedies page
+    # (the page once got tables with no columns and the PDF failed: "max() arg is an
+    # empty sequence")
+    config = make_config("torchrl-crossq", "smoke", env="Pendulum-v1", strategy="random",
+                         max_steps=15)
+    assert train(config, experiment="arm").status == "FINISHED"
+    out = tmp_path / "r"
+    build_report("arm", store, out)
+    assert (out / "report.pdf").stat().st_size > 0
+    assert not (out / "remedies.csv").exists()
+
+
 def test_a_population_members_wall_time_is_its_share_of_the_population() -> None:
     from reports.fetch import GridData
     from reports.validation import per_run

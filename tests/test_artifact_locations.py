@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
+from net_support import free_port
 
 pytestmark = pytest.mark.slow  # spawns the CLI to train runs
 
@@ -66,7 +67,7 @@ def test_harness_ui_first_creates_the_store_with_default_inside(tmp_path: Path) 
     home = tmp_path / "home"
     cwd = tmp_path / "cwd"
     cwd.mkdir()
-    ui = subprocess.Popen([sys.executable, "-m", "harness_cli", "ui", "--port", "5917"],
+    ui = subprocess.Popen([sys.executable, "-m", "harness_cli", "ui", "--port", str(free_port())],
                           cwd=cwd, env=_env(home), stdout=subprocess.DEVNULL,
                           stderr=subprocess.DEVNULL)
     try:

@@ -43,17 +43,12 @@ pytestmark = [
 ]
 
 from mlflow.tracking import MlflowClient  # noqa: E402
+from net_support import free_port  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 START_S = 240.0  # a loaded 2-core machine starts MLflow and two raylets in ≈ 90 s
 EPISODES = 16
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _descendants(pid: int) -> list[int]:
@@ -156,7 +151,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
     env |= {"RAY_raylet_start_wait_time_s": "120", "PYTHONPATH": str(REPO),
             "RAY_USAGE_STATS_ENABLED": "0"}
     homes = {n: root / f"home_{n}" for n in ("head", "worker", "driver", "report")}
-    port, ray_port = _free_port(), _free_port()
+    port, ray_port = free_port(), free_port()
     c = Cluster(root, f"http://127.0.0.1:{port}", f"127.0.0.1:{ray_port}", root / "shared",
                 homes, env)
     try:

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 from mlflow.tracking import MlflowClient
+from net_support import free_port
 from test_launch import REPO, _finished_by_hash, _runs, tiny_grid
 
 from harness import ownership
@@ -253,15 +254,9 @@ def test_sigterm_of_the_driver_ends_runs_killed_prints_the_summary_and_a_rerun_f
     assert resumed.data.tags["grid_run"] != parent.info.run_id
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def test_ui_stops_its_mlflow_server_on_sigterm(store: str) -> None:
     tracking.ensure_experiment("ui", store)
-    port = _free_port()
+    port = free_port()
     ui = subprocess.Popen([sys.executable, "-m", "harness_cli", "ui", "--port", str(port)],
                           cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

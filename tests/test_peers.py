@@ -150,16 +150,21 @@ def test_a_peer_has_no_guided_strategy() -> None:
         make_config("sb3-td3", "smoke", strategy="dynamic")
 
 
-def test_missing_extra_is_one_line_naming_the_install(monkeypatch: pytest.MonkeyPatch,
-                                                      store: str) -> None:
+def _uninstalled(monkeypatch: pytest.MonkeyPatch, module: str) -> None:
+    """Make ``peers`` see ``module`` as not installed."""
     real = importlib.import_module
 
-    def no_sb3(name: str, *args: Any) -> Any:
-        if name == "stable_baselines3":
-            raise ImportError("No module named 'stable_baselines3'")
+    def without(name: str, *args: Any) -> Any:
+        if name == module:
+            raise ImportError(f"No module named {module!r}")
         return real(name, *args)
 
-    monkeypatch.setattr(peers.importlib, "import_module", no_sb3)
+    monkeypatch.setattr(peers.importlib, "import_module", without)
+
+
+def test_missing_extra_is_one_line_naming_the_install(monkeypatch: pytest.MonkeyPatch,
+                                                      store: str) -> None:
+    _uninstalled(monkeypatch, "stable_baselines3")
     config = make_config("sb3-td3", "smoke", **PENDULUM)
     with pytest.raises(ValueError, match=r"^algo: .*pip install -e '\.\[peers\]'$"):
         check_population([config])
@@ -174,14 +179,7 @@ def test_missing_extra_is_one_line_naming_the_install(monkeypatch: pytest.Monkey
 
 def test_a_missing_sb3_contrib_names_the_install_for_sb3_crossq_only(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    real = importlib.import_module
-
-    def no_contrib(name: str, *args: Any) -> Any:
-        if name == "sb3_contrib":
-            raise ImportError("No module named 'sb3_contrib'")
-        return real(name, *args)
-
-    monkeypatch.setattr(peers.importlib, "import_module", no_contrib)
+    _uninstalled(monkeypatch, "sb3_contrib")
     crossq = make_config("sb3-crossq", "smoke", **PENDULUM)
     with pytest.raises(ValueError, match=r"^algo: sb3-crossq needs sb3-contrib, the optional "
                                          r"peers extra: pip install -e '\.\[peers\]'$"):

@@ -25,6 +25,7 @@ fresh database's schema when it first opens it; two processes at once race in th
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import socket
@@ -144,12 +145,22 @@ def _local_holder(experiment: str, key: str) -> str | None:
 
 
 @contextmanager
-def store_lock(db: Path) -> Iterator[None]:
-    """Hold an exclusive lock on ``<db>.lock`` (waiting for it) while creating the store."""
-    db.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(db.with_name(db.name + ".lock"), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+def _exclusive(fd: int) -> Iterator[None]:
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
+        fcntl.flock(fd, fcntl.LOCK_EX)  # waits; released when the descriptor closes
         yield
     finally:
         os.close(fd)
+
+
+def store_lock(db: Path) -> contextlib.AbstractContextManager[None]:
+    """Hold an exclusive lock on ``<db>.lock`` (waiting for it) while creating the store."""
+    db.parent.mkdir(parents=True, exist_ok=True)
+    return _exclusive(os.open(db.with_name(db.name + ".lock"),
+                              os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644))
+
+
+def folder_lock(folder: Path) -> contextlib.AbstractContextManager[None]:
+    """Hold an exclusive lock on the existing directory ``folder`` itself (waiting for
+    it): one writer at a time, no lock file left in the folder (an export's)."""
+    return _exclusive(os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC))

@@ -16,6 +16,7 @@ import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
+from harness.store import archive
 from harness.store.archive import (
     MANIFEST,
     TAG_IMPORTED_FROM,
@@ -23,7 +24,7 @@ from harness.store.archive import (
     ArchiveError,
     import_runs,
 )
-from harness.store.manifest import CHECKSUM_FIELD, manifest_digest
+from harness.store.manifest import CHECKSUM_FIELD, manifest_digest, read_manifest
 from harness_cli.main import main as cli_main
 
 pytestmark = pytest.mark.slow  # trains grids through the CLI, spawns processes
@@ -487,3 +488,29 @@ def test_an_import_killed_after_a_whole_run_leaves_no_stale_importing_tag(
     assert len(active) == 3 and {r.info.status for r in active} == {"FINISHED"}
     assert not any("harness.importing" in r.data.tags for r in active)
     assert left.info.run_id in {r.info.run_id for r in active}  # kept, not re-imported
+
+
+def test_two_exports_into_one_folder_at_once_lose_no_run(exported: dict[str, Path],
+                                                         tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    # Two grid drivers export their populations into one folder. B reads the folder's
+    # manifest, then A writes a run whole, then B writes: B must not take A's run for a
+    # killed export's leftover (and delete it) nor drop it from the manifest.
+    uri = f"sqlite:///{exported['source']}"
+    hashes = sorted(_runs(uri))
+    out = tmp_path / "both"
+    real = archive.check_target
+    reads: list[str] = []
+
+    def racing(experiment: str, folder: Path, left_out=()) -> object:
+        manifest = real(experiment, folder, left_out)
+        reads.append(str(folder))
+        if len(reads) == 1:  # B has read the manifest: A exports now, from start to end
+            archive.export_runs("carried", out, hashes[:1], uri, source="A")
+        return manifest
+
+    monkeypatch.setattr(archive, "check_target", racing)
+    outcome = archive.export_runs("carried", out, hashes[1:], uri, source="B")
+    assert (outcome.done, outcome.kept) == (hashes[1:], hashes[:1])
+    assert [e.config_hash for e in read_manifest(out).runs] == hashes
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == hashes

@@ -52,6 +52,7 @@ from harness.contract import (
     TAG_RUN_NAME,
     short,
 )
+from harness.ownership import folder_lock
 from harness.store.manifest import (
     ARTIFACTS_DIR,
     FORMAT,
@@ -114,7 +115,6 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
     Raises :class:`ArchiveError` when ``out`` is something else than an export of
     ``experiment`` or the store has none of the runs.
     """
-    from harness.store.client import client
     from harness.store.runs import existing_runs
 
     wanted = set(hashes)
@@ -125,6 +125,18 @@ def export_runs(experiment: str, out: Path, hashes: Iterable[str], tracking_uri:
         raise ArchiveError(f"experiment {experiment!r}: no FINISHED run of the grid in "
                            f"{tracking_uri}")
     out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out):  # two grid drivers may export into one folder at once
+        # read again under the lock: another writer may have added runs since
+        return _export_locked(out, candidates, tracking_uri, source, on_run,
+                              check_target(experiment, out, left_out))
+
+
+def _export_locked(out: Path, candidates: dict[str, list[Any]], tracking_uri: str,
+                   source: str, on_run: Callable[[str], object] | None,
+                   manifest: Manifest) -> Outcome:
+    """:func:`export_runs`' writing, under the folder's lock (``manifest``: read under it)."""
+    from harness.store.client import client
+
     have = {e.config_hash for e in manifest.runs}
     for stale in out.iterdir():  # what a killed export left: a run written, not listed
         if stale.is_dir() and stale.name not in have and (

@@ -8,6 +8,7 @@ from __future__ import annotations
 import pytest
 from mlflow.tracking import MlflowClient
 
+from harness.config import make_config
 from harness.grids.expansion import expand
 from harness.grids.grid import parse_grid
 from harness.grids.launch import run_grid
@@ -50,6 +51,23 @@ def test_the_population_cost_is_the_models_sum_of_frames_evaluations_and_start_u
     expected = (12 * 30 * frame + evals * (ENV_STEP_S + FRAME_S) + final * FINAL_STEP_S
                 + START_S + START_MEMBER_S * k)
     assert population_cost(configs) == pytest.approx(expected, rel=1e-12)
+
+
+def test_a_torchrl_loss_is_costed_by_its_own_update_redq_six_times_ddpg_a_frame() -> None:
+    """REDQ's ten critics: its population of 5 took 12 episodes where TorchRL's DDPG took
+    75 and TD3 60, side by side (Pendulum, 256/256); the model once costed every
+    ``torchrl-*`` update alike (REDQ's estimate was DDPG's)."""
+    def cost(algo: str, episodes: int) -> float:
+        return population_cost([make_config(
+            algo, "paper", env="Pendulum-v1", strategy="random", hidden=256, batch_size=256,
+            episodes=episodes, max_steps=10, eval_every=40, seed=s) for s in range(5)])
+
+    def frame(algo: str) -> float:  # 20 episodes more, the same evaluations: 200 frames
+        return (cost(algo, 40) - cost(algo, 20)) / 200
+
+    ddpg, td3, redq = (frame(f"torchrl-{a}") for a in ("ddpg", "td3", "redq"))
+    assert redq / ddpg == pytest.approx(75 / 12, rel=0.25)
+    assert td3 / ddpg == pytest.approx(75 / 60, rel=0.1)
 
 
 def test_the_estimate_is_the_longest_first_makespan_plus_start_up_times_the_factor() -> None:

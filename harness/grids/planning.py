@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from harness.config import PEER_ALGOS, RunConfig
+from harness.config import PEER_ALGOS, TORCHRL_ALGOS, RunConfig
 from harness.contract import FINAL_EVAL_POLICIES, recorded_episodes
 from harness.grids.grid import Grid, RunSpec, expand
 from harness.grids.selection import Selection
@@ -140,8 +140,16 @@ ENV_STEP_S = 0.00065  # one member's env step (PyBullet's sub-steps, reward, gui
 KINEMATIC_STEP_S = 0.00017
 FRAME_S = 0.0025  # a lock-step frame's acting, replay writes and bookkeeping, whatever K
 MEMBER_FRAME_S = 0.00025  # the same, per member (its noise, replay row, episode record)
-UPDATE_OVERHEAD_S = {"ddpg": 0.0025, "td3": 0.0025, "sac": 0.0045}  # per stacked update
-UPDATE_MEMBER_S = {"ddpg": 0.00035, "td3": 0.00035, "sac": 0.00055}  # per member, 64/64
+UPDATE_OVERHEAD_S = {"ddpg": 0.0025, "td3": 0.0025, "sac": 0.0045,  # per stacked update
+                     # a TorchRL loss's vmapped update: ≈ 5–6 ms a call (issue 38's planning)
+                     **dict.fromkeys(TORCHRL_ALGOS, 0.0055)}
+# Per member, at 64/64. TorchRL's: relative to its DDPG as measured side by side (three
+# populations of 5, Pendulum, 256/256, one study on 2 cores, episodes in the same 40 min:
+# DDPG 75, TD3 60, REDQ 12; docs/profiles.md); CrossQ ≈ 1.5 × SAC (its concatenated batch;
+# 916 against 597 s a run, two sittings apart).
+UPDATE_MEMBER_S = {"ddpg": 0.00035, "td3": 0.00035, "sac": 0.00055,
+                   "torchrl-ddpg": 0.00035, "torchrl-td3": 0.00045, "torchrl-sac": 0.00055,
+                   "torchrl-crossq": 0.0008, "torchrl-redq": 0.0026}
 FINAL_STEP_S = ENV_STEP_S + 0.0001  # a final-evaluation step: the env, one actor row
 START_S = 1.0  # a population's start-up (its process, MLflow runs, PyBullet worlds)
 START_MEMBER_S = 0.3  # the same, per member

@@ -50,7 +50,7 @@ def test_no_page_without_peer_runs(store: str, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow  # builds a report from a trained run
-def test_a_sac_arm_on_pendulum_gets_no_remedies_page_and_the_report_builds(
+def test_a_sac_arm_on_pendulum_gets_no_remedies_page_nor_figure_and_the_report_builds(
         store: str, tmp_path: Path) -> None:
     # CrossQ is SAC's remedy arm `crossq`; a random-strategy run is on no remedies page
     # (the page once got tables with no columns and the PDF failed: "max() arg is an
@@ -61,7 +61,7 @@ def test_a_sac_arm_on_pendulum_gets_no_remedies_page_and_the_report_builds(
     out = tmp_path / "r"
     build_report("arm", store, out)
     assert (out / "report.pdf").stat().st_size > 0
-    assert not (out / "remedies.csv").exists()
+    assert not (out / "remedies.csv").exists() and not (out / "fig_remedies.png").exists()
 
 
 def test_a_population_members_wall_time_is_its_share_of_the_population() -> None:

@@ -37,7 +37,8 @@ from reports.mechanism import groups, mean_cell, onset_stats, side_by_side_stats
 from reports.remedy_labels import ALGO_ARMS, base_algos, has_remedies, remedy_labels, remedy_of
 from reports.tables import ALGOS, LABELS, NA, Table, fmt_ci
 
-__all__ = ["ALGO_ARMS", "base_algos", "has_remedies", "remedy_labels", "remedy_of",
+__all__ = ["ALGO_ARMS", "base_algos", "has_guided_remedies", "has_remedies", "remedy_labels",
+           "remedy_of",
            "remedies_table", "onsets_table", "report_tables", "verdict", "verdicts_table"]
 
 #: the remedies in the order of the remedies grid's studies
@@ -99,6 +100,13 @@ def _remedy_rank(label: str) -> tuple[int, str]:
 def _guided(frame: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
     out = frame.assign(remedy=labels, algo=base_algos(frame["algo"]))
     return out[out["strategy"] != "random"]
+
+
+def has_guided_remedies(frame: pd.DataFrame, labels: pd.Series) -> bool:
+    """Whether a guided run of ``frame`` has a remedy on (``labels``: its
+    :func:`remedy_labels`): the remedies page and figure are shown. Random-strategy runs
+    are on neither: a validation grid's CrossQ is an arm of SAC on no guided run."""
+    return has_remedies(_guided(frame, labels)["remedy"])
 
 
 def _keys(frame: pd.DataFrame) -> list[str]:
@@ -245,13 +253,13 @@ def verdicts_table(frame: pd.DataFrame, acted: Judge | None = None) -> Table:
 
 def report_tables(data: GridData, frame: pd.DataFrame, health: dict[str, RunHealth]
                   ) -> list[Table]:
-    """The remedies page's tables (verdicts, outcomes, onsets), or none when no guided
-    run has a remedy on (random-strategy runs are not on the page: a validation grid's
-    CrossQ is an arm of SAC, but on no guided run); each arm judged by whether it acted
+    """The remedies page's tables (verdicts, outcomes, onsets), or none without
+    :func:`has_guided_remedies`; each arm judged by whether it acted
     (:mod:`reports.engagement`). ``frame``: :func:`reports.mechanism.run_frame`."""
-    guided = _guided(frame, remedy_labels(data, frame))
-    if not has_remedies(guided["remedy"]):
+    labels = remedy_labels(data, frame)
+    if not has_guided_remedies(frame, labels):
         return []
+    guided = _guided(frame, labels)
     guided = guided.assign(engagement=[engagement.mean_engagement(data.episodes[r], m)
                                        for r, m in zip(guided["run_id"], guided["remedy"],
                                                        strict=True)])

@@ -167,10 +167,8 @@ def plan(data: GridData, per_run: pd.DataFrame, paper: pd.DataFrame, agg: pd.Dat
     said in the titles of the figures drawn alone (the PDF says them in the captions)."""
     curves, notes = paper_curves(data, paper, agg)
     labels = remedies.remedy_labels(data, per_run)
-    # as the remedies page: drawn where a guided run has a remedy on (not for a
-    # validation grid's CrossQ, an arm of SAC on random-strategy Pendulum runs)
     arms = arm_panels(data.episodes, data.evals,
                       per_run.assign(algo=remedies.base_algos(per_run["algo"])), labels) \
-        if remedies.has_remedies(labels[per_run["strategy"] != "random"]) else None
+        if remedies.has_guided_remedies(per_run, labels) else None
     return FigurePlan(curves, arms, arms_title(per_run), tag_arms(data, series), notes,
                       curves_horizon, health_horizon)

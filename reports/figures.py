@@ -25,6 +25,7 @@ from reports.figure_style import (  # noqa: F401 (re-exported: the report's figu
     RC,
     Rect,
     coincide,
+    cycle,
     padded,
     shared_style,
 )
@@ -250,7 +251,8 @@ def curves_figure(title: str, panels: dict[str, list[Curve]], window: int | None
         marks: list[Line2D] = []
         shared = coincide([m for _, _, m, _, _ in drawn])
         off = 0  # paper levels marked at an edge so far in this panel
-        for color, (c, x, m, lo, hi), turn in zip(COLORS, drawn, shared, strict=False):
+        for color, (c, x, m, lo, hi), turn in zip(cycle(len(drawn)), drawn, shared,
+                                                  strict=False):
             ax.plot(x, m, color=color, lw=1.2, ls=shared_style(*turn),
                     label=_curve_label(c))
             ax.fill_between(x, lo, hi, color=color, alpha=0.25, lw=0)

@@ -38,8 +38,8 @@ from reports.remedy_labels import ALGO_ARMS, base_algos, has_remedies, remedy_la
 from reports.tables import ALGOS, LABELS, NA, Table, fmt_ci
 
 __all__ = ["ALGO_ARMS", "base_algos", "has_guided_remedies", "has_remedies", "remedy_labels",
-           "remedy_of",
-           "remedies_table", "onsets_table", "report_tables", "verdict", "verdicts_table"]
+           "remedy_of", "remedies_table", "onsets_table", "report_tables", "verdict",
+           "verdicts_table"]
 
 #: the remedies in the order of the remedies grid's studies
 ORDER = ("none", "layernorm", "bc", "bc_fade", "target_clip", "bootstrap_guide", "warmup",

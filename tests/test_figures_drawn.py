@@ -127,6 +127,19 @@ def test_one_colour_per_arm_in_every_panel_and_in_the_health_figure() -> None:
                                                   "r=b": "tab:orange"}
 
 
+def test_a_panel_of_six_curves_draws_all_six_each_in_its_own_colour() -> None:
+    # The validation page's SAC panel has six sides (ours, TorchRL, REDQ, CrossQ, SB3,
+    # sb3-contrib's CrossQ): zipped with the five base colours, the sixth was dropped.
+    x = np.linspace(0.0, 1.0, N)
+    curves = [Curve(f"side {i}", [-100.0 * i + 10 * x, -100.0 * i + 12 * x]) for i in range(6)]
+    fig = curves_figure("six", {"sac": curves})
+    ax = fig.axes[0]
+    labels = [line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")]
+    assert [lab.split(" (")[0] for lab in labels] == [c.label for c in curves]
+    assert len({line.get_color() for line in ax.get_lines()
+                if not line.get_label().startswith("_")}) == 6
+
+
 def test_lines_that_coincide_take_turns_so_both_show() -> None:
     y = np.linspace(0, -500, 40)
     assert coincide([y, y + 0.1, y + 100]) == [(0, 2), (1, 2), (0, 1)]

@@ -129,8 +129,9 @@ def validation_table(runs: pd.DataFrame) -> Table:
 
 #: the validation section of the PDF: its table and its figure's panels (algo → curves)
 Section = tuple[Table, dict[str, list[Curve]]]
-CAPTION = ("Validation: training return per episode (moving average), ours vs "
-           "stable-baselines3, IQM over seeds with its 95 % bootstrap band")
+CAPTION = ("Validation: training return per episode (moving average), each side (ours, "
+           "TorchRL's losses) beside its peer (stable-baselines3; CrossQ: sb3-contrib), "
+           "IQM over seeds with its 95 % bootstrap band")
 
 
 def panels(data: GridData, runs: pd.DataFrame) -> dict[str, list[Curve]]:
@@ -165,5 +166,5 @@ def page(data: GridData, out_dir: Path, window: int | None = None
         fig = curves_figure(CAPTION.split(":")[0] + ": learning curves", curves, window)
         fig.savefig(out_dir / f"{NAME}.png", dpi=110, metadata=PNG_METADATA)
         fig.savefig(out_dir / f"{NAME}.pdf", metadata=PDF_METADATA)
-        md += f"\n![Validation: ours vs SB3]({NAME}.png)\n"
+        md += f"\n![Validation: each side beside its peer]({NAME}.png)\n"
     return md, (table, curves)
